@@ -1,0 +1,257 @@
+"""Arenas: random generation like the paper's training arenas, validation, JSON load/save.
+
+Arena JSON (DESIGN.md): ``{"name", "cell_size", "rows": [...], "starts": [[y, x], ...]}`` with
+``#`` occupied, ``.`` free and the FIRST row string being the TOP row (largest y).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from scipy import ndimage
+
+from explore_viz.env.config import EnvConfig
+
+Start = tuple[int, int]
+
+
+@dataclass
+class Arena:
+    """A true occupancy grid (0 free / 1 occupied, ``[y, x]``, row 0 at the bottom)."""
+
+    name: str
+    grid: np.ndarray
+    cell_size: float = 0.5
+    starts: list[Start] | None = None
+
+
+def free_components(grid: np.ndarray) -> tuple[np.ndarray, int]:
+    """4-connected components of the free cells (labels, count)."""
+    return ndimage.label(grid == 0)  # the default structure is the 4-neighbour cross
+
+
+def validate_arena(grid: np.ndarray, n: int | None = None, n_agents: int = 1) -> np.ndarray:
+    """Return the arena as ``uint8[n, n]`` or raise ``ValueError`` naming the problem."""
+    a = np.asarray(grid)
+    if a.ndim != 2 or a.shape[0] != a.shape[1]:
+        raise ValueError(f"arena must be a square 2-D array, got shape {a.shape}")
+    if n is not None and a.shape != (n, n):
+        raise ValueError(f"arena must be {n}x{n} for this config, got {a.shape[0]}x{a.shape[1]}")
+    if a.dtype == bool:
+        a = a.astype(np.uint8)
+    if not np.isin(a, (0, 1)).all():
+        raise ValueError("arena cells must be 0 (free) or 1 (occupied)")
+    a = a.astype(np.uint8)
+    n_free = int((a == 0).sum())
+    if n_free < n_agents:
+        raise ValueError(f"arena has {n_free} free cells, fewer than the {n_agents} agents")
+    _, count = free_components(a)
+    if count > 1:
+        raise ValueError(
+            f"arena free space is split into {count} disconnected parts; all free cells must be "
+            "4-connected (repair_connectivity() fills the smaller parts)"
+        )
+    return a
+
+
+def validate_starts(grid: np.ndarray, starts: Sequence[Sequence[int]], n_agents: int) -> list[Start]:
+    """Return starts as a list of ``(y, x)`` or raise ``ValueError`` naming the problem."""
+    n = grid.shape[0]
+    try:
+        pts = [tuple(int(v) for v in s) for s in starts]
+    except (TypeError, ValueError):
+        raise ValueError("starts must be a list of (y, x) integer pairs") from None
+    if len(pts) != n_agents:
+        raise ValueError(f"expected {n_agents} starts (one per agent), got {len(pts)}")
+    for k, p in enumerate(pts):
+        if len(p) != 2:
+            raise ValueError(f"start of agent_{k} must be a (y, x) pair, got {p}")
+        y, x = p
+        if not (0 <= y < n and 0 <= x < n):
+            raise ValueError(f"start of agent_{k} {p} is outside the {n}x{n} arena")
+        if grid[y, x] != 0:
+            raise ValueError(f"start of agent_{k} {p} is on an obstacle")
+    seen: dict[Start, int] = {}
+    for k, p in enumerate(pts):
+        if p in seen:
+            raise ValueError(f"agent_{seen[p]} and agent_{k} share the start {p}")
+        seen[p] = k
+    return pts  # type: ignore[return-value]
+
+
+def repair_connectivity(grid: np.ndarray, keep: Sequence[Start] = ()) -> np.ndarray:
+    """Explicit repair: keep the largest free component (or the one holding ``keep``, after
+    carving L-shaped corridors that join every kept cell to it) and fill the rest."""
+    a = np.asarray(grid, dtype=np.uint8).copy()
+    for y, x in keep:
+        a[y, x] = 0
+    labels, count = free_components(a)
+    if count == 0:
+        return a
+    sizes = np.bincount(labels.ravel())[1:]
+    main = int(np.argmax(sizes)) + 1
+    if keep:
+        main_cells = np.argwhere(labels == main)
+        for y, x in keep:
+            if labels[y, x] == main:
+                continue
+            # Carve toward the nearest cell of the main component: an L is always a valid path.
+            ty, tx = main_cells[np.argmin(np.abs(main_cells - (y, x)).sum(axis=1))]
+            ys = range(min(y, ty), max(y, ty) + 1)
+            a[list(ys), x] = 0
+            xs = range(min(x, tx), max(x, tx) + 1)
+            a[ty, list(xs)] = 0
+        labels, count = free_components(a)
+        main = labels[keep[0]]
+    a[(labels != main) & (a == 0)] = 1
+    return a
+
+
+def generate_arena(
+    rng: np.random.Generator, config: EnvConfig, starts: Sequence[Start] | None = None
+) -> tuple[np.ndarray, list[Start]]:
+    """A random arena of rectangular obstacles and starts uniform over valid placements.
+
+    Obstacle density is drawn from ``config.obstacle_density``; rectangle sides from
+    ``config.obstacle_size``. Free space is made 4-connected by construction (smaller pockets
+    are filled), and given ``starts`` stay free and connected.
+    """
+    n = config.grid_size
+    if starts is not None:
+        for k, (y, x) in enumerate(starts):
+            if not (0 <= y < n and 0 <= x < n):
+                raise ValueError(f"start of agent_{k} {(y, x)} is outside the {n}x{n} arena")
+    lo, hi = config.obstacle_density
+    density = rng.uniform(lo, hi)
+    smin, smax = config.obstacle_size
+    grid = np.zeros((n, n), dtype=np.uint8)
+    target = density * n * n
+    for _ in range(10 * n * n):  # bounded: stops long before on any sane config
+        if grid.sum() >= target:
+            break
+        h, w = rng.integers(smin, smax + 1, size=2)
+        y0 = rng.integers(0, max(1, n - h + 1))
+        x0 = rng.integers(0, max(1, n - w + 1))
+        grid[y0: y0 + h, x0: x0 + w] = 1
+    keep = [tuple(map(int, s)) for s in starts] if starts is not None else []
+    grid = repair_connectivity(grid, keep=keep)
+    if starts is None:
+        free = np.flatnonzero(grid.ravel() == 0)
+        if free.size < config.n_agents:  # degenerate config: fall back to an empty arena
+            grid[:] = 0
+            free = np.arange(n * n)
+        chosen = rng.choice(free, size=config.n_agents, replace=False)
+        start_list = [(int(c // n), int(c % n)) for c in chosen]
+    else:
+        start_list = validate_starts(grid, keep, config.n_agents)
+    return grid, start_list
+
+
+# ---------------------------------------------------------------------------------------------
+# JSON files
+
+
+def arena_to_dict(arena: Arena) -> dict:
+    rows = ["".join("#" if v else "." for v in row) for row in np.flipud(arena.grid)]
+    d: dict = {"name": arena.name, "cell_size": float(arena.cell_size), "rows": rows}
+    if arena.starts:
+        d["starts"] = [[int(y), int(x)] for y, x in arena.starts]
+    return d
+
+
+def arena_from_dict(d: object, source: str = "arena") -> Arena:
+    if not isinstance(d, dict):
+        raise ValueError(f"{source}: expected a JSON object with 'rows'")
+    rows = d.get("rows")
+    if not isinstance(rows, list) or not rows or not all(isinstance(r, str) for r in rows):
+        raise ValueError(f"{source}: 'rows' must be a non-empty list of strings")
+    n = len(rows)
+    bad = [i for i, r in enumerate(rows) if len(r) != n]
+    if bad:
+        raise ValueError(
+            f"{source}: row {bad[0]} has {len(rows[bad[0]])} characters, expected {n} (arena must be square)"
+        )
+    chars = set("".join(rows))
+    if not chars <= {"#", "."}:
+        raise ValueError(f"{source}: rows may only hold '#' and '.', found {sorted(chars - {'#', '.'})}")
+    grid = np.flipud(np.array([[c == "#" for c in r] for r in rows], dtype=np.uint8)).copy()
+    cell_size = d.get("cell_size", 0.5)
+    if not isinstance(cell_size, (int, float)) or cell_size <= 0:
+        raise ValueError(f"{source}: 'cell_size' must be a positive number")
+    name = d.get("name", "arena")
+    if not isinstance(name, str):
+        raise ValueError(f"{source}: 'name' must be a string")
+    starts = d.get("starts")
+    try:
+        grid = validate_arena(grid)
+    except ValueError as e:
+        raise ValueError(f"{source}: {e}") from None
+    start_list = None
+    if starts is not None:
+        if not isinstance(starts, list):
+            raise ValueError(f"{source}: 'starts' must be a list of [y, x] pairs")
+        try:
+            start_list = validate_starts(grid, starts, len(starts))
+        except ValueError as e:
+            raise ValueError(f"{source}: {e}") from None
+    return Arena(name=name, grid=grid, cell_size=float(cell_size), starts=start_list)
+
+
+def load_arena(path: str | os.PathLike) -> Arena:
+    """Read an arena JSON file; ``ValueError`` (one line, naming the file) on any problem."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ValueError(f"{p}: no such arena file") from None
+    except OSError as e:
+        raise ValueError(f"{p}: cannot read ({e.strerror})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{p}: not valid JSON (line {e.lineno}: {e.msg})") from None
+    return arena_from_dict(data, source=str(p))
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write, then rename: a crash leaves either the old file or the new one."""
+    p = Path(path)
+    directory = p.parent if str(p.parent) else Path(".")
+    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def save_arena(arena: Arena, path: str | os.PathLike) -> None:
+    """Validate, then write atomically (rows top-first, one per line so the file reads like a map)."""
+    grid = validate_arena(arena.grid)
+    if arena.starts:
+        validate_starts(grid, arena.starts, len(arena.starts))
+    d = arena_to_dict(Arena(arena.name, grid, arena.cell_size, arena.starts))
+    lines = ["{", f'"name": {json.dumps(d["name"])},', f'"cell_size": {d["cell_size"]},', '"rows": [']
+    lines += [f'"{r}",' for r in d["rows"][:-1]] + [f'"{d["rows"][-1]}"']
+    if "starts" in d:
+        lines += ["],", f'"starts": {json.dumps(d["starts"])}']
+    else:
+        lines += ["]"]
+    lines += ["}"]
+    try:
+        atomic_write_text(path, "\n".join(lines) + "\n")
+    except OSError as e:
+        raise ValueError(f"{path}: cannot write arena ({e.strerror})") from None

@@ -1,0 +1,100 @@
+"""Every constant of the grid model, with the paper's defaults (Table 3, §2–§3, §5.1)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+STUDY_CASES = (1, 2, 3, 4)
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """Grid exploration environment parameters. Lengths in metres, counts in cells."""
+
+    grid_size: int = 50  # n
+    cell_size: float = 0.5  # l (m)
+    n_agents: int = 4
+    detection_range: float = 1.0  # r_d (m): padding 2 cells -> 5x5 window
+    comm_range: float = 5.0  # r_c (m): padding 10 cells
+    study_case: int = 4
+    max_steps: int = 200  # paper's training episode length; evaluation uses 1000
+    coverage_target: float = 0.9  # share of free cells (§5.1)
+    # Reward constants (Table 3). r_ndi and r_exp are magnitudes, as in the paper.
+    r_rep: float = -1.0
+    r_bou: float = -1.0
+    r_col: float = -10.0
+    r_ndi: float = 0.2
+    r_exp: float = 0.3
+    # Random arenas: rectangles covering a share of cells drawn from this range.
+    obstacle_density: tuple[float, float] = (0.1, 0.3)
+    obstacle_size: tuple[int, int] = (1, 8)  # side lengths of rectangles, cells
+    use_action_mask: bool = True  # False: every action_mask is all ones
+
+    def __post_init__(self) -> None:
+        if self.study_case not in STUDY_CASES:
+            raise ValueError(f"study_case must be one of {STUDY_CASES}, got {self.study_case!r}")
+        for name in ("grid_size", "n_agents", "max_steps"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        for name in ("cell_size", "detection_range", "comm_range"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and value > 0 and math.isfinite(value)):
+                raise ValueError(f"{name} must be a positive number, got {value!r}")
+        if self.grid_size < 3:
+            raise ValueError(f"grid_size must be at least 3, got {self.grid_size}")
+        if self.n_agents > self.grid_size**2 // 2:
+            raise ValueError(f"n_agents={self.n_agents} does not fit a {self.grid_size}x{self.grid_size} arena")
+        if not 0.0 < self.coverage_target <= 1.0:
+            raise ValueError(f"coverage_target must be in (0, 1], got {self.coverage_target!r}")
+        lo, hi = self.obstacle_density
+        if not 0.0 <= lo <= hi < 0.9:
+            raise ValueError(f"obstacle_density must be 0 <= low <= high < 0.9, got {self.obstacle_density!r}")
+        smin, smax = self.obstacle_size
+        if not 1 <= smin <= smax:
+            raise ValueError(f"obstacle_size must be 1 <= min <= max, got {self.obstacle_size!r}")
+        if self.detection_pad < 0 or self.comm_pad < 0:
+            raise ValueError("detection and communication ranges must cover at least the agent's own cell")
+
+    @property
+    def detection_pad(self) -> int:
+        """Detection padding in cells (r_d / l): the window is (2·pad+1)²."""
+        return int(round(self.detection_range / self.cell_size))
+
+    @property
+    def comm_pad(self) -> int:
+        """Communication padding in cells (r_c / l)."""
+        return int(round(self.comm_range / self.cell_size))
+
+    @property
+    def e_max(self) -> int:
+        """Largest discovery one unit step can make: 4·r_d/l + 1 (paper Eq. for e_max)."""
+        return 4 * self.detection_pad + 1
+
+    @property
+    def agent_names(self) -> list[str]:
+        return [f"agent_{k}" for k in range(self.n_agents)]
+
+    def replace(self, **changes: Any) -> "EnvConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["obstacle_density"] = list(self.obstacle_density)
+        d["obstacle_size"] = list(self.obstacle_size)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "EnvConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown EnvConfig fields: {sorted(unknown)}")
+        kwargs = dict(d)
+        for key in ("obstacle_density", "obstacle_size"):
+            if key in kwargs:
+                kwargs[key] = tuple(kwargs[key])
+        return cls(**kwargs)

@@ -1,0 +1,104 @@
+"""The grid model's vocabulary and its pure rules, written once.
+
+Arrays are indexed ``[y, x]`` with row 0 at the bottom (+y is up, REP-103). Everything here
+works on plain numpy arrays for one arena, so the batched core, the PettingZoo view and the
+TurtleBot3 bridge all share it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+FREE, OCCUPIED, UNKNOWN = 0, 1, 2
+CELL_NAMES = {FREE: "free", OCCUPIED: "occupied", UNKNOWN: "unknown"}
+
+# Transmission-map values.
+TM_OUTSIDE, TM_INSIDE, TM_LINKED_AGENT, TM_SELF = 0, 1, 2, 3
+
+# Action indices are part of the public API (DESIGN.md): eight moves, stay, comm. +y is up.
+ACTION_NAMES: tuple[str, ...] = (
+    "up", "up-right", "right", "down-right", "down", "down-left", "left", "up-left", "stay", "comm",
+)
+ACTION_ARROWS: tuple[str, ...] = ("↑", "↗", "→", "↘", "↓", "↙", "←", "↖", "·", "comm")
+N_ACTIONS = 10
+N_MOVES = 8
+STAY = 8
+COMM = 9
+MOVES = np.array(
+    [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)], dtype=np.int64
+)  # (dy, dx) for actions 0..7
+# Displacement per action including stay and comm (both zero), for table lookups.
+ACTION_DELTAS = np.concatenate([MOVES, np.zeros((2, 2), dtype=np.int64)])
+
+
+def merge_maps(maps: np.ndarray) -> np.ndarray:
+    """Union of occupancy maps ``[k, n, n]`` (Eq. 1): a cell known in any map is known; where
+    maps disagree (only sensed maps can), occupied wins."""
+    maps = np.asarray(maps)
+    any_occupied = (maps == OCCUPIED).any(axis=0)
+    any_free = (maps == FREE).any(axis=0)
+    return np.where(any_occupied, OCCUPIED, np.where(any_free, FREE, UNKNOWN)).astype(np.uint8)
+
+
+def direct_links(positions: np.ndarray, comm_pad: int) -> np.ndarray:
+    """``bool[N, N]``: i and j are linked iff each lies in the other's square of padding
+    ``comm_pad`` cells (Chebyshev distance <= comm_pad, a symmetric relation). No self-links."""
+    p = np.asarray(positions, dtype=np.int64)
+    chebyshev = np.abs(p[:, None, :] - p[None, :, :]).max(axis=-1)
+    links = chebyshev <= comm_pad
+    np.fill_diagonal(links, False)
+    return links
+
+
+def reachability(links: np.ndarray) -> np.ndarray:
+    """Transitive closure of a link graph ``bool[..., N, N]`` (reflexive): networks relay."""
+    n = links.shape[-1]
+    reach = links | np.eye(n, dtype=bool)
+    hops = 1
+    while hops < n - 1:
+        reach = (reach[..., :, :, None] & reach[..., None, :, :]).any(axis=-2)
+        hops *= 2
+    return reach
+
+
+def network_ids(links: np.ndarray) -> np.ndarray:
+    """``int[..., N]``: the smallest agent index in each agent's network (connected component)."""
+    return reachability(links).argmax(axis=-1)
+
+
+def transmission_map(
+    n: int, positions: np.ndarray, k: int, links: np.ndarray, comm_pad: int
+) -> np.ndarray:
+    """Agent k's transmission map: 0 outside its comm square, 1 inside, 2 on the cells of agents
+    directly linked to it, 3 on its own cell."""
+    p = np.asarray(positions, dtype=np.int64)
+    y, x = p[k]
+    out = np.zeros((n, n), dtype=np.uint8)
+    out[max(0, y - comm_pad): y + comm_pad + 1, max(0, x - comm_pad): x + comm_pad + 1] = TM_INSIDE
+    for j in np.flatnonzero(links[k]):
+        out[p[j, 0], p[j, 1]] = TM_LINKED_AGENT
+    out[y, x] = TM_SELF
+    return out
+
+
+def own_position(transmission: np.ndarray) -> tuple[int, int]:
+    """An agent's own cell, read back from its transmission map (the only place its observation
+    says where it is)."""
+    flat = int(np.argmax(np.asarray(transmission).ravel() == TM_SELF))
+    n = transmission.shape[-1]
+    return flat // n, flat % n
+
+
+def action_mask_from_map(collaborative: np.ndarray, y: int, x: int) -> np.ndarray:
+    """``int8[10]``: moves out of bounds, onto a known obstacle, or diagonally past a known
+    obstacle are masked; stay and comm always allowed. (The batched core computes the same
+    rule vectorized; tests hold the two equal.)"""
+    n = collaborative.shape[0]
+    mask = np.ones(N_ACTIONS, dtype=np.int8)
+    for a, (dy, dx) in enumerate(MOVES):
+        ty, tx = y + dy, x + dx
+        if not (0 <= ty < n and 0 <= tx < n) or collaborative[ty, tx] == OCCUPIED:
+            mask[a] = 0
+        elif dy and dx and (collaborative[ty, x] == OCCUPIED or collaborative[y, tx] == OCCUPIED):
+            mask[a] = 0
+    return mask
