@@ -14,6 +14,7 @@ State per env b:
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Sequence
 
 import numpy as np
@@ -36,6 +37,19 @@ from explore_viz.env.grid import (
 
 SPECIFIC, COLLABORATIVE, TRANSMISSION = 0, 1, 2
 STATE_CHANNELS = 3
+
+
+@functools.lru_cache(maxsize=4)
+def comm_squares(n: int, comm_pad: int) -> np.ndarray:
+    """The comm square of every cell, ``uint8[n*n, n, n]`` (6 MB at n = 50): gathering a
+    precomputed square is a memcpy, cheaper than rebuilding it each step. Read-only, shared."""
+    ring = np.arange(n)
+    ys, xs = np.divmod(np.arange(n * n), n)
+    near_y = np.abs(ring[None, :] - ys[:, None]) <= comm_pad
+    near_x = np.abs(ring[None, :] - xs[:, None]) <= comm_pad
+    squares = (near_y[:, :, None] & near_x[:, None, :]).view(np.uint8)
+    squares.flags.writeable = False
+    return squares
 
 
 class BatchedExplorationEnv:
@@ -84,6 +98,11 @@ class BatchedExplorationEnv:
         self._arena_base = np.arange(B)[:, None] * self._cells  # [B, 1]
         self._eye = np.eye(N, dtype=bool)
         self._ring = np.arange(n)
+        # Lookup tables instead of np.clip (whose per-call overhead dominated at small B).
+        self._margin = P = max(pad, 1)
+        self._clamp = np.clip(np.arange(-P, n + P), 0, n - 1)
+        self._in_range = (np.arange(-P, n + P) >= 0) & (np.arange(-P, n + P) < n)
+        self._squares = comm_squares(n, c.comm_pad) if n <= 64 else None
         self._neighbours = np.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
         self._last_info: dict[str, np.ndarray] = {}
 
@@ -212,9 +231,10 @@ class BatchedExplorationEnv:
         is_move = actions < N_MOVES
         delta = ACTION_DELTAS[actions]
         target = pos + delta
-        inside = ((target >= 0) & (target < n)).all(axis=-1)
-        ty = np.clip(target[..., 0], 0, n - 1)
-        tx = np.clip(target[..., 1], 0, n - 1)
+        P, clamp, in_range = self._margin, self._clamp, self._in_range
+        inside = in_range[target[..., 0] + P] & in_range[target[..., 1] + P]
+        ty = clamp[target[..., 0] + P]
+        tx = clamp[target[..., 1] + P]
         arena = self.arena.reshape(-1)
         base = self._arena_base
         blocked = arena[base + ty * n + tx] == OCCUPIED
@@ -247,8 +267,9 @@ class BatchedExplorationEnv:
         off = self._det_offsets
         yy = pos[..., 0, None] + off  # [E, N, w]
         xx = pos[..., 1, None] + off
-        valid = ((yy >= 0) & (yy < n))[..., :, None] & ((xx >= 0) & (xx < n))[..., None, :]
-        cell = np.clip(yy, 0, n - 1)[..., :, None] * n + np.clip(xx, 0, n - 1)[..., None, :]  # [E,N,w,w]
+        P, clamp, in_range = self._margin, self._clamp, self._in_range
+        valid = in_range[yy + P][..., :, None] & in_range[xx + P][..., None, :]
+        cell = (clamp[yy + P] * n)[..., :, None] + clamp[xx + P][..., None, :]  # [E, N, w, w]
         truth = self.arena.reshape(-1)[self._arena_base[envs][..., None, None] + cell]
         flat = self.maps.reshape(-1)
         co_idx = (self._map_base[envs] + COLLABORATIVE * self._cells)[..., None, None] + cell
@@ -301,17 +322,19 @@ class BatchedExplorationEnv:
         return gain, n_unknown
 
     def _update_transmission(self, envs: np.ndarray) -> None:
-        pad, r = self.config.comm_pad, self._ring
-        E, N = len(envs), self.n_agents
+        E = len(envs)
         pos = self.positions[envs]
-        rows = np.abs(r - pos[..., 0, None]) <= pad  # [E, N, n]
-        cols = np.abs(r - pos[..., 1, None]) <= pad
-        square = (rows[..., :, None] & cols[..., None, :]).astype(np.uint8)  # [E, N, n, n]
-        flat = square.reshape(E, N, -1)
         cell = pos[..., 0] * self.n + pos[..., 1]  # [E, N]
+        if self._squares is not None:  # gather precomputed squares: one memcpy per agent
+            square = self._squares[cell]
+        else:
+            pad, r = self.config.comm_pad, self._ring
+            rows = (np.abs(r - pos[..., 0, None]) <= pad).view(np.uint8)
+            cols = (np.abs(r - pos[..., 1, None]) <= pad).view(np.uint8)
+            square = rows[..., :, None] * cols[..., None, :]
         e, k, j = np.nonzero(self.links[envs])
-        flat[e, k, cell[e, j]] = TM_LINKED_AGENT
-        flat[np.arange(E)[:, None], self._agent_index, cell] = TM_SELF
+        square[e, k, pos[e, j, 0], pos[e, j, 1]] = TM_LINKED_AGENT
+        square[np.arange(E)[:, None], self._agent_index, pos[..., 0], pos[..., 1]] = TM_SELF
         self.maps[envs, :, TRANSMISSION] = square
 
     def _update_masks(self, envs: np.ndarray) -> None:
@@ -321,8 +344,9 @@ class BatchedExplorationEnv:
         n = self.n
         pos = self.positions[envs]
         nb = pos[..., None, :] + self._neighbours  # [E, N, 9, 2] in (dy, dx) row-major order
-        inside = ((nb >= 0) & (nb < n)).all(axis=-1)
-        cell = np.clip(nb[..., 0], 0, n - 1) * n + np.clip(nb[..., 1], 0, n - 1)
+        P, clamp, in_range = self._margin, self._clamp, self._in_range
+        inside = in_range[nb[..., 0] + P] & in_range[nb[..., 1] + P]
+        cell = clamp[nb[..., 0] + P] * n + clamp[nb[..., 1] + P]
         co_idx = (self._map_base[envs] + COLLABORATIVE * self._cells)[..., None] + cell
         occupied = (self.maps.reshape(-1)[co_idx] == OCCUPIED) | ~inside  # [E, N, 9]
         # neighbour index of (dy, dx) = (dy + 1) * 3 + (dx + 1)
