@@ -1,7 +1,8 @@
-"""The batched exploration core: B arenas × N agents stepped together with numpy.
+"""The batched exploration core: B arenas × N agents stepped together.
 
-This is the one place the step rules are written (DESIGN.md "Grid model" and "Rewards");
-:class:`~explore_viz.env.pz_env.ExplorationEnv` is a view over a core with B = 1.
+The step rules live once, in the compiled loops of :mod:`explore_viz.env.kernels`; this class
+owns the arrays, arenas and resets, and :class:`~explore_viz.env.pz_env.ExplorationEnv` is a
+view over a core with B = 1.
 
 State per env b:
 - ``arena[b]`` true 0/1 grid; ``positions[b, k] = (y, x)``;
@@ -14,42 +15,18 @@ State per env b:
 
 from __future__ import annotations
 
-import functools
 from typing import Any, Sequence
 
 import numpy as np
 
 from explore_viz.env.arena import Start, generate_arena, validate_arena, validate_starts
 from explore_viz.env.config import EnvConfig
-from explore_viz.env.grid import (
-    ACTION_DELTAS,
-    COMM,
-    MOVES,
-    N_ACTIONS,
-    N_MOVES,
-    OCCUPIED,
-    STAY,
-    TM_LINKED_AGENT,
-    TM_SELF,
-    UNKNOWN,
-    reachability,
-)
+from explore_viz.env import kernels
+from explore_viz.env.grid import N_ACTIONS, UNKNOWN
 
 SPECIFIC, COLLABORATIVE, TRANSMISSION = 0, 1, 2
+REWARD_TERMS = ("r_exp", "r_com", "p", "r_rep", "r_bou", "r_ndi")
 STATE_CHANNELS = 3
-
-
-@functools.lru_cache(maxsize=4)
-def comm_squares(n: int, comm_pad: int) -> np.ndarray:
-    """The comm square of every cell, ``uint8[n*n, n, n]`` (6 MB at n = 50): gathering a
-    precomputed square is a memcpy, cheaper than rebuilding it each step. Read-only, shared."""
-    ring = np.arange(n)
-    ys, xs = np.divmod(np.arange(n * n), n)
-    near_y = np.abs(ring[None, :] - ys[:, None]) <= comm_pad
-    near_x = np.abs(ring[None, :] - xs[:, None]) <= comm_pad
-    squares = (near_y[:, :, None] & near_x[:, None, :]).view(np.uint8)
-    squares.flags.writeable = False
-    return squares
 
 
 class BatchedExplorationEnv:
@@ -88,22 +65,7 @@ class BatchedExplorationEnv:
         self.action_masks = np.ones((B, N, N_ACTIONS), dtype=np.int8)
         self.needs_reset = np.ones(B, dtype=bool)
         self._rngs = [np.random.default_rng(None if seed is None else seed + b) for b in range(B)]
-        # Index helpers for flat gathers/scatters into maps and arena.
-        pad = c.detection_pad
-        self._det_offsets = np.arange(-pad, pad + 1)
         self._env_index = np.arange(B)[:, None]
-        self._agent_index = np.arange(N)[None, :]
-        self._cells = n * n
-        self._map_base = ((np.arange(B)[:, None] * N + np.arange(N)[None, :]) * 3) * self._cells  # [B, N]
-        self._arena_base = np.arange(B)[:, None] * self._cells  # [B, 1]
-        self._eye = np.eye(N, dtype=bool)
-        self._ring = np.arange(n)
-        # Lookup tables instead of np.clip (whose per-call overhead dominated at small B).
-        self._margin = P = max(pad, 1)
-        self._clamp = np.clip(np.arange(-P, n + P), 0, n - 1)
-        self._in_range = (np.arange(-P, n + P) >= 0) & (np.arange(-P, n + P) < n)
-        self._squares = comm_squares(n, c.comm_pad) if n <= 64 else None
-        self._neighbours = np.array([(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1)])
         self._last_info: dict[str, np.ndarray] = {}
 
     # -----------------------------------------------------------------------------------------
@@ -154,11 +116,10 @@ class BatchedExplorationEnv:
         self.d_since[b] = 0
         self.d_shared[b] = 0
         self.needs_reset[b] = False
-        envs = np.array([b])
-        self._detect(envs)  # the first detection is no step's discovery
-        self._update_links(envs)
-        self._update_transmission(envs)
-        self._update_masks(envs)
+        # The first detection is no step's discovery; it only seeds the known-cell counters.
+        kernels.reset_env_maps(self.arena[b], self.maps[b], self.positions[b], c.detection_pad,
+                               c.comm_pad, c.use_action_mask, self.links[b], self.reach[b],
+                               self.action_masks[b], self.known[b], self.known_free[b])
 
     # -----------------------------------------------------------------------------------------
     # step
@@ -170,26 +131,26 @@ class BatchedExplorationEnv:
         actions = np.asarray(actions)
         if actions.shape != (B, N):
             raise ValueError(f"actions must have shape {(B, N)}, got {actions.shape}")
-        if actions.dtype.kind not in "iu" or (actions < 0).any() or (actions >= N_ACTIONS).any():
+        if actions.dtype.kind not in "iu" or actions.min() < 0 or actions.max() >= N_ACTIONS:
             raise ValueError(f"actions must be integers in [0, {N_ACTIONS - 1}]")
         if self.needs_reset.any():
             raise RuntimeError("an episode has ended: call reset()")
         actions = actions.astype(np.int64)
-        envs = np.arange(B)
-
-        collided = self._move(actions)
-        discovered, discovered_free = self._detect(envs)
-        self._update_links(envs)
-        comm = actions == COMM
-        # M_sh (Alg. 5): agents of one network that take comm in the same step exchange.
-        exchange = comm[:, :, None] & comm[:, None, :] & self.reach & ~self._eye
-        comm_gain, n_unknown_before = self._merge(exchange)
-        self._update_transmission(envs)
-        self._update_masks(envs)
+        collided = np.zeros((B, N), dtype=bool)
+        discovered = np.zeros((B, N), dtype=np.int64)
+        discovered_free = np.zeros((B, N), dtype=np.int64)
+        comm_gain = np.zeros((B, N), dtype=np.int64)
+        n_unknown = np.zeros((B, N), dtype=np.int64)
+        exchange = np.zeros((B, N, N), dtype=bool)
+        rewards = np.zeros((B, N), dtype=np.float32)
+        terms = np.zeros((len(REWARD_TERMS), B, N), dtype=np.float64)
+        kernels.step_envs(
+            self.arena, self.maps, self.positions, actions, self.known, self.known_free,
+            self.prev_discovered, self.d_since, self.d_shared, self.links, self.reach,
+            self.action_masks, c.detection_pad, c.comm_pad, c.study_case, float(c.e_max),
+            c.r_rep, c.r_bou, c.r_col, c.r_ndi, c.r_exp, c.use_action_mask,
+            collided, discovered, discovered_free, comm_gain, n_unknown, exchange, rewards, terms)
         self.step_count += 1
-
-        rewards, terms = self._rewards(actions, collided, discovered, comm_gain, n_unknown_before,
-                                       comm, exchange)
         coverage = self.known_free / self.free_total[:, None]
         team_coverage = coverage.max(axis=1)
         terminated = team_coverage >= c.coverage_target - 1e-12
@@ -204,7 +165,7 @@ class BatchedExplorationEnv:
             "collided": collided,
             "exchange": exchange,
             "actions": actions,
-            "reward_terms": terms,
+            "reward_terms": dict(zip(REWARD_TERMS, terms)),
             "d_shared": self.d_shared.copy(),
             "step": self.step_count.copy(),
         }
@@ -220,182 +181,6 @@ class BatchedExplorationEnv:
                 self.needs_reset |= done
         self._last_info = info
         return self.maps, self.action_masks, rewards, terminated, truncated, info
-
-    # -----------------------------------------------------------------------------------------
-    # the rules
-
-    def _move(self, actions: np.ndarray) -> np.ndarray:
-        """Resolve all moves at once; returns ``collided bool[B, N]`` and updates positions."""
-        n = self.n
-        pos = self.positions
-        is_move = actions < N_MOVES
-        delta = ACTION_DELTAS[actions]
-        target = pos + delta
-        P, clamp, in_range = self._margin, self._clamp, self._in_range
-        inside = in_range[target[..., 0] + P] & in_range[target[..., 1] + P]
-        ty = clamp[target[..., 0] + P]
-        tx = clamp[target[..., 1] + P]
-        arena = self.arena.reshape(-1)
-        base = self._arena_base
-        blocked = arena[base + ty * n + tx] == OCCUPIED
-        # Corner cut: a diagonal move fails if either orthogonal neighbour on the way is occupied.
-        diagonal = (delta[..., 0] != 0) & (delta[..., 1] != 0)
-        side_a = arena[base + ty * n + pos[..., 1]] == OCCUPIED  # (y+dy, x)
-        side_b = arena[base + pos[..., 0] * n + tx] == OCCUPIED  # (y, x+dx)
-        ok = is_move & inside & ~blocked & ~(diagonal & (side_a | side_b))
-        # Agent-agent conflicts, to a fixed point: a move fails onto a cell another agent ends on
-        # (it stays, or it moves there too) and when two agents swap.
-        tcell = ty * n + tx
-        pcell = pos[..., 0] * n + pos[..., 1]
-        others = ~self._eye
-        while True:
-            end = np.where(ok, tcell, pcell)
-            onto = ((tcell[:, :, None] == end[:, None, :]) & others).any(axis=-1)
-            swap = ((tcell[:, :, None] == pcell[:, None, :]) & (pcell[:, :, None] == tcell[:, None, :])
-                    & ok[:, None, :] & others).any(axis=-1)
-            fail = ok & (onto | swap)
-            if not fail.any():
-                break
-            ok &= ~fail
-        self.positions = np.where(ok[..., None], target, pos)
-        return is_move & ~ok
-
-    def _detect(self, envs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Reveal the detection window of every agent of ``envs`` into both of its maps."""
-        n = self.n
-        pos = self.positions[envs]
-        off = self._det_offsets
-        yy = pos[..., 0, None] + off  # [E, N, w]
-        xx = pos[..., 1, None] + off
-        P, clamp, in_range = self._margin, self._clamp, self._in_range
-        valid = in_range[yy + P][..., :, None] & in_range[xx + P][..., None, :]
-        cell = (clamp[yy + P] * n)[..., :, None] + clamp[xx + P][..., None, :]  # [E, N, w, w]
-        truth = self.arena.reshape(-1)[self._arena_base[envs][..., None, None] + cell]
-        flat = self.maps.reshape(-1)
-        co_idx = (self._map_base[envs] + COLLABORATIVE * self._cells)[..., None, None] + cell
-        new = (flat[co_idx] == UNKNOWN) & valid
-        discovered = new.sum(axis=(-1, -2))
-        discovered_free = (new & (truth == 0)).sum(axis=(-1, -2))
-        flat[co_idx] = truth
-        flat[co_idx - (COLLABORATIVE - SPECIFIC) * self._cells] = truth
-        self.known[envs] += discovered
-        self.known_free[envs] += discovered_free
-        out = np.zeros((self.num_envs, self.n_agents), dtype=np.int64)
-        out_free = np.zeros_like(out)
-        out[envs] = discovered
-        out_free[envs] = discovered_free
-        return out, out_free
-
-    def _update_links(self, envs: np.ndarray) -> None:
-        pos = self.positions[envs]
-        chebyshev = np.abs(pos[:, :, None, :] - pos[:, None, :, :]).max(axis=-1)
-        links = (chebyshev <= self.config.comm_pad) & ~self._eye
-        self.links[envs] = links
-        self.reach[envs] = reachability(links)
-
-    def _merge(self, exchange: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Each agent with an exchange partner takes the union of its group's collaborative maps.
-
-        Returns ``comm_gain`` (cells each M_co gained) and ``n_unknown`` (its unknown cells
-        before the merge), both ``int[B, N]``.
-        """
-        B, N = self.num_envs, self.n_agents
-        gain = np.zeros((B, N), dtype=np.int64)
-        n_unknown = self._cells - self.known
-        eb, ek = np.nonzero(exchange.any(axis=-1))
-        if eb.size == 0:
-            return gain, n_unknown
-        group = exchange[eb, ek] | (self._agent_index == ek[:, None])  # [S, N] members incl. self
-        co = self.maps[eb, :, COLLABORATIVE]  # [S, N, n, n] copy
-        # Grid maps agree with the true arena, so the union rule reduces to an element-wise min
-        # (free 0 and occupied 1 are both < unknown 2). Non-members count as unknown.
-        union = np.where(group[:, :, None, None], co, UNKNOWN).min(axis=1)
-        own = co[np.arange(eb.size), ek]
-        gained = (own == UNKNOWN) & (union != UNKNOWN)
-        g = gained.sum(axis=(-1, -2))
-        g_free = (gained & (union == 0)).sum(axis=(-1, -2))
-        self.maps[eb, ek, COLLABORATIVE] = union
-        gain[eb, ek] = g
-        self.known[eb, ek] += g
-        self.known_free[eb, ek] += g_free
-        self.d_shared += np.bincount(eb, weights=g, minlength=B).astype(np.int64)
-        return gain, n_unknown
-
-    def _update_transmission(self, envs: np.ndarray) -> None:
-        E = len(envs)
-        pos = self.positions[envs]
-        cell = pos[..., 0] * self.n + pos[..., 1]  # [E, N]
-        if self._squares is not None:  # gather precomputed squares: one memcpy per agent
-            square = self._squares[cell]
-        else:
-            pad, r = self.config.comm_pad, self._ring
-            rows = (np.abs(r - pos[..., 0, None]) <= pad).view(np.uint8)
-            cols = (np.abs(r - pos[..., 1, None]) <= pad).view(np.uint8)
-            square = rows[..., :, None] * cols[..., None, :]
-        e, k, j = np.nonzero(self.links[envs])
-        square[e, k, pos[e, j, 0], pos[e, j, 1]] = TM_LINKED_AGENT
-        square[np.arange(E)[:, None], self._agent_index, pos[..., 0], pos[..., 1]] = TM_SELF
-        self.maps[envs, :, TRANSMISSION] = square
-
-    def _update_masks(self, envs: np.ndarray) -> None:
-        if not self.config.use_action_mask:
-            self.action_masks[envs] = 1
-            return
-        n = self.n
-        pos = self.positions[envs]
-        nb = pos[..., None, :] + self._neighbours  # [E, N, 9, 2] in (dy, dx) row-major order
-        P, clamp, in_range = self._margin, self._clamp, self._in_range
-        inside = in_range[nb[..., 0] + P] & in_range[nb[..., 1] + P]
-        cell = clamp[nb[..., 0] + P] * n + clamp[nb[..., 1] + P]
-        co_idx = (self._map_base[envs] + COLLABORATIVE * self._cells)[..., None] + cell
-        occupied = (self.maps.reshape(-1)[co_idx] == OCCUPIED) | ~inside  # [E, N, 9]
-        # neighbour index of (dy, dx) = (dy + 1) * 3 + (dx + 1)
-        dy, dx = MOVES[:, 0], MOVES[:, 1]
-        target = occupied[..., (dy + 1) * 3 + (dx + 1)]
-        side_a = occupied[..., (dy + 1) * 3 + 1]  # (y+dy, x)
-        side_b = occupied[..., 3 + (dx + 1)]  # (y, x+dx)
-        diagonal = (dy != 0) & (dx != 0)
-        blocked = target | (diagonal & (side_a | side_b))
-        masks = np.ones((len(envs), self.n_agents, N_ACTIONS), dtype=np.int8)
-        masks[..., :N_MOVES] = ~blocked
-        self.action_masks[envs] = masks
-
-    def _rewards(self, actions: np.ndarray, collided: np.ndarray, discovered: np.ndarray,
-                 comm_gain: np.ndarray, n_unknown: np.ndarray, comm: np.ndarray,
-                 exchange: np.ndarray) -> tuple[np.ndarray, dict[str, np.ndarray]]:
-        c = self.config
-        n, N = self.n, self.n_agents
-        r_exp = discovered / c.e_max
-        r_rep = np.where(actions == STAY, c.r_rep, 0.0)
-        y, x = self.positions[..., 0], self.positions[..., 1]
-        on_ring = (y == 0) | (x == 0) | (y == n - 1) | (x == n - 1)
-        r_bou = np.where(on_ring, c.r_bou, 0.0)
-        r_ndi = np.where(r_exp < c.r_exp, -c.r_ndi, 0.0)
-        if c.study_case == 4:
-            r_com = comm * comm_gain / c.e_max
-            # d_kj: k's discoveries since it last exchanged with j, this step's included.
-            self.d_since += discovered[:, :, None]
-            same_network = self.reach & ~self._eye
-            weighted = (comm[:, None, :] & same_network) * self.d_since
-            p = weighted.sum(axis=-1) / (max(N - 1, 1) * n * n) + 0.8
-            self.d_since[exchange] = 0
-            total = r_exp + p * r_com + r_rep
-        else:
-            safe = np.maximum(n_unknown, 1)
-            r_com = np.where(n_unknown > 0, comm * comm_gain / safe, 0.0)
-            if c.study_case == 1:
-                p = np.zeros_like(r_exp)
-                total = r_exp + r_rep + r_bou + r_ndi
-            elif c.study_case == 2:
-                p = np.ones_like(r_exp)
-                total = r_exp + r_com + r_rep + r_bou + r_ndi
-            else:
-                p = self.prev_discovered / c.e_max + 0.6
-                total = r_exp + p * r_com + r_rep + r_bou + r_ndi
-        self.prev_discovered = discovered.copy()
-        rewards = np.where(collided, c.r_col, total).astype(np.float32)
-        terms = {"r_exp": r_exp, "r_com": r_com, "p": p, "r_rep": r_rep, "r_bou": r_bou, "r_ndi": r_ndi}
-        return rewards, terms
 
     # -----------------------------------------------------------------------------------------
     # views

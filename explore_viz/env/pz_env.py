@@ -95,7 +95,7 @@ class ExplorationEnv(ParallelEnv):
         gain_l = gain.tolist()
         network = info["network"][0].tolist()
         collided = info["collided"][0].tolist()
-        exchange = info["exchange"][0]
+        exchange = info["exchange"][0].tolist()
         rew = rewards[0].tolist()
         terms = {name: np.asarray(v)[0].tolist() for name, v in info["reward_terms"].items()}
         names = self.possible_agents
@@ -104,7 +104,7 @@ class ExplorationEnv(ParallelEnv):
             infos[a] = {
                 "coverage": coverage[k], "discovered": discovered[k], "comm_gain": gain_l[k],
                 "network": network[k], "collided": collided[k], "action": int(joint[0, k]),
-                "merged_with": [names[j] for j in np.flatnonzero(exchange[k])],
+                "merged_with": [names[j] for j, e in enumerate(exchange[k]) if e],
                 "reward_terms": {t: v[k] for t, v in terms.items()},
             }
         term, trunc = bool(terminated[0]), bool(truncated[0])
