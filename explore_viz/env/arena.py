@@ -132,13 +132,18 @@ def generate_arena(
     smin, smax = config.obstacle_size
     grid = np.zeros((n, n), dtype=np.uint8)
     target = density * n * n
-    for _ in range(10 * n * n):  # bounded: stops long before on any sane config
-        if grid.sum() >= target:
+    covered = 0
+    for _ in range(100):  # bounded; one batch of rectangles almost always suffices
+        batch = max(8, int(4 * target / ((smin + smax) / 2) ** 2) + 8)
+        sizes = rng.integers(smin, smax + 1, size=(batch, 2))
+        corners = (rng.random((batch, 2)) * (n - sizes + 1).clip(min=1)).astype(np.int64)
+        for (h, w), (y0, x0) in zip(sizes.tolist(), corners.tolist()):
+            grid[y0: y0 + h, x0: x0 + w] = 1
+            covered = int(grid.sum()) if covered + h * w >= target else covered + h * w
+            if covered >= target:
+                break
+        if covered >= target:
             break
-        h, w = rng.integers(smin, smax + 1, size=2)
-        y0 = rng.integers(0, max(1, n - h + 1))
-        x0 = rng.integers(0, max(1, n - w + 1))
-        grid[y0: y0 + h, x0: x0 + w] = 1
     keep = [tuple(map(int, s)) for s in starts] if starts is not None else []
     grid = repair_connectivity(grid, keep=keep)
     if starts is None:

@@ -1,0 +1,112 @@
+"""``explore-viz``: one entry point, one subcommand per job.
+
+Each subcommand's arguments are a dataclass in the module that does the work; only that
+module is imported (so ``explore-viz serve`` does not pay for torch it does not use, and
+``--help`` is instant). Bad input ends with one line on stderr and exit status 2.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+from typing import Callable
+
+from explore_viz.errors import UserError
+
+# name -> (module, args dataclass, run function, one-line help)
+COMMANDS: dict[str, tuple[str, str, str, str]] = {
+    "serve": ("explore_viz.app.server", "ServeArgs", "run_serve", "live browser app (viser)"),
+    "train": ("explore_viz.learn.train", "TrainArgs", "run_train", "train HAPPO policies for a study case"),
+    "evaluate": ("explore_viz.learn.evaluate", "EvaluateArgs", "run_evaluate",
+                 "evaluate policies / baselines on seeded test arenas (paper Table 5)"),
+    "simulate": ("explore_viz.robots.simulate", "SimulateArgs", "run_simulate",
+                 "TurtleBot3 physics simulation of a setup (paper Table 6)"),
+    "record": ("explore_viz.record.cli", "RecordArgs", "run_record", "headless run to a rerun .rrd recording"),
+}
+BENCHES: dict[str, tuple[str, str, str]] = {
+    "env": ("explore_viz.env.bench", "bench_env", "environment agent-steps/s vs pursuit_v5"),
+    "policy": ("explore_viz.learn.bench", "bench_policy", "network parameters and inference speed"),
+    "train": ("explore_viz.learn.bench", "bench_train", "training throughput"),
+    "robots": ("explore_viz.robots.bench", "bench_robots", "TurtleBot3 simulation real-time factor"),
+    "app": ("explore_viz.app.bench", "bench_app", "server cost per displayed step, browser steps/s"),
+    "record": ("explore_viz.record.bench", "bench_record", "recording overhead and bytes per step"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: explore-viz COMMAND [options]   (explore-viz COMMAND --help for its options)", ""]
+    for name, (*_, text) in COMMANDS.items():
+        lines.append(f"  {name:<10} {text}")
+    lines.append(f"  {'bench':<10} benchmarks: explore-viz bench [{'|'.join(BENCHES)}]")
+    return "\n".join(lines)
+
+
+def _fail(message: str, code: int = 2) -> int:
+    print(f"explore-viz: error: {message}", file=sys.stderr)
+    return code
+
+
+def _load(module: str, attr: str, what: str) -> Callable:
+    try:
+        mod = importlib.import_module(module)
+    except ModuleNotFoundError as e:
+        if e.name and (e.name == module or module.startswith(e.name + ".")):
+            raise UserError(f"'{what}' is not built yet in this version") from None
+        raise
+    try:
+        return getattr(mod, attr)
+    except AttributeError:
+        raise UserError(f"'{what}' is not built yet in this version") from None
+
+
+def _bench(argv: list[str]) -> int:
+    if not argv or argv[0] in ("-h", "--help"):
+        print("usage: explore-viz bench [" + "|".join(BENCHES) + "]\n")
+        for name, (_, _, text) in BENCHES.items():
+            print(f"  {name:<8} {text}")
+        return 0
+    which = argv[0]
+    if which not in BENCHES:
+        return _fail(f"unknown benchmark {which!r}; choose one of {', '.join(BENCHES)}")
+    module, attr, _ = BENCHES[which]
+    fn = _load(module, attr, f"bench {which}")
+    fn()
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    if argv[0] in ("-V", "--version"):
+        from explore_viz import __version__
+
+        print(f"explore-viz {__version__}")
+        return 0
+    command, rest = argv[0], argv[1:]
+    try:
+        if command == "bench":
+            return _bench(rest)
+        if command not in COMMANDS:
+            return _fail(f"unknown command {command!r}; choose one of {', '.join([*COMMANDS, 'bench'])}")
+        module, args_name, run_name, _ = COMMANDS[command]
+        args_cls = _load(module, args_name, command)
+        run = _load(module, run_name, command)
+        import tyro
+
+        args = tyro.cli(args_cls, args=rest, prog=f"explore-viz {command}")
+        return int(run(args) or 0)
+    except KeyboardInterrupt:
+        print("explore-viz: interrupted", file=sys.stderr)
+        return 130
+    except (UserError, ValueError, FileNotFoundError, PermissionError, IsADirectoryError) as e:
+        if os.environ.get("EXPLORE_VIZ_DEBUG"):
+            raise
+        message = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        return _fail(message)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
