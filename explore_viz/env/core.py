@@ -195,7 +195,7 @@ class BatchedExplorationEnv:
         B, N, n = self.num_envs, self.n_agents, self.n
         co = self.maps[:, :, COLLABORATIVE]
         out = np.zeros((B, STATE_CHANNELS, n, n), dtype=np.uint8)
-        out[:, 0] = co.min(axis=1)
+        out[:, 0] = co.min(axis=1)  # the union: grid maps agree with the truth, so min suffices
         pos = self.positions
         out.reshape(B, STATE_CHANNELS, -1)[self._env_index, 1, pos[..., 0] * n + pos[..., 1]] = (
             np.arange(1, N + 1, dtype=np.uint8))
