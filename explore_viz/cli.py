@@ -97,6 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         import tyro
 
         args = tyro.cli(args_cls, args=rest, prog=f"explore-viz {command}")
+        if command == "simulate":  # the robots layer is below the recorder: hand it in from here
+            from explore_viz.record import Recorder
+
+            return int(run(args, recorder_factory=Recorder) or 0)
         return int(run(args) or 0)
     except KeyboardInterrupt:
         print("explore-viz: interrupted", file=sys.stderr)

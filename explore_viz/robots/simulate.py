@@ -1,0 +1,243 @@
+"""``explore-viz simulate``: the paper's Gazebo runs (§5.3) in the pymunk TurtleBot3 world.
+
+Runs one setup (Table 4) with a policy until the best collaborative map reaches the coverage
+target, a robot touches something, or ``max_steps``; prints the Table 6 metrics (map coverage
+and the six pairwise Jaccard coefficients), writes them as JSON (``--out``), draws the Fig. 11
+map of the regions explored by one or more agents (PNG), and records the run with ``--record``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from explore_viz.env.arena import atomic_write_text
+from explore_viz.env.config import EnvConfig
+from explore_viz.env.grid import UNKNOWN
+from explore_viz.env.metrics import jaccard_matrix
+from explore_viz.errors import UserError
+from explore_viz.robots.env import SimConfig, TurtleBotEnv
+from explore_viz.robots.laser import LaserConfig
+from explore_viz.robots.world import World, load_world
+
+
+@dataclass
+class SimulateArgs:
+    """Run the TurtleBot3 world (paper §5.3) with a policy on one setup of starting positions."""
+
+    setup: int = 1  # starting positions, Table 4 (1..4)
+    policy: str = "frontier"  # policy folder, "frontier" or "random"
+    out: Path | None = None  # metrics as JSON (the Fig. 11 PNG goes next to it)
+    record: Path | None = None  # rerun .rrd recording
+    max_steps: int = 1000  # RL steps
+    world: str = "paper"  # world file, or a name in static/worlds
+    seed: int = 0
+    png: Path | None = None  # Fig. 11 image (default: next to --out, else simulate_setup<k>.png)
+    noise: float = 0.01  # laser range noise, standard deviation (m)
+    deterministic: bool = False  # network policies: argmax instead of sampling
+
+
+@dataclass
+class SimulateResult:
+    metrics: dict[str, Any]
+    env: TurtleBotEnv
+
+
+def _policy_config(spec: str, max_steps: int) -> EnvConfig:
+    """The policy's own EnvConfig (a folder's policy.json) or the defaults, with max_steps."""
+    p = Path(spec)
+    if spec not in ("frontier", "random") and p.is_dir():
+        from explore_viz.learn.policy import read_policy_meta
+
+        meta = read_policy_meta(p)
+        if isinstance(meta.get("env_config"), dict):
+            try:
+                return EnvConfig.from_dict(meta["env_config"]).replace(max_steps=max_steps)
+            except (TypeError, ValueError) as e:
+                raise UserError(f"policy {p}: bad env_config in policy.json ({e})") from None
+    elif spec not in ("frontier", "random"):
+        raise UserError(f"policy {spec!r}: no such folder (or use 'frontier' / 'random')")
+    return EnvConfig(max_steps=max_steps)
+
+
+def table6_metrics(env: TurtleBotEnv) -> dict[str, Any]:
+    """Map coverage (best collaborative map, share of free cells) and pairwise Jaccard indices of
+    the agent-specific maps, keyed like the paper (``J_1_2`` is agents i_1, i_2 = agent_0, agent_1)."""
+    agents = env.possible_agents
+    specific = np.stack([env.agent_specific_map(a) for a in agents])
+    J = jaccard_matrix(specific)
+    pairs = {f"J_{i + 1}_{j + 1}": round(float(J[i, j]), 4)
+             for i, j in itertools.combinations(range(len(agents)), 2)}
+    free = env.arena == 0
+    union_known = (specific != UNKNOWN).any(axis=0)
+    # Correctness (the paper's draft metric): known cells of the best collaborative map whose
+    # value matches the rasterized truth.
+    best = max(agents, key=lambda a: env.coverage[a])
+    co = env.collaborative_map(best)
+    known = co != UNKNOWN
+    correct = float((co[known] == env.arena[known]).mean()) if known.any() else 1.0
+    return {
+        "map_coverage": round(float(env.team_coverage), 4),
+        "map_correctness": round(correct, 4),
+        "team_union_coverage": round(float((union_known & free).sum() / max(int(free.sum()), 1)), 4),
+        "jaccard": pairs,
+        "jaccard_mean": round(float(np.mean(list(pairs.values()))) if pairs else 0.0, 4),
+    }
+
+
+def explored_regions_png(env: TurtleBotEnv, path: Path, title: str = "") -> None:
+    """The paper's Fig. 11: obstacles black, unexplored white, explored cells coloured by the
+    set of agents whose agent-specific maps know them."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    agents = env.possible_agents
+    specific = np.stack([env.agent_specific_map(a) for a in agents]) != UNKNOWN  # [N, n, n]
+    code = np.zeros(env.arena.shape, dtype=np.int64)
+    for k in range(len(agents)):
+        code |= specific[k].astype(np.int64) << k
+    subsets = sorted(set(code[(code > 0)].tolist()), key=lambda s: (bin(s).count("1"), s))
+    palette = plt.get_cmap("tab20").colors
+    colours = [(1, 1, 1), (0, 0, 0)] + [palette[i % len(palette)] for i in range(len(subsets))]
+    img = np.zeros(code.shape, dtype=np.int64)  # 0 unexplored
+    for i, s in enumerate(subsets):
+        img[code == s] = i + 2
+    img[env.arena == 1] = 1
+    n = env.arena.shape[0]
+    l = env.world.cell_size
+    fig, ax = plt.subplots(figsize=(7.5, 6), dpi=120)
+    ax.imshow(img, origin="lower", cmap=ListedColormap(colours), vmin=0, vmax=len(colours) - 1,
+              extent=(0, n * l, 0, n * l), interpolation="nearest")
+    for k, a in enumerate(agents):
+        traj = np.array(env.trajectories[a], dtype=float)
+        ax.plot((traj[:, 1] + 0.5) * l, (traj[:, 0] + 0.5) * l, lw=0.8, color="0.35")
+        ax.plot((traj[0, 1] + 0.5) * l, (traj[0, 0] + 0.5) * l, "o", ms=4, color="0.2")
+    handles = [Patch(facecolor=(0, 0, 0), label="obstacle"), Patch(facecolor=(1, 1, 1), edgecolor="0.5",
+                                                                  label="unexplored")]
+    for i, s in enumerate(subsets):
+        names = ",".join(f"i{k + 1}" for k in range(len(agents)) if s >> k & 1)
+        handles.append(Patch(facecolor=colours[i + 2], label=names))
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    ax.set_title(title or "regions explored by one or more agents", fontsize=9)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(path)
+
+
+def simulate(args: SimulateArgs, progress: bool = True,
+             recorder_factory: Callable[[Path], Any] | None = None) -> SimulateResult:
+    """Run one simulation and return its metrics (no files written but the recording).
+
+    ``recorder_factory`` (e.g. ``explore_viz.record.Recorder``) is passed in by the layer above:
+    robots never import the recorder themselves."""
+    if args.max_steps <= 0:
+        raise UserError(f"--max-steps must be positive, got {args.max_steps}")
+    if args.noise < 0:
+        raise UserError(f"--noise must be >= 0, got {args.noise}")
+    world: World = load_world(args.world)
+    if args.setup not in world.setups:
+        raise UserError(f"--setup must be one of {sorted(world.setups)} for world {world.name!r}, got {args.setup}")
+    config = _policy_config(args.policy, args.max_steps)
+    sim = SimConfig(laser=LaserConfig(noise_std=args.noise))
+    env = TurtleBotEnv(world, config, setup=args.setup, seed=args.seed, sim=sim)
+    from explore_viz.learn.policy import load_policy
+
+    policy = load_policy(args.policy, config, seed=args.seed, deterministic=args.deterministic)
+    recorder = None
+    if args.record is not None:
+        if recorder_factory is None:
+            raise UserError("--record needs a recorder: run it through the explore-viz command")
+        recorder = recorder_factory(args.record)
+    from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    obs, infos = env.reset(seed=args.seed)
+    policy.reset()
+    if recorder is not None:
+        recorder.log_reset(env, infos)
+    curve: list[float] = []
+    outcome = "max_steps"
+    bar = tqdm(total=args.max_steps, desc=f"setup {args.setup}", unit="step", disable=not progress)
+    try:
+        while env.agents:
+            actions = policy.act(obs)
+            obs, rewards, terms, truncs, infos = env.step(actions)
+            curve.append(round(env.team_coverage, 4))
+            if recorder is not None:
+                recorder.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs,
+                                  observations=obs)
+            bar.update(1)
+            bar.set_postfix(coverage=f"{env.team_coverage:.1%}", sim=f"{env.sim_time:.0f}s")
+            if env.collided_robot is not None:
+                outcome = "collision"
+            elif any(terms.values()):
+                outcome = "coverage_target"
+    finally:
+        bar.close()
+        if recorder is not None:
+            recorder.close()
+    wall = time.perf_counter() - t0
+    metrics: dict[str, Any] = {
+        "world": world.name, "setup": args.setup, "policy": args.policy, "seed": args.seed,
+        "study_case": config.study_case, "outcome": outcome, "collided_robot": env.collided_robot,
+        "steps": env.step_count, "sim_time_s": round(env.sim_time, 2), "wall_time_s": round(wall, 2),
+        "real_time_factor": round(env.sim_time / wall, 1) if wall > 0 else None,
+        **table6_metrics(env),
+        "d_shared": env.d_shared,
+        "coverage_curve": curve,
+        "starts_m": [list(p) for p in world.setups[args.setup]],
+        "final_poses": {a: [round(v, 4) for v in p] for a, p in env.robot_poses.items()},
+    }
+    return SimulateResult(metrics=metrics, env=env)
+
+
+def format_table6(m: dict[str, Any]) -> str:
+    lines = [f"setup {m['setup']} | policy {m['policy']} | {m['outcome']}"
+             + (f" ({m['collided_robot']})" if m["collided_robot"] else "")
+             + f" after {m['steps']} steps, {m['sim_time_s']:.0f} s simulated ({m['real_time_factor']}x real time)",
+             f"  Map coverage  {100 * m['map_coverage']:.1f}%",
+             f"  (correctness  {100 * m['map_correctness']:.1f}% of its known cells match the true grid)"]
+    for key, v in m["jaccard"].items():
+        i, j = key.split("_")[1:]
+        lines.append(f"  J(i{i},i{j})     {v:.3f}")
+    return "\n".join(lines)
+
+
+def run_simulate(args: SimulateArgs, recorder_factory: Callable[[Path], Any] | None = None) -> int:
+    """CLI entry: run, print Table 6, write the JSON (``--out``) and the Fig. 11 PNG."""
+    if args.out is not None:
+        out = Path(args.out)
+        if out.is_dir():
+            raise UserError(f"--out {out} is a folder; give a .json file path")
+        if not out.parent.exists():
+            raise UserError(f"--out {out}: folder {out.parent} does not exist")
+    result = simulate(args, recorder_factory=recorder_factory)
+    m = result.metrics
+    print(format_table6(m))
+    png = args.png or (Path(args.out).with_suffix(".png") if args.out else Path(f"simulate_setup{args.setup}.png"))
+    explored_regions_png(result.env, Path(png), title=f"setup {m['setup']}, policy {m['policy']}: "
+                         f"coverage {100 * m['map_coverage']:.1f}%")
+    m["png"] = str(png)
+    if args.out is not None:
+        try:
+            atomic_write_text(args.out, json.dumps(m, indent=2) + "\n")
+        except OSError as e:
+            raise UserError(f"--out {args.out}: cannot write ({e.strerror})") from None
+        print(f"metrics -> {args.out}")
+    print(f"explored regions -> {png}")
+    return 0
