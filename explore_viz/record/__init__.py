@@ -1,0 +1,88 @@
+"""Rerun recordings of exploration runs (``.rrd``, opened in the stock rerun viewer).
+
+Usage::
+
+    from explore_viz.record import Recorder
+    rec = Recorder("run.rrd")          # None -> in memory (rec.drain_bytes() for a download)
+    obs, infos = env.reset(seed=0); rec.log_reset(env, infos)
+    while env.agents:
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
+    rec.close()
+
+Timelines
+---------
+``step``      sequence; the env's ``step_count`` (0 = state after reset). A recording holding several
+              episodes continues the count: episode e starts one after the last step of e-1.
+``sim_time``  duration (s), only for envs with ``sim_time`` (TurtleBot3 world).
+(``log_time`` is switched off.)
+
+Coordinates
+-----------
+Maps are logged flipped (``np.flipud``) so +y is up on screen. The 2-D scene unit is one cell:
+cell (y, x) has its centre at (u, v) = (x + 0.5, n − y − 0.5) and covers [x, x+1] × [n−y−1, n−y].
+World metres (TurtleBot3): u = x / l, v = n − y / l (l = cell size). Decode a logged map with
+``np.flipud(buffer.reshape(n, n))`` to get the env's ``[y, x]`` array back.
+
+Entity paths
+------------
+=====================================  ===================  ============================================
+path                                   archetype            logged
+=====================================  ===================  ============================================
+/arena                                 AnnotationContext    static: 0 free, 1 occupied, 2 unknown
+/agents                                AnnotationContext    static: same classes, for the agents' maps
+/arena/ground_truth                    SegmentationImage    once per episode (its first step)
+/arena/agents                          Points2D             when an agent moved; label = agent name
+/arena/detection                       Boxes2D              detection squares (centres when moved)
+/arena/comm_range                      Boxes2D              communication squares (centres when moved)
+/arena/trajectories/recent             LineStrips2D         every step: path since the frozen point
+/arena/trajectories/frozen             LineStrips2D         every 32 moves: the path up to then
+/arena/links                           LineStrips2D         direct links, coloured by network (the
+                                                            colour of the network's lowest agent)
+/arena/merges                          LineStrips2D         gold, thick: pairs that exchanged maps
+                                                            this step (empty row after the last one)
+/arena/scans/<agent>                   Points2D             laser hit points (TurtleBot3 world)
+/arena/robots                          Arrows2D             robot headings (TurtleBot3 world)
+/agents/<agent>/specific               SegmentationImage    agent-specific map, when it changed
+/agents/<agent>/collaborative          SegmentationImage    collaborative map, when it changed
+/agents/<agent>/transmission           SegmentationImage    transmission map, when it changed; its own
+                                                            static AnnotationContext: 0 outside comm
+                                                            square, 1 inside, 2 linked agent, 3 own cell
+/metrics/coverage                      Scalars [N]          per-agent coverage (series = agents)
+/metrics/team_coverage                 Scalars              best collaborative coverage
+/metrics/jaccard                       Scalars              J, mean pairwise Jaccard (specific maps)
+/metrics/d_shared                      Scalars              D_shared (cells gained through merges)
+/metrics/reward                        Scalars [N]          per-agent reward of the step
+/events                                TextLog              episode start; merges with cells gained
+                                                            (INFO); collisions (WARN); episode end
+                                                            with its metrics (INFO)
+=====================================  ===================  ============================================
+
+Every row is written at the step its value changed; rerun's latest-at query shows the state at
+any step. Per-episode constants (colours, radii, square sizes, image formats, series names) sit
+at the episode's first step. The default blueprint (``build_blueprint``, embedded in the file)
+lays out the arena, the time series, the event log and a row of per-agent map tabs
+(collaborative / specific / transmission) on the ``step`` timeline.
+
+Streaming: rows are buffered and sent every ``flush_steps`` (256) steps or ``flush_seconds`` (1 s),
+and at ``flush()`` / ``close()`` / ``drain_bytes()`` / the next ``log_reset``; a crash loses at
+most the rows since the last flush. ``close()`` writes the file footer (``rerun rrd verify``).
+Reading back: ``explore_viz.record.readback.read_recording(path)`` (rerun's ``RrdReader``).
+"""
+
+from explore_viz.record.blueprint import build_blueprint
+from explore_viz.record.recorder import APP_ID, Recorder, check_writable
+
+__all__ = ["APP_ID", "RecordArgs", "Recorder", "bench_record", "build_blueprint", "check_writable", "run_record"]
+
+
+def __getattr__(name: str):  # the CLI and benchmark pull in the env/policies only when asked for
+    if name in ("RecordArgs", "run_record"):
+        from explore_viz.record import cli
+
+        return getattr(cli, name)
+    if name == "bench_record":
+        from explore_viz.record.bench import bench_record
+
+        return bench_record
+    raise AttributeError(name)

@@ -1,0 +1,55 @@
+"""The default rerun layout of a recording: arena, time series and event log on top, one tab set
+per agent (collaborative / agent-specific / transmission map) in a row below."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import rerun.blueprint as rrb
+
+
+def build_blueprint(agents: Sequence[str], grid_size: int, *, scans: bool = False) -> rrb.Blueprint:
+    """Default blueprint for a recording of ``agents`` on a ``grid_size``² arena.
+
+    All 2-D views share the scene frame of the flipped maps (cells, +y up on screen), so the
+    agents' positions (``/arena/agents``) are overlaid on every per-agent map.
+    """
+    n = float(grid_size)
+    bounds = rrb.VisualBounds2D(x_range=[0.0, n], y_range=[0.0, n])
+    arena_contents = ["+ /arena/**"]
+    if not scans:
+        arena_contents.append("- /arena/scans/**")
+    arena = rrb.Spatial2DView(name="Arena", origin="/", contents=arena_contents, visual_bounds=bounds)
+
+    def agent_view(agent: str, kind: str, title: str) -> rrb.Spatial2DView:
+        return rrb.Spatial2DView(name=f"{agent} {title}", origin="/",
+                                 contents=[f"+ /agents/{agent}/{kind}", "+ /arena/agents"],
+                                 visual_bounds=bounds)
+
+    per_agent = [
+        rrb.Tabs(agent_view(a, "collaborative", "collaborative"), agent_view(a, "specific", "specific"),
+                 agent_view(a, "transmission", "transmission"), name=a, active_tab=0)
+        for a in agents
+    ]
+    series = rrb.Vertical(
+        rrb.TimeSeriesView(name="Coverage", origin="/metrics",
+                           contents=["+ /metrics/team_coverage", "+ /metrics/coverage"]),
+        rrb.TimeSeriesView(name="Reward", origin="/metrics", contents=["+ /metrics/reward"]),
+        rrb.Horizontal(
+            rrb.TimeSeriesView(name="J", origin="/metrics", contents=["+ /metrics/jaccard"]),
+            rrb.TimeSeriesView(name="D_shared", origin="/metrics", contents=["+ /metrics/d_shared"]),
+        ),
+        name="Time series",
+    )
+    events = rrb.TextLogView(name="Events", origin="/events")
+    layout = rrb.Vertical(
+        rrb.Horizontal(arena, series, events, column_shares=[3.0, 2.0, 2.0]),
+        rrb.Horizontal(*per_agent, name="Agents"),
+        row_shares=[3.0, 2.0],
+    )
+    return rrb.Blueprint(
+        layout,
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+        rrb.TimePanel(timeline="step", state="expanded"),
+    )

@@ -1,0 +1,117 @@
+"""``explore-viz record``: run one episode headless and stream it to a rerun ``.rrd`` file."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from explore_viz.errors import UserError
+
+
+@dataclass
+class RecordArgs:
+    """Run one episode headless and stream it to a rerun recording."""
+
+    policy: str
+    """Policy folder, "frontier" or "random"."""
+    out: Path
+    """Recording to write (.rrd); streamed as the run goes, finalized at the end."""
+    seed: int = 0
+    """Seed of the arena, the start positions and the policy."""
+    steps: int | None = None
+    """Episode length cap (EnvConfig.max_steps; default 200, the paper's evaluation uses 1000)."""
+    case: int = 4
+    """Study case 1-4 (reward / communication variant)."""
+    arena: Path | None = None
+    """Arena JSON file to explore instead of a generated one."""
+    progress: bool = True
+    """Show a progress bar."""
+
+
+def _masked_random(seed: int) -> Any:
+    """Fallback when explore_viz.learn is unavailable: uniform over each agent's allowed actions."""
+    rng = np.random.default_rng(seed)
+
+    class _Random:
+        name = "random (fallback)"
+
+        def reset(self, envs: Any = None) -> None:
+            pass
+
+        def act(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
+            return {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in observations.items()}
+
+    return _Random()
+
+
+def _load_policy(spec: str, config: Any, seed: int) -> Any:
+    try:
+        from explore_viz.learn.policy import load_policy
+    except ImportError as e:  # learn/ needs torch; recording works without it
+        if spec != "random":
+            print(f"warning: policies unavailable ({e}); recording masked-random actions instead of {spec!r}",
+                  file=sys.stderr)
+        return _masked_random(seed)
+    try:
+        return load_policy(spec, config, seed=seed)
+    except (ValueError, OSError) as e:
+        raise UserError(f"cannot load policy {spec!r}: {e}") from None
+
+
+def run_record(args: RecordArgs) -> int:
+    """Record one episode; prints where the file went. Returns the exit code."""
+    from tqdm import tqdm
+
+    from explore_viz.env import EnvConfig, ExplorationEnv, load_arena
+    from explore_viz.record.recorder import Recorder, check_writable
+
+    if args.case not in (1, 2, 3, 4):
+        raise UserError(f"--case must be 1, 2, 3 or 4, got {args.case}")
+    if args.steps is not None and args.steps < 1:
+        raise UserError(f"--steps must be a positive number of steps, got {args.steps}")
+    out = check_writable(args.out)  # before anything runs
+    config = EnvConfig(study_case=args.case)
+    if args.steps is not None:
+        config = config.replace(max_steps=args.steps)
+    options: dict[str, Any] = {}
+    arena_name = "generated"
+    if args.arena is not None:
+        try:
+            arena = load_arena(args.arena)
+        except ValueError as e:
+            raise UserError(str(e)) from None
+        if arena.grid.shape != (config.grid_size, config.grid_size):
+            raise UserError(f"{args.arena}: arena is {arena.grid.shape[0]}x{arena.grid.shape[1]}, "
+                            f"expected {config.grid_size}x{config.grid_size}")
+        options["arena"] = arena.grid
+        if arena.starts:
+            options["starts"] = arena.starts
+        arena_name = arena.name
+    policy = _load_policy(args.policy, config, args.seed)
+    env = ExplorationEnv(config)
+    try:
+        obs, infos = env.reset(seed=args.seed, options=options)
+    except ValueError as e:
+        raise UserError(f"cannot start the episode: {e}") from None
+    name = f"{getattr(policy, 'name', args.policy)} · case {args.case} · seed {args.seed} · {arena_name}"
+    steps = 0
+    with Recorder(out, name=name) as rec:
+        policy.reset()
+        rec.log_reset(env, infos)
+        with tqdm(total=config.max_steps, desc="record", unit="step", disable=not args.progress,
+                  leave=False) as bar:
+            while env.agents:
+                actions = policy.act(obs)
+                obs, rewards, terms, truncs, infos = env.step(actions)
+                rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs,
+                             observations=obs)
+                steps += 1
+                bar.update(1)
+    reached = env.team_coverage >= config.coverage_target - 1e-12
+    print(f"wrote {out} ({steps} steps, {'target reached' if reached else 'target not reached'}, "
+          f"team coverage {env.team_coverage:.3f}, {out.stat().st_size / 1024:.0f} KiB)")
+    return 0

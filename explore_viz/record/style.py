@@ -1,0 +1,71 @@
+"""Colours, class names and the cell -> scene coordinate rule shared by the recorder and its blueprint.
+
+The palette matches the browser app (explore_viz/app/images.py) so a recording looks like the
+app; it is copied, not imported, because record/ and app/ sit side by side in the layering.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Map cell classes (DESIGN.md): 0 free, 1 occupied, 2 unknown.
+MAP_CLASSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
+    (0, "free", (238, 240, 244)),
+    (1, "occupied", (52, 56, 68)),
+    (2, "unknown", (150, 156, 172)),
+)
+# Transmission-map values: 0 outside own comm square, 1 inside, 2 linked agents, 3 own cell.
+TRANSMISSION_CLASSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
+    (0, "outside comm square", (44, 48, 58)),
+    (1, "inside comm square", (118, 168, 222)),
+    (2, "directly linked agent", (250, 204, 64)),
+    (3, "own cell", (232, 80, 80)),
+)
+AGENT_COLORS = np.array([
+    [31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40],
+    [148, 103, 189], [140, 86, 75], [227, 119, 194], [23, 190, 207],
+], dtype=np.uint8)
+MERGE_COLOR = (255, 215, 0)
+
+MAP_KINDS: tuple[str, ...] = ("specific", "collaborative", "transmission")  # obs channel order
+
+# 2-D draw order (higher on top).
+DRAW_GROUND_TRUTH = 0.0
+DRAW_COMM = 1.0
+DRAW_DETECTION = 2.0
+DRAW_TRAJECTORY = 3.0
+DRAW_LINKS = 4.0
+DRAW_SCANS = 4.5
+DRAW_MERGES = 5.0
+DRAW_AGENTS = 6.0
+
+
+def agent_colors(n_agents: int, alpha: int | None = None) -> np.ndarray:
+    """``uint8[N, 3]`` (or ``[N, 4]`` with alpha): agent k's colour, cycling the palette."""
+    c = AGENT_COLORS[np.arange(n_agents) % len(AGENT_COLORS)]
+    if alpha is None:
+        return c.copy()
+    return np.concatenate([c, np.full((n_agents, 1), alpha, np.uint8)], axis=1)
+
+
+def cell_to_scene(yx: np.ndarray, n: int) -> np.ndarray:
+    """Grid cells ``[..., 2]`` as (y, x) -> scene points ``float32[..., 2]`` as (u, v).
+
+    Maps are logged flipped (np.flipud) so +y is up on screen; image pixel (col, row) covers
+    [col, col+1] x [row, row+1]. So cell (y, x) has its centre at u = x + 0.5, v = n - y - 0.5.
+    """
+    yx = np.asarray(yx, dtype=np.float32)
+    out = np.empty(yx.shape, dtype=np.float32)
+    out[..., 0] = yx[..., 1] + 0.5
+    out[..., 1] = n - yx[..., 0] - 0.5
+    return out
+
+
+def metres_to_scene(xy: np.ndarray, n: int, cell_size: float) -> np.ndarray:
+    """World points in metres ``[..., 2]`` as (x, y), origin at the arena's bottom-left corner ->
+    scene points (u, v) in cells, consistent with :func:`cell_to_scene`."""
+    xy = np.asarray(xy, dtype=np.float32)
+    out = np.empty(xy.shape, dtype=np.float32)
+    out[..., 0] = xy[..., 0] / cell_size
+    out[..., 1] = n - xy[..., 1] / cell_size
+    return out

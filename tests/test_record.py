@@ -1,0 +1,387 @@
+"""Rerun recordings: read back with rerun's own reader (RrdReader) and compared with the run."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from explore_viz.env import EnvConfig, ExplorationEnv, metrics
+from explore_viz.env.grid import COMM, N_MOVES, STAY
+from explore_viz.errors import UserError
+from explore_viz.record import Recorder
+from explore_viz.record.readback import decode_map, read_recording, scene_to_cell
+from explore_viz.record.style import cell_to_scene
+
+BUF = "SegmentationImage:buffer"
+SCALARS = "Scalars:scalars"
+TEXT = "TextLog:text"
+STRIPS = "LineStrips2D:strips"
+RERUN_CLI = Path(sys.executable).parent / "rerun"
+STARTS = [(10, 10), (10, 13), (13, 10), (40, 40)]
+COMM_STEPS = {2, 5}  # 1-based env steps at which every agent takes comm
+
+
+def _forced_actions(obs: dict, step: int, rng: np.random.Generator) -> dict[str, int]:
+    """agent_1/agent_2 stay, agent_0/agent_3 take a random allowed move; at COMM_STEPS all take
+    comm. agent_0 stays within comm range of agent_1/2 (<= 3 + 5 cells), agent_3 stays far away,
+    so exactly one exchange among agents 0-2 happens at each comm step and none otherwise."""
+    if step in COMM_STEPS:
+        return {a: COMM for a in obs}
+    out = {}
+    for a, o in obs.items():
+        if a in ("agent_1", "agent_2"):
+            out[a] = STAY
+        else:
+            allowed = np.flatnonzero(o["action_mask"][:N_MOVES])
+            out[a] = int(rng.choice(allowed)) if len(allowed) else STAY
+    return out
+
+
+def _run(path: Path | None, steps: int, *, forced: bool, seed: int = 3, rec: Recorder | None = None,
+         flush_steps: int = 256):
+    """Run one episode while recording; returns (recorder, history) where history[t] holds the
+    env's maps, positions, infos and trajectories after step t (t = 0 is the reset)."""
+    env = ExplorationEnv(EnvConfig(max_steps=steps))
+    rec = rec if rec is not None else Recorder(path, flush_steps=flush_steps)
+    rng = np.random.default_rng(seed)
+    options = {"starts": STARTS} if forced else {}
+    obs, infos = env.reset(seed=seed, options=options)
+    rec.log_reset(env, infos)
+
+    def snap(infos: dict, rewards: dict | None) -> dict:
+        return {
+            "maps": {a: np.stack([env.agent_specific_map(a), env.collaborative_map(a), env.transmission_map(a)])
+                     for a in env.possible_agents},
+            "pos": dict(env.positions), "infos": infos, "rewards": rewards,
+            "team": env.team_coverage, "d_shared": env.d_shared,
+            "traj": {a: list(t) for a, t in env.trajectories.items()},
+        }
+
+    history = [snap(infos, None)]
+    t = 0
+    while env.agents:
+        t += 1
+        actions = _forced_actions(obs, t, rng) if forced else {
+            a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
+        history.append(snap(infos, rewards))
+    return rec, history, env
+
+
+@pytest.fixture(scope="module")
+def forced_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("rec") / "forced.rrd"
+    rec, history, env = _run(path, 12, forced=True, flush_steps=4)  # several flushes reuse the buffers
+    rec.close()
+    return path, history, env, read_recording(path)
+
+
+def test_entity_paths_and_step_count(forced_run):
+    path, history, env, data = forced_run
+    agents = env.possible_agents
+    expected = {"/arena", "/agents", "/arena/ground_truth", "/arena/agents", "/arena/detection",
+                "/arena/comm_range", "/arena/trajectories/recent", "/arena/trajectories/frozen",
+                "/arena/links", "/arena/merges", "/metrics/coverage", "/metrics/team_coverage",
+                "/metrics/jaccard", "/metrics/d_shared", "/metrics/reward", "/events"}
+    expected |= {f"/agents/{a}/{k}" for a in agents for k in ("specific", "collaborative", "transmission")}
+    assert expected <= set(data), sorted(expected - set(data))
+    # one scalar row per step, reset included; rewards from step 1
+    steps = [s for s, _ in data["/metrics/team_coverage"].rows_with(SCALARS)]
+    assert steps == list(range(len(history))) == list(range(13))
+    assert [s for s, _ in data["/metrics/reward"].rows_with(SCALARS)] == list(range(1, 13))
+    # the ground truth is logged once and is the env's arena
+    gt = data["/arena/ground_truth"].rows_with(BUF)
+    assert len(gt) == 1 and gt[0][0] == 0
+    np.testing.assert_array_equal(decode_map(gt[0][1][0], 50), env.arena)
+
+
+def test_maps_equal_env_maps_every_step(forced_run):
+    _, history, env, data = forced_run
+    for a in env.possible_agents:
+        for c, kind in enumerate(("specific", "collaborative", "transmission")):
+            ent = data[f"/agents/{a}/{kind}"]
+            logged_steps = [s for s, _ in ent.rows_with(BUF)]
+            for t, h in enumerate(history):
+                np.testing.assert_array_equal(decode_map(ent.latest_at(t, BUF)[0], 50), h["maps"][a][c],
+                                              err_msg=f"{a} {kind} at step {t}")
+                # logged exactly when the map changed
+                changed = t == 0 or not np.array_equal(h["maps"][a][c], history[t - 1]["maps"][a][c])
+                assert (t in logged_steps) == changed, (a, kind, t)
+
+
+def test_merge_events_exactly_when_merges_happened(forced_run):
+    _, history, env, data = forced_run
+    truth = {t for t, h in enumerate(history) if any(h["infos"][a]["merged_with"] for a in env.possible_agents)}
+    assert truth == COMM_STEPS  # the forcing worked: agents 0-2 exchanged at the comm steps only
+    merge_texts = [(s, v[0]) for s, v in data["/events"].rows_with(TEXT) if ": merge " in v[0]]
+    assert {s for s, _ in merge_texts} == truth
+    assert len(merge_texts) == len(truth)  # one exchange (one network) per comm step
+    for s, text in merge_texts:
+        assert "agent_0 + agent_1 + agent_2" in text and "agent_3" not in text
+        gains = history[s]["infos"]
+        assert f"agent_1 +{gains['agent_1']['comm_gain']}" in text
+    # merge lines: 3 segments (pairs of agents 0-2) at the comm steps, cleared right after
+    merges = data["/arena/merges"]
+    for t in range(len(history)):
+        n_seg = len(merges.latest_at(t, STRIPS))
+        assert n_seg == (3 if t in truth else 0), t
+    # episode end event, with its metrics
+    end = [(s, v[0]) for s, v in data["/events"].rows_with(TEXT) if v[0].startswith("episode end")]
+    assert [s for s, _ in end] == [12] and "truncated" in end[0][1]
+
+
+def test_scalars_positions_and_links(forced_run):
+    _, history, env, data = forced_run
+    agents = env.possible_agents
+    cov = data["/metrics/coverage"]
+    jac = data["/metrics/jaccard"]
+    for t, h in enumerate(history):
+        np.testing.assert_allclose(cov.latest_at(t, SCALARS), [h["infos"][a]["coverage"] for a in agents])
+        j = metrics.mean_jaccard(np.stack([h["maps"][a][0] for a in agents]))
+        assert jac.latest_at(t, SCALARS)[0] == pytest.approx(j, abs=1e-12)
+        assert data["/metrics/team_coverage"].latest_at(t, SCALARS)[0] == pytest.approx(h["team"])
+        assert data["/metrics/d_shared"].latest_at(t, SCALARS)[0] == h["d_shared"]
+        if t:
+            np.testing.assert_allclose(data["/metrics/reward"].latest_at(t, SCALARS),
+                                       [h["rewards"][a] for a in agents])
+        pts = np.stack(data["/arena/agents"].latest_at(t, "Points2D:positions"))
+        np.testing.assert_array_equal(scene_to_cell(pts, 50), [h["pos"][a] for a in agents])
+    # hand-worked: agents 1 and 2 start 3 cells apart at (10,13) and (13,10) and never move, so
+    # their link is drawn between scene points (13.5, 39.5) and (10.5, 36.5)
+    seg = [np.stack(s) for s in data["/arena/links"].latest_at(0, STRIPS)]
+    assert any(np.allclose(s, [[13.5, 39.5], [10.5, 36.5]]) for s in seg)
+    np.testing.assert_allclose(cell_to_scene(np.array([[10, 13]]), 50), [[13.5, 39.5]])
+
+
+def test_trajectories_reconstruct_the_path(tmp_path):
+    path = tmp_path / "long.rrd"
+    rec, history, env = _run(path, 90, forced=False, seed=1, flush_steps=16)  # several flushes, freezes
+    rec.close()
+    data = read_recording(path)
+    for t in range(0, len(history), 7):  # maps survive many flushes that reuse the capture buffers
+        for a in env.possible_agents:
+            for c, kind in enumerate(("specific", "collaborative", "transmission")):
+                np.testing.assert_array_equal(decode_map(data[f"/agents/{a}/{kind}"].latest_at(t, BUF)[0], 50),
+                                              history[t]["maps"][a][c], err_msg=f"{a} {kind} {t}")
+        assert data["/metrics/coverage"].latest_at(t, SCALARS) == pytest.approx(
+            [history[t]["infos"][a]["coverage"] for a in env.possible_agents])
+    frozen, recent = data["/arena/trajectories/frozen"], data["/arena/trajectories/recent"]
+    assert len(frozen.rows_with(STRIPS)) >= 2  # the 32-move freeze happened
+    for t in (0, 1, 31, 32, 33, 50, 64, 90):
+        if t >= len(history):
+            continue
+        fr = frozen.latest_at(t, STRIPS)
+        rc = recent.latest_at(t, STRIPS)
+        for k, a in enumerate(env.possible_agents):
+            f = [tuple(p) for p in fr[k]] if fr and len(fr[k]) else []
+            r = [tuple(p) for p in rc[k]]
+            if f:
+                assert r[0] == f[-1]
+                r = r[1:]
+            cells = [tuple(c) for c in scene_to_cell(np.array(f + r), 50)]
+            truth = [c for i, c in enumerate(history[t]["traj"][a]) if i == 0 or c != history[t]["traj"][a][i - 1]]
+            assert cells == [tuple(c) for c in truth], (a, t)
+
+
+def test_rrd_verify(forced_run):
+    if not RERUN_CLI.exists():
+        pytest.skip(f"rerun CLI not found at {RERUN_CLI}")
+    path = forced_run[0]
+    out = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    # the default blueprint is in the file
+    from rerun.chunk import RrdReader
+
+    assert len(RrdReader(str(path)).blueprints()) == 1
+
+
+def test_streams_while_running(tmp_path):
+    """Rows reach the file at every flush, before close (a crash loses at most the last flush)."""
+    import time
+
+    path = tmp_path / "live.rrd"
+    rec, history, env = _run(path, 20, forced=False, flush_steps=8)
+    try:
+        deadline = time.monotonic() + 5.0
+        while True:
+            snapshot = tmp_path / "snapshot.rrd"
+            shutil.copyfile(path, snapshot)
+            steps = [s for s, _ in read_recording(snapshot).get("/metrics/team_coverage", None).rows_with(SCALARS)] \
+                if "/metrics/team_coverage" in read_recording(snapshot) else []
+            if len(steps) >= 16 or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        assert steps[:16] == list(range(16))  # flushed at 8 and 16 buffered steps
+    finally:
+        rec.close()
+    assert len(read_recording(path)["/metrics/team_coverage"].rows_with(SCALARS)) == 21
+
+
+def test_memory_mode_drain_bytes(tmp_path):
+    env = ExplorationEnv(EnvConfig(max_steps=10))
+    rec = Recorder(None)
+    obs, infos = env.reset(seed=0)
+    rec.log_reset(env, infos)
+
+    def steps(k: int) -> None:
+        nonlocal obs
+        for _ in range(k):
+            a = {x: STAY for x in obs}
+            obs, r, te, tr, inf = env.step(a)
+            rec.log_step(env, a, r, inf, terminations=te, truncations=tr)
+
+    steps(4)
+    first = rec.drain_bytes()
+    steps(6)
+    second = rec.drain_bytes()  # does not consume: the whole recording so far
+    rec.close()
+    final = rec.drain_bytes()
+    counts = []
+    for name, b in (("a", first), ("b", second), ("c", final)):
+        f = tmp_path / f"{name}.rrd"
+        f.write_bytes(b)
+        counts.append(len(read_recording(f)["/metrics/team_coverage"].rows_with(SCALARS)))
+    assert counts == [5, 11, 11]
+    if RERUN_CLI.exists():
+        out = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(tmp_path / "c.rrd")], capture_output=True,
+                             text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
+
+
+def test_two_episodes_continue_the_step_timeline(tmp_path):
+    path = tmp_path / "two.rrd"
+    rec, h1, _ = _run(path, 5, forced=False, seed=0)
+    assert rec.current_step == 6
+    rec, h2, env2 = _run(None, 4, forced=False, seed=1, rec=rec)
+    rec.close()
+    data = read_recording(path)
+    steps = [s for s, _ in data["/metrics/team_coverage"].rows_with(SCALARS)]
+    assert steps == list(range(6 + 5))
+    gt = data["/arena/ground_truth"].rows_with(BUF)
+    assert [s for s, _ in gt] == [0, 6]
+    np.testing.assert_array_equal(decode_map(gt[1][1][0], 50), env2.arena)
+    np.testing.assert_array_equal(
+        decode_map(data["/agents/agent_2/collaborative"].latest_at(6 + 4, BUF)[0], 50), h2[4]["maps"]["agent_2"][1])
+    starts = [s for s, v in data["/events"].rows_with(TEXT) if v[0].startswith("episode 2 start")]
+    assert starts == [6]
+
+
+@pytest.mark.parametrize("bad", ["missing_dir/run.rrd", "afile/run.rrd", "run.txt", "."])
+def test_unwritable_path_is_a_user_error(tmp_path, bad):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(UserError) as e:
+        Recorder(tmp_path / bad)
+    assert "\n" not in str(e.value)
+
+
+def test_run_record_checks_the_path_before_running(tmp_path, monkeypatch):
+    from explore_viz.record import cli
+
+    def boom(*a, **k):
+        raise AssertionError("the run started")
+
+    monkeypatch.setattr(cli, "_load_policy", boom)
+    with pytest.raises(UserError, match="does not exist"):
+        cli.run_record(cli.RecordArgs(policy="random", out=tmp_path / "nope" / "run.rrd"))
+    with pytest.raises(UserError, match="--case"):
+        cli.run_record(cli.RecordArgs(policy="random", out=tmp_path / "run.rrd", case=7))
+
+
+def test_run_record_headless(tmp_path, capsys):
+    from explore_viz.record import RecordArgs, run_record
+
+    out = tmp_path / "run.rrd"
+    assert run_record(RecordArgs(policy="random", out=out, seed=2, steps=15, progress=False)) == 0
+    assert "wrote" in capsys.readouterr().out
+    data = read_recording(out)
+    assert [s for s, _ in data["/metrics/team_coverage"].rows_with(SCALARS)] == list(range(16))
+
+
+def test_turtlebot_scans_and_sim_time(tmp_path):
+    robots = pytest.importorskip("explore_viz.robots")
+    env = robots.TurtleBotEnv("paper", EnvConfig(max_steps=3), setup=1, seed=0)
+    path = tmp_path / "tb.rrd"
+    rec = Recorder(path)
+    obs, infos = env.reset(seed=0)
+    rec.log_reset(env, infos)
+    sims = [env.sim_time]
+    while env.agents:
+        a = {x: 2 for x in obs}
+        obs, r, te, tr, infos = env.step(a)
+        rec.log_step(env, a, r, infos, terminations=te, truncations=tr)
+        sims.append(env.sim_time)
+    rec.close()
+    data = read_recording(path)
+    for a in env.possible_agents:
+        assert f"/arena/scans/{a}" in data
+    ent = data["/metrics/team_coverage"]
+    assert [round(s, 6) for s, v in zip(ent.sim_time, ent.values) if SCALARS in v] == [round(s, 6) for s in sims]
+    assert "/arena/robots" in data
+
+
+def test_recording_started_mid_episode(tmp_path):
+    """The app's Record toggle: recording starts at the current step (no infos at hand) and
+    keeps the path walked so far."""
+    env = ExplorationEnv(EnvConfig(max_steps=40))
+    rng = np.random.default_rng(5)
+    obs, _ = env.reset(seed=5)
+    for _ in range(10):
+        obs, *_ = env.step({a: int(rng.choice(np.flatnonzero(o["action_mask"][:N_MOVES]))) for a, o in obs.items()})
+    path = tmp_path / "mid.rrd"
+    rec = Recorder(path)
+    cov0 = [env.coverage[a] for a in env.possible_agents]
+    rec.log_reset(env)
+    for _ in range(3):
+        a = {x: int(rng.choice(np.flatnonzero(o["action_mask"][:N_MOVES]))) for x, o in obs.items()}
+        obs, r, te, tr, inf = env.step(a)
+        rec.log_step(env, a, r, inf)
+    rec.close()
+    data = read_recording(path)
+    assert [s for s, _ in data["/metrics/team_coverage"].rows_with(SCALARS)] == [10, 11, 12, 13]
+    np.testing.assert_allclose(data["/metrics/coverage"].latest_at(10, SCALARS), cov0)
+    assert min(cov0) > 0
+    fr = data["/arena/trajectories/frozen"].latest_at(13, STRIPS)
+    rc = data["/arena/trajectories/recent"].latest_at(13, STRIPS)
+    for k, a in enumerate(env.possible_agents):
+        pts = [tuple(p) for p in fr[k]] + [tuple(p) for p in rc[k]][1:]
+        truth = [c for i, c in enumerate(env.trajectories[a]) if i == 0 or c != env.trajectories[a][i - 1]]
+        assert [tuple(c) for c in scene_to_cell(np.array(pts), 50)] == [tuple(c) for c in truth]
+    assert any("recording starts at step 10" in v[0] for _, v in data["/events"].rows_with(TEXT))
+
+
+def test_bench_record_smoke():
+    from explore_viz.record.bench import bench_record
+
+    out = bench_record(episodes=1, repeats=1, verbose=False)
+    assert out["step_alone_us"] > 0 and out["step_recorded_us"] > 0
+    assert 100 < out["bytes_per_step"] < 20_000  # compressed maps that changed + geometry
+
+
+@pytest.mark.parametrize("grid_size,n_agents", [(21, 3), (10, 1)])
+def test_other_sizes(tmp_path, grid_size, n_agents):
+    """Odd n*n (byte-wise map compare), one agent (no pairs, no links)."""
+    cfg = EnvConfig(grid_size=grid_size, n_agents=n_agents, max_steps=12)
+    env = ExplorationEnv(cfg)
+    rng = np.random.default_rng(0)
+    path = tmp_path / "small.rrd"
+    maps = []
+    with Recorder(path, flush_steps=5) as rec:
+        obs, infos = env.reset(seed=0)
+        rec.log_reset(env, infos)
+        maps.append(env.collaborative_map(env.possible_agents[-1]).copy())
+        while env.agents:
+            a = {x: int(rng.choice(np.flatnonzero(o["action_mask"]))) for x, o in obs.items()}
+            obs, r, te, tr, infos = env.step(a)
+            rec.log_step(env, a, r, infos, terminations=te, truncations=tr)
+            maps.append(env.collaborative_map(env.possible_agents[-1]).copy())
+    data = read_recording(path)
+    ent = data[f"/agents/{env.possible_agents[-1]}/collaborative"]
+    for t, m in enumerate(maps):
+        np.testing.assert_array_equal(decode_map(ent.latest_at(t, BUF)[0], grid_size), m)
+    assert len(data["/metrics/jaccard"].rows_with(SCALARS)) == len(maps)
