@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -17,6 +16,7 @@ import numpy as np
 from scipy import ndimage
 
 from explore_viz.env.config import EnvConfig
+from explore_viz.fileio import atomic_write_text, read_json
 
 Start = tuple[int, int]
 
@@ -210,37 +210,7 @@ def arena_from_dict(d: object, source: str = "arena") -> Arena:
 
 def load_arena(path: str | os.PathLike) -> Arena:
     """Read an arena JSON file; ``ValueError`` (one line, naming the file) on any problem."""
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ValueError(f"{p}: no such arena file") from None
-    except OSError as e:
-        raise ValueError(f"{p}: cannot read ({e.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: not valid JSON (line {e.lineno}: {e.msg})") from None
-    return arena_from_dict(data, source=str(p))
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write, then rename: a crash leaves either the old file or the new one."""
-    p = Path(path)
-    directory = p.parent if str(p.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=directory)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    return arena_from_dict(read_json(path, "arena"), source=str(Path(path)))
 
 
 def save_arena(arena: Arena, path: str | os.PathLike) -> None:

@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from explore_viz.env.arena import atomic_write_text
+from explore_viz.fileio import atomic_write_text
 from explore_viz.env.config import EnvConfig
 from explore_viz.env.grid import UNKNOWN
 from explore_viz.env.metrics import jaccard_matrix

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 import numpy as np
 from scipy import ndimage
 
-from explore_viz.env.arena import atomic_write_text
+from explore_viz.fileio import atomic_write_text, read_json
 from explore_viz.errors import UserError
 
 if TYPE_CHECKING:
@@ -274,15 +274,9 @@ def load_world(path: str | os.PathLike = "paper") -> World:
     problem. Loading runs no code."""
     p = resolve_world_path(path)
     try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise UserError(f"{p}: no such world file") from None
-    except OSError as e:
-        raise UserError(f"{p}: cannot read ({e.strerror})") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise UserError(f"{p}: not valid JSON (line {e.lineno}: {e.msg})") from None
+        data = read_json(p, "world")
+    except ValueError as e:
+        raise UserError(str(e)) from None
     return world_from_dict(data, source=str(p))
 
 
