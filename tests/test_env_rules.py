@@ -360,3 +360,26 @@ def test_returned_observations_are_snapshots():
     before = obs["agent_0"]["observation"].copy()
     step(env, UP, STAY)
     assert (obs["agent_0"]["observation"] == before).all()
+
+
+def test_reward_terms_are_the_terms_that_enter_the_reward():
+    env = make([(1, 5), (5, 5)], case=4)
+    _, rewards, _, _, infos = step(env, DOWN, STAY)  # agent_0 onto the ring, nothing new
+    t = infos["agent_0"]["reward_terms"]
+    assert t["r_bou"] == 0.0 and t["r_ndi"] == 0.0  # case 4 has neither
+    env = make([(0, 5), (5, 5)], case=1)
+    _, rewards, _, _, infos = step(env, DOWN, COMM)  # agent_0 out of bounds
+    t = infos["agent_0"]["reward_terms"]
+    assert t["r_col"] == -10.0 and rewards["agent_0"] == -10.0
+    assert t["r_exp"] == t["r_rep"] == t["r_bou"] == t["r_ndi"] == t["r_com"] == 0.0
+    assert infos["agent_1"]["reward_terms"]["r_com"] == 0.0  # case 1 has no r_com
+    for a in env.possible_agents:  # the terms add up to the reward (p weights r_com)
+        t = infos[a]["reward_terms"]
+        assert rewards[a] == pytest.approx(t["r_exp"] + t["r_rep"] + t["r_bou"] + t["r_ndi"] + t["r_col"])
+
+
+def test_ranges_must_be_whole_cells():
+    with pytest.raises(ValueError, match="whole number of cells"):
+        EnvConfig(detection_range=1.25)
+    with pytest.raises(ValueError, match="comm_range"):
+        EnvConfig(comm_range=5.2)

@@ -56,8 +56,11 @@ class EnvConfig:
         smin, smax = self.obstacle_size
         if not 1 <= smin <= smax:
             raise ValueError(f"obstacle_size must be 1 <= min <= max, got {self.obstacle_size!r}")
-        if self.detection_pad < 0 or self.comm_pad < 0:
-            raise ValueError("detection and communication ranges must cover at least the agent's own cell")
+        for name in ("detection_range", "comm_range"):
+            cells = getattr(self, name) / self.cell_size
+            if abs(cells - round(cells)) > 1e-9:
+                raise ValueError(f"{name} must be a whole number of cells ({getattr(self, name)} m / "
+                                 f"{self.cell_size} m = {cells:g})")
 
     @property
     def detection_pad(self) -> int:

@@ -22,10 +22,11 @@ import numpy as np
 from explore_viz.env.arena import Start, generate_arena, validate_arena, validate_starts
 from explore_viz.env.config import EnvConfig
 from explore_viz.env import kernels
-from explore_viz.env.grid import N_ACTIONS, UNKNOWN
+from explore_viz.env.grid import FREE, N_ACTIONS, OCCUPIED, UNKNOWN
 
 SPECIFIC, COLLABORATIVE, TRANSMISSION = 0, 1, 2
-REWARD_TERMS = ("r_exp", "r_com", "p", "r_rep", "r_bou", "r_ndi")
+# reward_terms: each term as it enters the agent's reward (p is the case's weight on r_com).
+REWARD_TERMS = ("r_exp", "r_com", "p", "r_rep", "r_bou", "r_ndi", "r_col")
 STATE_CHANNELS = 3
 
 
@@ -153,6 +154,8 @@ class BatchedExplorationEnv:
         self.step_count += 1
         coverage = self.known_free / self.free_total[:, None]
         team_coverage = coverage.max(axis=1)
+        # Checked after each step: a first detection that already reaches the target ends the
+        # episode after step 1.
         terminated = team_coverage >= c.coverage_target - 1e-12
         truncated = (self.step_count >= c.max_steps) & ~terminated
         info: dict[str, Any] = {
@@ -195,7 +198,8 @@ class BatchedExplorationEnv:
         B, N, n = self.num_envs, self.n_agents, self.n
         co = self.maps[:, :, COLLABORATIVE]
         out = np.zeros((B, STATE_CHANNELS, n, n), dtype=np.uint8)
-        out[:, 0] = co.min(axis=1)  # the union: grid maps agree with the truth, so min suffices
+        out[:, 0] = np.where((co == OCCUPIED).any(axis=1), OCCUPIED,
+                             np.where((co == FREE).any(axis=1), FREE, UNKNOWN))  # the union rule
         pos = self.positions
         out.reshape(B, STATE_CHANNELS, -1)[self._env_index, 1, pos[..., 0] * n + pos[..., 1]] = (
             np.arange(1, N + 1, dtype=np.uint8))

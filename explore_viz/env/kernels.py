@@ -16,8 +16,6 @@ _FREE, _OCC, _UNK = 0, 1, 2
 _N_MOVES, _STAY, _COMM = 8, 8, 9
 _MOVES = np.array([(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)], dtype=np.int64)
 
-# Indices into the reward-terms output.
-T_EXP, T_COM, T_P, T_REP, T_BOU, T_NDI = range(6)
 
 
 @njit(cache=True)
@@ -145,6 +143,8 @@ def merge(maps, comm, reach, exchange, known, known_free, gain):
                     g += 1
                     if u == _FREE:
                         gf += 1
+                elif own == _FREE and u == _OCC:
+                    gf -= 1  # a sensed map learnt that a cell it had as free is occupied
                 maps[k, 1, yy, xx] = u
         gain[k] = g
         known[k] += g
@@ -229,13 +229,21 @@ def rewards_for(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions, 
             else:
                 p = prev_discovered[k] / e_max + 0.6
                 total = r_exp + p * r_com + rep + bou + ndi
-        rewards[k] = r_col if collided[k] else total
-        terms[0, k] = r_exp
-        terms[1, k] = r_com
+        if case == 4:  # no boundary or negative-exploration term in case 4
+            bou = 0.0
+            ndi = 0.0
+        elif case == 1:
+            r_com = 0.0
+        # Terms as they enter the reward; a failed move earns r_col and nothing else.
+        hit = collided[k]
+        rewards[k] = r_col if hit else total
+        terms[0, k] = 0.0 if hit else r_exp
+        terms[1, k] = 0.0 if hit else r_com
         terms[2, k] = p
-        terms[3, k] = rep
-        terms[4, k] = bou
-        terms[5, k] = ndi
+        terms[3, k] = 0.0 if hit else rep
+        terms[4, k] = 0.0 if hit else bou
+        terms[5, k] = 0.0 if hit else ndi
+        terms[6, k] = r_col if hit else 0.0
     if case == 4:  # zeroed after the reward of a step in which k and j exchanged
         for k in range(N):
             for j in range(N):
