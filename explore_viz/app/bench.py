@@ -1,0 +1,167 @@
+"""`explore-viz bench app`: what one displayed step costs and what a browser actually gets.
+
+1. Server side: session step (env + policy) and the scene/GUI update for 4 agents x 3 maps
+   (every map re-encoded and sent), per displayed step.
+2. A connected headless Chromium (Playwright, /usr/bin/chromium): the app plays as fast as it
+   can for a few seconds; a MutationObserver in the page counts the distinct step numbers the
+   readout showed and the updates of each of the 12 map images (their blob URLs change).
+3. Edit latency: a click on the arena canvas -> the toggled cell's edit counter changing in
+   the page (same websocket window as the scene update), timed inside the page.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import statistics
+import time
+
+from explore_viz.errors import UserError
+
+CHROMIUM = "/usr/bin/chromium"
+VIEWPORT = {"width": 1280, "height": 800}
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+_OBSERVER_JS = """
+() => {
+  const st = window.__bench = {steps: new Set(), imgs: new Map(), edits: [], clickT: null, lastEdits: null};
+  const find = () => Array.from(document.querySelectorAll('p, div')).find(
+      e => e.children.length < 12 && /Team coverage/.test(e.textContent) && /Step\\s+\\d+/.test(e.textContent));
+  let el = find();
+  const read = () => {
+    if (!el || !el.isConnected) el = find();
+    if (!el) return;
+    const t = el.textContent;
+    const m = /Step\\s+(\\d+)/.exec(t); if (m) st.steps.add(+m[1]);
+    const e = /Edits\\s+(\\d+)/.exec(t);
+    if (e && st.lastEdits !== null && +e[1] !== st.lastEdits && st.clickT !== null) {
+      st.edits.push(performance.now() - st.clickT); st.clickT = null;
+    }
+    if (e) st.lastEdits = +e[1];
+  };
+  new MutationObserver(muts => {
+    for (const m of muts) if (m.type === 'attributes' && m.target.tagName === 'IMG') {
+      const k = m.target; st.imgs.set(k, (st.imgs.get(k) || 0) + 1);
+    }
+    read();
+  }).observe(document.body, {subtree: true, childList: true, characterData: true,
+                             attributes: true, attributeFilter: ['src']});
+  window.addEventListener('pointerup', () => { st.clickT = performance.now(); }, true);
+  read();
+}
+"""
+
+
+def _server_side(steps: int = 150) -> dict[str, float]:
+    from explore_viz.app.server import App
+    from explore_viz.app.session import Session
+
+    s = Session(policy="random", seed=0)
+    app = App(s, port=0)
+    try:
+        for _ in range(10):
+            s.step()
+            app.refresh()
+        t_env = t_draw = 0.0
+        for _ in range(steps):
+            t0 = time.perf_counter()
+            if not s.step():
+                s.reset()
+            t1 = time.perf_counter()
+            app.refresh()
+            t2 = time.perf_counter()
+            t_env += t1 - t0
+            t_draw += t2 - t1
+    finally:
+        app.stop()
+    return {"env_policy_ms": 1e3 * t_env / steps, "draw_ms": 1e3 * t_draw / steps,
+            "server_ms_per_step": 1e3 * (t_env + t_draw) / steps,
+            "server_max_steps_per_s": steps / (t_env + t_draw)}
+
+
+def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5) -> dict[str, float]:
+    from playwright.sync_api import sync_playwright
+
+    from explore_viz.app.server import App
+    from explore_viz.app.session import Session
+
+    if shutil.which(CHROMIUM) is None:
+        raise UserError(f"bench app needs Chromium at {CHROMIUM}")
+    s = Session(policy="random", seed=0)
+    app = App(s, port=0)
+    out: dict[str, float] = {}
+    try:
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport=VIEWPORT)
+            page.goto(app.url)
+            page.get_by_text("Team coverage").first.wait_for(timeout=30_000)
+            page.wait_for_timeout(2000)  # first software-WebGL frames
+            page.evaluate(_OBSERVER_JS)
+            n_img = page.evaluate("() => document.querySelectorAll('img').length")
+            s.set_speed(speed)
+            step0, scenes0 = s.snapshot().step, app.scenes_drawn
+            page.evaluate("() => { window.__bench.steps.clear(); window.__bench.imgs.clear(); }")
+            t0 = time.perf_counter()
+            s.set_playing(True)
+            app._wake.set()
+            time.sleep(play_s)
+            s.set_playing(False)
+            elapsed = time.perf_counter() - t0
+            page.wait_for_timeout(300)
+            got = page.evaluate("() => [window.__bench.steps.size, Array.from(window.__bench.imgs.values())]")
+            stepped = s.snapshot().step - step0
+            upd = sorted(got[1])
+            out.update({"browser_steps_per_s": got[0] / elapsed, "server_steps_per_s_while_viewed": stepped / elapsed,
+                        "scene_updates_per_s": (app.scenes_drawn - scenes0) / elapsed,
+                        "map_images": float(n_img), "images_updating": float(len(upd)),
+                        "slowest_map_updates_per_s": (upd[0] / elapsed) if len(upd) >= 12 else 0.0})
+            # Edit latency: click the arena (toggles a cell), wait until the page shows the edit.
+            s.reset()
+            app.refresh(sync_inputs=True)
+            page.wait_for_timeout(500)
+            box = page.locator("canvas").first.bounding_box()
+            page.mouse.click(box["x"] + 5, box["y"] + box["height"] - 5)  # warm-up: the first click is slow
+            page.wait_for_timeout(500)
+            lat = []
+            for k in range(clicks):
+                edits = s.edits
+                page.mouse.click(box["x"] + box["width"] * (0.30 + 0.04 * k), box["y"] + box["height"] * 0.55)
+                deadline = time.perf_counter() + 5.0
+                while s.edits == edits and time.perf_counter() < deadline:
+                    time.sleep(0.01)
+                page.wait_for_timeout(400)
+                vals = page.evaluate("() => window.__bench.edits")
+                if len(vals) > len(lat):
+                    lat = list(vals)
+            out["edit_latency_ms_median"] = statistics.median(lat) if lat else float("nan")
+            out["edit_latency_ms_max"] = max(lat) if lat else float("nan")
+            out["edits_timed"] = float(len(lat))
+            browser.close()
+    finally:
+        app.stop()
+    return out
+
+
+def bench_app(browser: bool = True) -> dict[str, float]:
+    """Figures for the live app; prints a small table and returns them."""
+    res = _server_side()
+    if browser:
+        res.update(_browser_side(speed=30.0))
+        fast = _browser_side(speed=240.0, clicks=0)
+        res.update({f"{k}_unthrottled": v for k, v in fast.items()
+                    if k in ("browser_steps_per_s", "server_steps_per_s_while_viewed", "slowest_map_updates_per_s")})
+    try:
+        res["load_average_1min"] = float(os.getloadavg()[0])  # the figures depend on it (shared CPU)
+    except OSError:
+        pass
+    width = max(len(k) for k in res)
+    print(f"explore-viz bench app (4 agents x 3 maps, random policy, 50x50, {os.cpu_count()} CPUs)")
+    for k, v in res.items():
+        print(f"  {k:<{width}}  {v:10.2f}")
+    return res
+
+
+if __name__ == "__main__":
+    bench_app()

@@ -1,0 +1,240 @@
+"""The app's server side without a browser: what the scene/GUI handles hold, recording, CLI args.
+
+Layout as in test_app_session: 50x50, only the outer ring occupied, starts (1,1), (1,3),
+(40,40), (40,44).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from explore_viz.app.images import MAP_COLORS, TX_COLORS, agent_color, decode_png, map_image
+from explore_viz.app.scene import OVERLAY_SCALE, grid_heading
+from explore_viz.app.session import EditRefused, Session
+from explore_viz.errors import UserError
+
+STARTS = [(1, 1), (1, 3), (40, 40), (40, 44)]
+
+
+def ring_arena() -> np.ndarray:
+    g = np.zeros((50, 50), np.uint8)
+    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
+    return g
+
+
+def write_arena(path: Path, grid: np.ndarray, starts: list[tuple[int, int]]) -> Path:
+    rows = ["".join("#" if v else "." for v in row) for row in grid[::-1]]
+    path.write_text(json.dumps({"name": path.stem, "cell_size": 0.5, "rows": rows, "starts": [list(p) for p in starts]}))
+    return path
+
+
+@pytest.fixture
+def app(tmp_path: Path) -> Iterator:
+    from explore_viz.app.server import App
+
+    s = Session(policy="manual", seed=0)
+    s.load_arena_file(write_arena(tmp_path / "ring.json", ring_arena(), STARTS))
+    a = App(s, port=0)
+    try:
+        yield a
+    finally:
+        a.stop()
+
+
+def _png(handle) -> np.ndarray:
+    return decode_png(handle._impl.props._data)
+
+
+def test_binds_loopback_by_default(app) -> None:
+    assert app.server.get_host() == "127.0.0.1"
+    assert app.url.startswith("http://127.0.0.1:")
+
+
+def test_ground_overlay_is_crisp_and_unflipped(app) -> None:
+    img = _png(app.view.overlay)
+    assert img.shape == (50 * OVERLAY_SCALE, 50 * OVERLAY_SCALE, 3)
+    cells = img.reshape(50, OVERLAY_SCALE, 50, OVERLAY_SCALE, 3)
+    assert (cells == cells[:, :1, :, :1]).all()  # every cell is one flat colour block
+    # Image row r lies at +y = r in the scene node, so row index == y (no flip).
+    assert tuple(cells[1, 0, 1, 0]) == tuple(MAP_COLORS[0])  # (1,1): agent_0 sees it, free
+    assert tuple(cells[0, 0, 1, 0]) == tuple(MAP_COLORS[1])  # (0,1): seen wall
+    assert tuple(cells[25, 0, 25, 0]) == tuple(MAP_COLORS[2])  # (25,25): nobody has seen it
+    assert tuple(cells[49, 0, 1, 0]) == tuple(MAP_COLORS[2])  # top wall, unseen
+
+
+def test_panel_maps_are_flipped_with_own_cell_marked(app) -> None:
+    spec = _png(app.panels.images[0][0])
+    assert spec.shape == (200, 200, 3)
+    # Shown with +y up: cell (y, x) is at image row 49 - y. agent_0 stands on (1, 1).
+    assert tuple(spec[(49 - 1) * 4, 1 * 4]) == agent_color(0)
+    assert tuple(spec[(49 - 0) * 4, 1 * 4]) == tuple(MAP_COLORS[1])  # wall below it
+    assert tuple(spec[0, 0]) == tuple(MAP_COLORS[2])  # top-left: unknown
+    tx = _png(app.panels.images[0][2])
+    assert tuple(tx[(49 - 1) * 4, 1 * 4]) == tuple(TX_COLORS[3])  # own cell
+    assert tuple(tx[(49 - 1) * 4, 3 * 4]) == tuple(TX_COLORS[2])  # agent_1: linked
+    assert tuple(tx[(49 - 11) * 4, 11 * 4]) == tuple(TX_COLORS[1])  # inside the comm square
+    assert tuple(tx[(49 - 12) * 4, 1 * 4]) == tuple(TX_COLORS[0])  # 11 cells up: outside
+
+
+def test_map_image_palette() -> None:
+    m = np.full((50, 50), 2, np.uint8)
+    m[0, 0] = 1
+    img = decode_png(map_image(m, (49, 49), (1, 2, 3), scale=2))
+    assert tuple(img[99, 0]) == tuple(MAP_COLORS[1])  # (0,0) bottom-left
+    assert tuple(img[0, 99]) == (1, 2, 3)  # (49,49) top-right, own cell
+
+
+def test_blocks_batched_one_instance_per_occupied_cell(app) -> None:
+    assert app.view.blocks.batched_positions.shape == (4 * 50 - 4, 3)
+    app.session.toggle_cell(20, 20)
+    app.refresh()
+    pos = app.view.blocks.batched_positions
+    assert pos.shape == (4 * 50 - 4 + 1, 3)
+    assert any(np.allclose(p[:2], (10.25, 10.25)) for p in pos)  # centre of cell (20, 20)
+
+
+def test_links_and_merge_edges(app) -> None:
+    s = app.session
+    s.force_comm("agent_0")
+    s.force_comm("agent_1")
+    s.step()
+    app.refresh()
+    pairs = app.view.pairs
+    links = app.view.edges.points
+    merges = app.view.merges.points
+    length = lambda seg: float(np.linalg.norm(seg[1] - seg[0]))  # noqa: E731
+    for k, (i, j) in enumerate(pairs):
+        linked = (i, j) in ((0, 1), (2, 3))
+        assert (length(links[k]) > 0) == linked, (i, j)
+        assert (length(merges[k]) > 0) == ((i, j) == (0, 1)), (i, j)
+    k01 = pairs.index((0, 1))
+    assert np.allclose(merges[k01][:, :2], [[0.75, 0.75], [1.75, 0.75]])  # cell centres (x, y) m
+    assert "<b>D_shared</b> 12" in app.panels.readout.content
+
+
+def test_trajectory_and_heading(app) -> None:
+    s = app.session
+    s.set_manual_action("agent_0", 0)  # up
+    for _ in range(3):
+        s.step()
+    app.refresh()
+    pts = app.view.trajs[0].points
+    assert pts.shape == (3, 2, 3)
+    assert np.allclose(pts[-1, 1, :2], [0.75, 2.25])  # (y, x) = (4, 1)
+    assert grid_heading(np.array([[1, 1], [2, 1], [2, 1]])) == pytest.approx(np.pi / 2)
+
+
+def test_refused_edit_notifies_and_keeps_state(app) -> None:
+    s = app.session
+    before = s.env.arena.copy()
+    assert app.act(None, s.toggle_cell, 1, 1, 1) is None  # start cell: refused, no raise
+    assert np.array_equal(s.env.arena, before)
+    with pytest.raises(EditRefused):
+        app.set_start_text("agent_0", "a, b")
+
+
+def test_recording_in_memory_exports_rrd(app) -> None:
+    app.set_recording(True)
+    for _ in range(3):
+        app.step_once()
+    data = app.session.recording_bytes()
+    assert data[:4] == b"RRF2" and len(data) > 1000
+    app.set_recording(False)
+    assert app.session.recording_bytes()[:4] == b"RRF2"  # still exportable after stopping
+
+
+def test_record_to_file(tmp_path: Path) -> None:
+    s = Session(policy="random", seed=0)
+    out = tmp_path / "run.rrd"
+    s.start_recording(str(out))
+    for _ in range(4):
+        s.step()
+    s.close()
+    assert out.stat().st_size > 1000 and out.read_bytes()[:4] == b"RRF2"
+
+
+def test_serve_args_refused() -> None:
+    from explore_viz.app.server import ServeArgs, run_serve
+
+    args = ServeArgs()
+    assert (args.host, args.port, args.record) == ("127.0.0.1", 8080, None)
+    with pytest.raises(UserError, match="port"):
+        run_serve(ServeArgs(port=70000))
+    with pytest.raises(UserError, match="does not exist"):
+        run_serve(ServeArgs(port=0, record="/no/such/dir/out.rrd"))
+    with pytest.raises(UserError, match=".rrd"):
+        run_serve(ServeArgs(port=0, record="out.txt"))
+    with pytest.raises(UserError, match="study case"):
+        run_serve(ServeArgs(port=0, study_case=7))
+
+
+def test_run_serve_prints_url_and_stops_on_ctrl_c(tmp_path: Path) -> None:
+    code = "from explore_viz.app import ServeArgs, run_serve; raise SystemExit(run_serve(ServeArgs(port=0)))"
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                            text=True, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    try:
+        url = None
+        deadline = time.time() + 60
+        while time.time() < deadline and url is None:
+            line = proc.stdout.readline()
+            if "open http://" in line:
+                url = line.split("open ", 1)[1].split()[0]
+        assert url is not None and url.startswith("http://127.0.0.1:")
+        import urllib.request
+
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200 and b"<html" in r.read(2000).lower()
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=20) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def test_turtlebot_world_boxes(tmp_path: Path) -> None:
+    s = Session(policy="manual", seed=0)
+    s.set_world("turtlebot")
+    snap = s.snapshot()
+    assert snap.world == "turtlebot" and len(snap.boxes) == len(s.world_data.boxes) > 0
+    assert snap.robot_poses is not None
+    x, y, w, h, yaw = snap.boxes[0]
+    with pytest.raises(EditRefused, match="outside"):
+        s.set_box(0, 0.2, 0.2)  # would stick out of the 25 m arena
+    assert s.snapshot().boxes[0] == (x, y, w, h, yaw)
+    sy, sx = s.starts[0]
+    with pytest.raises(EditRefused, match="obstacle"):
+        s.add_box((sx + 0.5) * 0.5, (sy + 0.5) * 0.5)  # a box on agent_0's start cell
+    n = len(s.world_data.boxes)
+    assert s.env.arena[45, 20] == 0 and s.env.arena[8, 20] == 0
+    i = s.add_box(10.0, 22.5)  # 1 m box: covers cell (y 45, x 20)
+    assert len(s.world_data.boxes) == n + 1 and s.env.arena[45, 20] == 1
+    s.set_box(i, 10.0, 4.0, yaw=0.3)
+    assert s.env.arena[8, 20] == 1 and s.env.arena[45, 20] == 0
+    s.delete_box(i)
+    assert len(s.world_data.boxes) == n
+    out = s.save_arena_file(tmp_path / "world.json")
+    assert '"boxes"' in out.read_text()
+    with pytest.raises(UserError):
+        s.toggle_cell(10, 10)
+    s.step()
+    assert s.snapshot().pose_trails[0].shape == (2, 3)
+
+
+def test_drag_start_snaps_to_cell(app) -> None:
+    app._on_start_drag(None, "agent_2", 5.3, 7.9)  # metres -> cell (y 15, x 10)
+    assert app.session.starts[2] == (15, 10)
+    assert tuple(app.session.env.positions["agent_2"]) == (15, 10)
+    assert np.allclose(app.view.start_gizmos[2].position[:2], (5.25, 7.75))  # snapped centre
+    app._on_start_drag(None, "agent_2", 0.1, 0.1)  # onto the wall: refused, gizmo put back
+    assert app.session.starts[2] == (15, 10)
+    assert np.allclose(app.view.start_gizmos[2].position[:2], (5.25, 7.75))

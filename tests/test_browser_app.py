@@ -1,0 +1,210 @@
+"""End-to-end: the live app in real headless Chromium (/usr/bin/chromium via Playwright).
+
+One in-process server (free port) and one page for the module; each test puts the shared
+session into the state it needs, acts through the browser only, and checks the browser's
+DOM plus the server-side session. Layout: 50x50 arena with only the outer ring occupied,
+agents start at (1,1), (1,3), (40,40), (40,44).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import re
+import shutil
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.browser
+
+CHROMIUM = "/usr/bin/chromium"
+ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", "--no-first-run"]
+STARTS = [(1, 1), (1, 3), (40, 40), (40, 44)]
+TIMEOUT_MS = 15_000
+
+sync_api = pytest.importorskip("playwright.sync_api")
+if shutil.which(CHROMIUM) is None:
+    pytest.skip(f"{CHROMIUM} not installed", allow_module_level=True)
+
+
+@dataclass
+class Live:
+    app: Any
+    session: Any
+    browser: Any
+    page: Any
+    arena_file: Path
+
+
+def _ring_file(path: Path) -> Path:
+    g = np.zeros((50, 50), np.uint8)
+    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
+    rows = ["".join("#" if v else "." for v in row) for row in g[::-1]]
+    path.write_text(json.dumps({"name": "ring", "cell_size": 0.5, "rows": rows, "starts": [list(s) for s in STARTS]}))
+    return path
+
+
+def _read_int(page: Any, label: str) -> int:
+    m = re.search(rf"{label}\s+(\d+)", page.inner_text("body"))
+    assert m is not None, f"{label} readout not on the page"
+    return int(m.group(1))
+
+
+def _wait_text(page: Any, pattern: str) -> None:
+    page.get_by_text(re.compile(pattern)).first.wait_for(timeout=TIMEOUT_MS)
+
+
+def _button(page: Any, name: str) -> Any:
+    return page.get_by_role("button", name=name, exact=True)
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
+    from explore_viz.app.server import App
+    from explore_viz.app.session import Session
+
+    arena_file = _ring_file(tmp_path_factory.mktemp("arena") / "ring.json")
+    session = Session(policy="manual", seed=0)
+    session.load_arena_file(arena_file)
+    app = App(session, port=0)
+    pw = sync_api.sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+    page = browser.new_page(viewport={"width": 1280, "height": 800})
+    page.goto(app.url)
+    _wait_text(page, r"Step\s+0\b")
+    page.wait_for_timeout(1500)  # first WebGL frames (software rendering) before any input
+    try:
+        yield Live(app, session, browser, page, arena_file)
+    finally:
+        browser.close()
+        pw.stop()
+        app.stop()
+
+
+def _restart(live: Live, policy: str = "manual") -> None:
+    """Back to the ring layout at step 0 (server side), shown in the page."""
+    s = live.session
+    s.set_playing(False)
+    s.set_policy(policy)
+    s.set_always_comm(False)
+    s.load_arena_file(live.arena_file)
+    live.app.refresh(sync_inputs=True)
+    _wait_text(live.page, rf"Edits\s+{s.edits}\b")
+
+
+def test_page_connects(live: Live) -> None:
+    body = live.page.inner_text("body")
+    assert "Step 0" in body and "Team coverage" in body
+    for name in ("Play", "Pause", "Step", "Reset", "New random arena", "All communicate now"):
+        assert _button(live.page, name).count() == 1, name
+    for a in live.session.agents:
+        assert _button(live.page, f"Force comm {a}").count() == 1
+
+
+def test_step_button_advances_readout(live: Live) -> None:
+    _restart(live)
+    _button(live.page, "Step").click()
+    _wait_text(live.page, r"Step\s+1\b")
+    _button(live.page, "Step").click()
+    _wait_text(live.page, r"Step\s+2\b")
+    assert live.session.snapshot().step == 2
+
+
+def test_play_moves_agents(live: Live) -> None:
+    _restart(live, policy="random")
+    _button(live.page, "Play").click()
+    live.page.wait_for_function(
+        "() => { const m = /Step\\s+(\\d+)/.exec(document.body.innerText); return m && +m[1] >= 5; }",
+        timeout=TIMEOUT_MS)
+    _button(live.page, "Pause").click()
+    live.page.wait_for_function("() => /Step\\s+\\d+ · paused/.test(document.body.innerText)", timeout=TIMEOUT_MS)
+    snap = live.session.snapshot()
+    assert snap.step >= 5 and not snap.playing
+    moved = [tuple(p) != s for p, s in zip(snap.positions.tolist(), STARTS)]
+    assert any(moved)
+    assert all(len(t) == snap.step + 1 for t in snap.trajectories)
+
+
+def test_click_arena_toggles_a_cell(live: Live) -> None:
+    _restart(live)
+    s = live.session
+    before, edits = s.env.arena.copy(), s.edits
+    box = live.page.locator("canvas").first.bounding_box()
+    live.page.mouse.click(box["x"] + box["width"] * 0.4, box["y"] + box["height"] * 0.5)
+    _wait_text(live.page, rf"Edits\s+{edits + 1}\b")
+    diff = np.argwhere(s.env.arena != before)
+    assert len(diff) == 1  # brush size 1: exactly one cell
+    y, x = diff[0]
+    assert 0 < y < 49 and 0 < x < 49 and s.env.arena[y, x] == 1
+
+
+def test_edit_in_one_tab_appears_in_another(live: Live) -> None:
+    _restart(live)
+    other = live.browser.new_page(viewport={"width": 900, "height": 700})
+    try:
+        other.goto(live.app.url)
+        _wait_text(other, rf"Edits\s+{live.session.edits}\b")
+        box = live.page.locator("canvas").first.bounding_box()
+        live.page.mouse.click(box["x"] + box["width"] * 0.35, box["y"] + box["height"] * 0.55)
+        _wait_text(other, rf"Edits\s+{live.session.edits}\b")
+        assert _read_int(other, "Edits") == _read_int(live.page, "Edits")
+    finally:
+        other.close()
+
+
+def test_force_comm_makes_next_action_comm_and_merges(live: Live) -> None:
+    _restart(live)
+    _button(live.page, "Force comm agent_0").click()
+    _button(live.page, "Force comm agent_1").click()
+    _wait_text(live.page, r"forced comm: agent_0, agent_1")
+    _button(live.page, "Step").click()
+    _wait_text(live.page, r"Step\s+1\b")
+    # agent_0 at (1,1) gains 8 cells, agent_1 at (1,3) gains 4 (see test_app_session).
+    _wait_text(live.page, r"D_shared\s+12\b")
+    text = live.page.inner_text("body")
+    assert re.search(r"agent_0\s+at \(1, 1\).*?last action\s+comm", text, re.S)
+    snap = live.session.snapshot()
+    assert snap.last_actions[:2] == ["comm", "comm"] and snap.merge_pairs == [(0, 1)]
+
+
+def test_invalid_start_is_refused_with_message(live: Live) -> None:
+    _restart(live)
+    field = live.page.locator('input[value="1, 1"]').first
+    field.fill("0, 0")
+    _button(live.page, "Set start agent_0").click()
+    _wait_text(live.page, r"agent_0's start \(0, 0\) would be on an obstacle")
+    assert live.session.starts[0] == (1, 1)
+
+
+def test_screenshot_not_blank(live: Live, tmp_path: Path) -> None:
+    from PIL import Image
+
+    png = live.page.screenshot(path=str(tmp_path / "app.png"))
+    img = np.asarray(Image.open(io.BytesIO(png)).convert("RGB")).astype(np.int16)
+    scene = img[:, : int(img.shape[1] * 0.6)]  # left of the control panel
+    colours = np.unique(scene.reshape(-1, 3), axis=0)
+    assert scene.std() > 10 and len(colours) > 50
+
+
+def test_record_toggle_and_export_download(live: Live) -> None:
+    _restart(live)
+    page = live.page
+    page.get_by_text("Recording", exact=True).click()  # the folder starts collapsed
+    page.get_by_label("Record", exact=True).check()
+    page.wait_for_function("() => /recording in memory/.test(document.body.innerText)", timeout=TIMEOUT_MS)
+    assert live.session.recorder is not None
+    _button(page, "Step").click()
+    _wait_text(page, r"Step\s+1\b")
+    with page.expect_download(timeout=TIMEOUT_MS) as dl:
+        _button(page, "Export recording").click()
+    data = Path(dl.value.path()).read_bytes()
+    assert dl.value.suggested_filename == "explore-viz.rrd" and data[:4] == b"RRF2" and len(data) > 1000
+    page.get_by_label("Record", exact=True).uncheck()
+    _wait_text(page, r"stopped; last recording in memory can be exported")
+    assert live.session.recorder is None
