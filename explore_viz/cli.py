@@ -60,6 +60,27 @@ def _load(module: str, attr: str, what: str) -> Callable:
         raise UserError(f"'{what}' is not built yet in this version") from None
 
 
+def _merge_repeated(argv: list[str], flag: str) -> list[str]:
+    """``--policy a --policy b c`` -> ``--policy a b c``: a repeated list flag collects its values
+    (tyro on its own would keep only the last occurrence)."""
+    values: list[str] = []
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        if argv[i] == flag:
+            i += 1
+            while i < len(argv) and not argv[i].startswith("--"):
+                values.append(argv[i])
+                i += 1
+        elif argv[i].startswith(flag + "="):
+            values.append(argv[i].split("=", 1)[1])
+            i += 1
+        else:
+            out.append(argv[i])
+            i += 1
+    return out + ([flag, *values] if values else [])
+
+
 def _bench(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print("usage: explore-viz bench [" + "|".join(BENCHES) + "]\n")
@@ -96,6 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         run = _load(module, run_name, command)
         import tyro
 
+        if command == "evaluate":
+            rest = _merge_repeated(rest, "--policy")
         args = tyro.cli(args_cls, args=rest, prog=f"explore-viz {command}")
         if command == "simulate":  # the robots layer is below the recorder: hand it in from here
             from explore_viz.record import Recorder

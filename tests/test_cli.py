@@ -34,3 +34,11 @@ def test_unknown_benchmark_is_one_line(capsys):
 def test_console_script_runs_as_a_module():
     r = subprocess.run([sys.executable, "-m", "explore_viz.cli", "fly"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and r.stderr.count("\n") == 1 and "Traceback" not in r.stderr
+
+
+def test_repeated_policy_flags_collect_their_values():
+    from explore_viz.cli import _merge_repeated
+
+    argv = ["--policy", "a", "--episodes", "3", "--policy", "b", "c", "--policy=d"]
+    assert _merge_repeated(argv, "--policy") == ["--episodes", "3", "--policy", "a", "b", "c", "d"]
+    assert _merge_repeated(["--seed", "1"], "--policy") == ["--seed", "1"]
