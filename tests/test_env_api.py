@@ -339,3 +339,18 @@ def test_steps_to_target_and_summary():
     assert s["n_steps_mean"] == 200 and s["n_steps_std"] == 100
     assert s["robustness"] == pytest.approx(2 / 3)
     assert s["jaccard_mean"] == pytest.approx(0.3) and s["d_shared_mean"] == pytest.approx(300)
+
+
+def test_saved_files_get_ordinary_permissions(tmp_path):
+    import os
+    import stat
+
+    from explore_viz.fileio import atomic_write_text
+
+    old = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "x.txt", "hi")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE((tmp_path / "x.txt").stat().st_mode) == 0o644
+    assert (tmp_path / "x.txt").read_text() == "hi"
