@@ -1,0 +1,110 @@
+"""``explore-viz bench policy``: parameter counts and inference / training speed of the networks,
+plus the baselines' acting speed (agent-steps per second)."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from explore_viz.env import BatchedExplorationEnv, EnvConfig
+from explore_viz.learn.baselines import FrontierBatch
+from explore_viz.learn.networks import ARCHS, build_actor, build_critic, n_parameters
+
+
+def _obs_batch(config: EnvConfig, batch: int, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    env = BatchedExplorationEnv(config, num_envs=max(1, batch // config.n_agents + 1), autoreset=True)
+    obs, masks = env.reset(seed=seed)
+    o = torch.from_numpy(obs.reshape(-1, 3, config.grid_size, config.grid_size)[:batch].copy())
+    m = torch.from_numpy(masks.reshape(-1, 10)[:batch].copy())
+    return o, m
+
+
+def _rate(fn: Any, samples: int, min_time: float = 0.5) -> float:
+    fn()  # warm-up
+    t0, n = time.perf_counter(), 0
+    while time.perf_counter() - t0 < min_time or n == 0:
+        fn()
+        n += 1
+    return samples * n / (time.perf_counter() - t0)
+
+
+def bench_policy(grid_size: int = 50, n_agents: int = 4, batch: int = 256, threads: int = 1,
+                 archs: tuple[str, ...] = ARCHS, quick: bool = False) -> dict[str, Any]:
+    """Print and return parameter counts and samples/s (batched inference, one training pass,
+    single-observation latency) for each architecture, and the frontier baseline's speed."""
+    torch.set_num_threads(threads)
+    config = EnvConfig(grid_size=grid_size, n_agents=n_agents)
+    obs, masks = _obs_batch(config, batch)
+    min_time = 0.2 if quick else 0.5
+    out: dict[str, Any] = {"grid_size": grid_size, "batch": batch, "threads": threads, "archs": {}}
+    for arch in archs:
+        actor = build_actor(arch, grid_size)
+        critic = build_critic(arch, grid_size, 1, n_agents)
+        opt = torch.optim.Adam(actor.parameters(), lr=1e-4)
+
+        def infer() -> None:
+            with torch.no_grad():
+                actor(obs, masks)
+
+        def train() -> None:
+            loss = torch.log_softmax(actor(obs, masks), -1)[:, 0].mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+
+        one_o, one_m = obs[:n_agents], masks[:n_agents]
+
+        def single() -> None:
+            with torch.no_grad():
+                actor(one_o, one_m)
+
+        out["archs"][arch] = {
+            "actor_params": n_parameters(actor), "critic_params": n_parameters(critic),
+            "infer_per_s": _rate(infer, batch, min_time), "train_per_s": _rate(train, batch, min_time),
+            "step_latency_ms": 1000.0 / _rate(single, 1, min_time),
+        }
+    # frontier baseline: agent-steps per second on a batched env (env stepping included)
+    B = 8
+    env = BatchedExplorationEnv(config, num_envs=B, autoreset=True)
+    o, m = env.reset(seed=0)
+    fr = FrontierBatch(B, n_agents)
+    t0, steps = time.perf_counter(), 0
+    while time.perf_counter() - t0 < (0.5 if quick else 2.0):
+        o, m, _, term, trunc, _ = env.step(fr.act(o, m))
+        if (term | trunc).any():
+            fr.reset(np.flatnonzero(term | trunc))
+        steps += 1
+    out["frontier_agent_steps_per_s"] = steps * B * n_agents / (time.perf_counter() - t0)
+
+    print(f"policy networks, {grid_size}x{grid_size}, batch {batch}, {threads} threads")
+    print(f"{'arch':<8} {'actor params':>13} {'critic params':>13} {'infer/s':>9} {'train/s':>9} {'1-step ms':>9}")
+    for arch, r in out["archs"].items():
+        print(f"{arch:<8} {r['actor_params']:>13,} {r['critic_params']:>13,} {r['infer_per_s']:>9,.0f} "
+              f"{r['train_per_s']:>9,.0f} {r['step_latency_ms']:>9.2f}")
+    print(f"frontier baseline (with env): {out['frontier_agent_steps_per_s']:,.0f} agent-steps/s")
+    return out
+
+
+def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = 4, max_steps: int = 50,
+                updates: int = 2, arch: str = "compact", threads: int = 1) -> dict[str, Any]:
+    """Print and return HAPPO throughput: agent-steps/s of collection, of the update, end to end."""
+    from explore_viz.learn.happo import Happo, HappoConfig
+
+    config = EnvConfig(grid_size=grid_size, n_agents=n_agents, max_steps=max_steps)
+    h = Happo(HappoConfig(arch=arch, num_envs=num_envs, actor_minibatches=4), config, seed=0, threads=threads)
+    collect = train = 0.0
+    for _ in range(updates):
+        s = h.iteration()
+        collect += s["collect_s"]
+        train += s["train_s"]
+    steps = updates * num_envs * max_steps * n_agents
+    out = {"arch": arch, "grid_size": grid_size, "agents": n_agents, "num_envs": num_envs, "agent_steps": steps,
+           "collect_agent_steps_per_s": steps / collect, "update_agent_steps_per_s": steps / train,
+           "end_to_end_agent_steps_per_s": steps / (collect + train)}
+    print(f"HAPPO ({arch}, {grid_size}x{grid_size}, {n_agents} agents, {num_envs} envs, {threads} thread(s)): "
+          f"collection {out['collect_agent_steps_per_s']:,.0f}, update {out['update_agent_steps_per_s']:,.0f}, "
+          f"end to end {out['end_to_end_agent_steps_per_s']:,.0f} agent-steps/s")
+    return out

@@ -1,0 +1,147 @@
+"""Atomic, code-free persistence: safetensors for tensors, JSON for everything else.
+
+Nothing here unpickles: loading a checkpoint or a policy folder never runs code.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors.torch import load_file, save_file
+
+from explore_viz.errors import UserError
+
+
+def _atomic_target(path: Path) -> tuple[int, str]:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.chmod(tmp, 0o644)  # mkstemp makes 0600; outputs are ordinary files
+    return fd, tmp
+
+
+def save_tensors_atomic(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None) -> None:
+    path = Path(path)
+    fd, tmp = _atomic_target(path)
+    os.close(fd)
+    try:
+        # safetensors refuses shared / non-contiguous storage: hand it clean copies.
+        clean = {k: v.detach().to("cpu").contiguous().clone() for k, v in tensors.items()}
+        save_file(clean, tmp, metadata=metadata)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_json_atomic(path: str | Path, data: Any) -> None:
+    path = Path(path)
+    fd, tmp = _atomic_target(path)
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(data, f, indent=2, sort_keys=False)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_tensors(path: str | Path) -> dict[str, torch.Tensor]:
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"missing weights file: {path}")
+    try:
+        return load_file(str(path))
+    except Exception as exc:  # corrupt / not a safetensors file
+        raise UserError(f"cannot read weights {path}: {exc}") from None
+
+
+def load_json(path: str | Path) -> Any:
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"missing file: {path}")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise UserError(f"{path} is not valid JSON: {exc}") from None
+
+
+# --- module weights -------------------------------------------------------------------------
+
+
+def module_tensors(module: torch.nn.Module, prefix: str = "", half: bool = False) -> dict[str, torch.Tensor]:
+    out = {}
+    for k, v in module.state_dict().items():
+        t = v.detach()
+        if half and t.is_floating_point():
+            t = t.half()
+        out[prefix + k] = t
+    return out
+
+
+def load_module_tensors(module: torch.nn.Module, tensors: dict[str, torch.Tensor], prefix: str = "", source: str = "") -> None:
+    """Load tensors (float16 restored to float32) into module; a shape mismatch is a UserError."""
+    own = module.state_dict()
+    sub = {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+    missing = sorted(set(own) - set(sub))
+    if missing:
+        raise UserError(f"weights {source} lack {len(missing)} tensors (e.g. {missing[0]}): wrong architecture?")
+    for k, v in own.items():
+        if tuple(sub[k].shape) != tuple(v.shape):
+            raise UserError(
+                f"weights {source}: {k} has shape {tuple(sub[k].shape)}, the network expects {tuple(v.shape)}"
+            )
+    module.load_state_dict({k: sub[k].to(own[k].dtype) for k in own}, strict=True)
+
+
+# --- optimizer state -------------------------------------------------------------------------
+
+
+def optimizer_tensors(opt: torch.optim.Optimizer, prefix: str) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    """Adam-style state as tensors + the JSON-able rest (param_groups)."""
+    sd = opt.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    for pid, st in sd["state"].items():
+        for name, val in st.items():
+            t = val if torch.is_tensor(val) else torch.tensor(val)
+            tensors[f"{prefix}{pid}.{name}"] = t
+    return tensors, {"param_groups": sd["param_groups"]}
+
+
+def load_optimizer(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any], prefix: str) -> None:
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for key, val in tensors.items():
+        if not key.startswith(prefix):
+            continue
+        pid, name = key[len(prefix):].split(".", 1)
+        state.setdefault(int(pid), {})[name] = val
+    opt.load_state_dict({"state": state, "param_groups": meta["param_groups"]})
+
+
+# --- RNG state ---------------------------------------------------------------------------------
+
+
+def numpy_rng_state(rng: np.random.Generator) -> dict[str, Any]:
+    return _jsonable(rng.bit_generator.state)
+
+
+def set_numpy_rng_state(rng: np.random.Generator, state: dict[str, Any]) -> None:
+    rng.bit_generator.state = state
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.integer):
+        return int(x)
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    return x

@@ -1,0 +1,347 @@
+"""Evaluation on held-out arenas: the paper's Table 5 columns, per-episode CSV, plots.
+
+Test arenas: episode j of evaluation seed S runs in the arena (and starts) that
+``BatchedExplorationEnv.reset_env(seed=EVAL_SEED_OFFSET + 100_000·S + j)`` generates (the same
+seed gives ``ExplorationEnv.reset(seed=...)`` the same arena). Training only ever seeds envs with
+values below 10**6 (happo.TRAIN_SEED_SPACE), so test arenas are disjoint from training ones.
+With ``--arenas DIR|FILE`` episode j uses arena file j mod k (its starts if it has them, else
+starts drawn from the same seed).
+
+Episodes run ``num_envs`` at a time in a batched env (``--workers`` processes share them); results are
+reproducible for the same seed, num_envs and workers. Stochastic policies sample (``--deterministic``
+takes the argmax).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from explore_viz.env import BatchedExplorationEnv, EnvConfig, load_arena, metrics
+from explore_viz.errors import UserError
+from explore_viz.learn import checkpoint as ckpt
+
+EVAL_SEED_OFFSET = 10**6
+
+
+@dataclass
+class EvaluateArgs:
+    """explore-viz evaluate: compare policies on held-out test arenas."""
+
+    policy: list[str] = field(default_factory=lambda: ["frontier"])  # folder, "frontier" or "random"; repeatable
+    episodes: int = 100
+    seed: int = 0
+    out: Path | None = None  # folder for results.json, episodes.csv, steps.png, coverage.png
+    arenas: Path | None = None  # arena JSON file or folder of them instead of generated arenas
+    max_steps: int = 1000
+    workers: int = 1
+    deterministic: bool = False
+    num_envs: int = 10  # episodes stepped together per worker
+    case: int | None = None  # study case of the env (default: the first policy folder's, else 4)
+    grid_size: int | None = None  # only for baselines without a policy folder (default 50)
+    agents: int | None = None  # only for baselines without a policy folder (default 4)
+
+
+@dataclass
+class Task:
+    index: int
+    seed: int
+    arena: np.ndarray | None = None
+    starts: list[tuple[int, int]] | None = None
+    name: str | None = None
+
+
+def eval_seed(seed: int, j: int) -> int:
+    return EVAL_SEED_OFFSET + 100_000 * seed + j
+
+
+def make_tasks(episodes: int, seed: int, arenas: Path | None) -> list[Task]:
+    if episodes <= 0:
+        raise UserError(f"--episodes must be positive, got {episodes}")
+    if arenas is None:
+        return [Task(j, eval_seed(seed, j)) for j in range(episodes)]
+    p = Path(arenas)
+    if p.is_dir():
+        files = sorted(p.glob("*.json"))
+        if not files:
+            raise UserError(f"--arenas {p}: no .json arena files in the folder")
+    elif p.is_file():
+        files = [p]
+    else:
+        raise UserError(f"--arenas {p}: no such file or folder")
+    loaded = []
+    for f in files:
+        try:
+            loaded.append(load_arena(f))
+        except ValueError as e:
+            raise UserError(str(e)) from None
+    tasks = []
+    for j in range(episodes):
+        a = loaded[j % len(loaded)]
+        tasks.append(Task(j, eval_seed(seed, j), a.grid, a.starts, a.name))
+    return tasks
+
+
+def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs: int = 10,
+                 progress: Any = None) -> list[metrics.EpisodeResult]:
+    """Run every task to termination or max_steps with ``policy.act_batch``; ordered results."""
+    B = max(1, min(num_envs, len(tasks)))
+    env = BatchedExplorationEnv(config, num_envs=B, autoreset=False)
+    results: dict[int, metrics.EpisodeResult] = {}
+    slot_task: list[Task | None] = [None] * B
+    curves: list[list[float]] = [[] for _ in range(B)]
+    queue = list(tasks)
+
+    def start(b: int) -> None:
+        task = queue.pop(0) if queue else None
+        slot_task[b] = task
+        curves[b] = []
+        try:
+            if task is None:
+                env.reset_env(b, seed=0)  # idle slot: keeps the batch stepping, results ignored
+            else:
+                env.reset_env(b, arena=task.arena, starts=task.starts, seed=task.seed)
+        except ValueError as e:
+            raise UserError(f"arena {task.name if task else ''}: {e}") from None
+        policy.reset(np.array([b]))
+
+    policy.reset()
+    for b in range(B):
+        start(b)
+    while any(t is not None for t in slot_task):
+        actions = policy.act_batch(env.maps, env.action_masks)
+        _, _, _, term, trunc, info = env.step(actions)
+        for b in range(B):
+            if slot_task[b] is not None:
+                curves[b].append(float(info["team_coverage"][b]))
+        for b in np.flatnonzero(term | trunc):
+            task = slot_task[b]
+            if task is not None:
+                n_steps = metrics.steps_to_target(curves[b], config.coverage_target)
+                spec = env.maps[b, :, 0]
+                jm = metrics.jaccard_matrix(spec)
+                results[task.index] = metrics.EpisodeResult(
+                    reached=n_steps is not None, n_steps=n_steps, steps_run=int(env.step_count[b]),
+                    final_coverage=float(info["team_coverage"][b]), jaccard=metrics.mean_jaccard(spec),
+                    d_shared=int(info["d_shared"][b]), jaccard_pairs=jm.round(4).tolist(),
+                    coverage_curve=[round(c, 4) for c in curves[b]], seed=task.seed, arena=task.name)
+                if progress is not None:
+                    progress(1)
+            start(int(b))
+    return [results[t.index] for t in tasks]
+
+
+def mean_episode_return(policy: Any, config: EnvConfig, episodes: int, seed: int = 0, num_envs: int = 8) -> float:
+    """Mean over episodes of the per-agent-averaged return, on arenas seeded eval_seed(seed, j)
+    (the same arenas for every policy); each env slot runs one episode of up to max_steps."""
+    returns: list[float] = []
+    for start in range(0, episodes, num_envs):
+        B = min(num_envs, episodes - start)
+        env = BatchedExplorationEnv(config, num_envs=B, autoreset=False)
+        env.reset(seed=[eval_seed(seed, start + b) for b in range(B)])
+        policy.reset()
+        total = np.zeros(B)
+        live = np.ones(B, dtype=bool)
+        while live.any():
+            actions = policy.act_batch(env.maps, env.action_masks)
+            _, _, rewards, term, trunc, _ = env.step(actions)
+            total += np.where(live, rewards.mean(axis=1), 0.0)
+            ended = (term | trunc) & live
+            live &= ~ended
+            for b in np.flatnonzero(term | trunc):
+                env.reset_env(int(b), seed=0)  # keep stepping; finished slots no longer count
+        returns += total.tolist()
+    return float(np.mean(returns))
+
+
+def _worker(spec: str, config_dict: dict[str, Any], tasks: list[Task], num_envs: int, seed: int,
+            deterministic: bool) -> list[metrics.EpisodeResult]:
+    import torch
+
+    from explore_viz.learn.policy import load_policy
+
+    torch.set_num_threads(1)
+    config = EnvConfig.from_dict(config_dict)
+    policy = load_policy(spec, config, seed=seed, deterministic=deterministic)
+    return run_episodes(policy, config, tasks, num_envs)
+
+
+def evaluate_policy(spec: str, config: EnvConfig, tasks: Sequence[Task], seed: int = 0, num_envs: int = 10,
+                    workers: int = 1, deterministic: bool = False, desc: str | None = None,
+                    show_progress: bool = True) -> list[metrics.EpisodeResult]:
+    from explore_viz.learn.policy import load_policy
+
+    tasks = list(tasks)
+    bar = tqdm(total=len(tasks), desc=desc or spec, unit="ep", disable=not show_progress, leave=False)
+    try:
+        if workers <= 1:
+            policy = load_policy(spec, config, seed=seed, deterministic=deterministic)
+            return run_episodes(policy, config, tasks, num_envs, progress=bar.update)
+        load_policy(spec, config)  # fail fast, in this process, on a bad folder
+        chunks = [tasks[w::workers] for w in range(workers) if tasks[w::workers]]
+        out: dict[int, metrics.EpisodeResult] = {}
+        with ProcessPoolExecutor(len(chunks), mp_context=get_context("spawn")) as pool:
+            futs = [(c, pool.submit(_worker, spec, config.to_dict(), c, num_envs, seed + w, deterministic))
+                    for w, c in enumerate(chunks)]
+            for c, f in futs:
+                for t, r in zip(c, f.result()):
+                    out[t.index] = r
+                bar.update(len(c))
+        return [out[t.index] for t in tasks]
+    finally:
+        bar.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# reporting
+
+
+def format_table(rows: dict[str, dict[str, float]]) -> str:
+    head = (f"{'policy':<24} {'n_steps mean':>12} {'std':>8} {'J mean':>7} {'std':>6} "
+            f"{'D_shared mean':>13} {'std':>8} {'robustness':>10} {'coverage':>8}")
+    lines = [head, "-" * len(head)]
+
+    def f(v: float, w: int, d: int) -> str:
+        return f"{'—':>{w}}" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:>{w}.{d}f}"
+
+    for name, s in rows.items():
+        lines.append(f"{name[-24:]:<24} {f(s['n_steps_mean'], 12, 2)} {f(s['n_steps_std'], 8, 2)} "
+                     f"{f(s['jaccard_mean'], 7, 2)} {f(s['jaccard_std'], 6, 2)} {f(s['d_shared_mean'], 13, 2)} "
+                     f"{f(s['d_shared_std'], 8, 2)} {f(s['robustness'], 10, 2)} {f(s['final_coverage_mean'], 8, 3)}")
+    return "\n".join(lines)
+
+
+def _nan_to_none(x: Any) -> Any:
+    if isinstance(x, float) and math.isnan(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _nan_to_none(v) for k, v in x.items()}
+    if isinstance(x, list):
+        return [_nan_to_none(v) for v in x]
+    return x
+
+
+def write_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
+                  results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]]) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    data = {"args": args_dict, "env_config": config.to_dict(), "summary": summaries,
+            "episodes": {name: [asdict(r) for r in rs] for name, rs in results.items()}}
+    ckpt.save_json_atomic(out / "results.json", _nan_to_none(data))
+    tmp = out / ".episodes.csv.tmp"
+    with open(tmp, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["policy", "episode", "seed", "arena", "reached", "n_steps", "steps_run", "final_coverage",
+                    "jaccard", "d_shared"])
+        for name, rs in results.items():
+            for j, r in enumerate(rs):
+                w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
+                            r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
+    os.replace(tmp, out / "episodes.csv")
+    plot_results(out, config, results)
+
+
+def plot_results(out: Path, config: EnvConfig, results: dict[str, list[metrics.EpisodeResult]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(results)
+    fig, ax = plt.subplots(figsize=(1.6 + 1.4 * len(names), 4))
+    data = [[r.n_steps for r in results[n] if r.reached] or [np.nan] for n in names]
+    ax.boxplot(data, showfliers=True)
+    ax.set_xticks(range(1, len(names) + 1), [f"{Path(n).name}\n(robust {np.mean([r.reached for r in results[n]]):.2f})"
+                                             for n in names])
+    ax.set_ylabel(f"steps to {config.coverage_target:.0%} coverage")
+    ax.set_title("Steps to explore (successful episodes)", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(out / "steps.png", dpi=110)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    T = config.max_steps
+    for n in names:
+        curves = np.array([(r.coverage_curve + [r.coverage_curve[-1]] * (T - len(r.coverage_curve)))[:T]
+                           for r in results[n] if r.coverage_curve])
+        if len(curves):
+            x = np.arange(1, T + 1)
+            ax.plot(x, curves.mean(0), label=Path(n).name)
+            ax.fill_between(x, np.percentile(curves, 25, 0), np.percentile(curves, 75, 0), alpha=0.2)
+    ax.axhline(config.coverage_target, color="grey", ls="--", lw=0.8)
+    ax.set_xlabel("step")
+    ax.set_ylabel("team coverage (best collaborative map)")
+    ax.set_ylim(0, 1)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "coverage.png", dpi=110)
+    plt.close(fig)
+
+
+def resolve_config(args: EvaluateArgs) -> EnvConfig:
+    from explore_viz.learn.policy import BUILTIN, read_policy_meta
+
+    folders = [p for p in args.policy if p not in BUILTIN]
+    if folders:
+        meta = read_policy_meta(folders[0])
+        try:
+            base = EnvConfig.from_dict(meta.get("env_config", {})) if meta.get("env_config") else EnvConfig(
+                grid_size=int(meta["grid_size"]), n_agents=int(meta["n_agents"]))
+        except (TypeError, ValueError) as e:
+            raise UserError(f"policy {folders[0]}: bad env_config in policy.json ({e})") from None
+        if args.grid_size is not None and args.grid_size != base.grid_size:
+            raise UserError(f"--grid-size {args.grid_size} does not match policy {folders[0]} ({base.grid_size})")
+        if args.agents is not None and args.agents != base.n_agents:
+            raise UserError(f"--agents {args.agents} does not match policy {folders[0]} ({base.n_agents})")
+    else:
+        base = EnvConfig(grid_size=args.grid_size or 50, n_agents=args.agents or 4)
+    changes: dict[str, Any] = {"max_steps": args.max_steps}
+    if args.case is not None:
+        changes["study_case"] = args.case
+    try:
+        return base.replace(**changes)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def run_evaluate(args: EvaluateArgs) -> int:
+    if not args.policy:
+        raise UserError("give at least one --policy")
+    if args.workers < 1 or args.num_envs < 1:
+        raise UserError("--workers and --num-envs must be positive")
+    config = resolve_config(args)
+    tasks = make_tasks(args.episodes, args.seed, args.arenas)
+    results: dict[str, list[metrics.EpisodeResult]] = {}
+    summaries: dict[str, dict[str, float]] = {}
+    t0 = time.perf_counter()
+    for spec in args.policy:
+        key = spec if spec not in results else f"{spec}#{len(results)}"
+        rs = evaluate_policy(spec, config, tasks, seed=args.seed, num_envs=args.num_envs, workers=args.workers,
+                             deterministic=args.deterministic)
+        results[key] = rs
+        summaries[key] = metrics.summarize(rs)
+    print(f"{len(tasks)} test arenas ({'files ' + str(args.arenas) if args.arenas else 'seeds from ' + str(eval_seed(args.seed, 0))}), "
+          f"max_steps {config.max_steps}, {time.perf_counter() - t0:.1f} s")
+    print(format_table(summaries))
+    if args.out is not None:
+        args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
+        write_outputs(Path(args.out), config, args_dict, results, summaries)
+        print(f"wrote {Path(args.out) / 'results.json'}, episodes.csv, steps.png, coverage.png")
+    return 0
+
+
+def quick_summary(results: Sequence[metrics.EpisodeResult]) -> dict[str, Any]:
+    return _nan_to_none(metrics.summarize(results))
+
+
+__all__ = ["EvaluateArgs", "run_evaluate", "run_episodes", "evaluate_policy", "make_tasks", "eval_seed",
+           "EVAL_SEED_OFFSET", "format_table", "quick_summary", "mean_episode_return"]

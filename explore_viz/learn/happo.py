@@ -1,0 +1,455 @@
+"""HAPPO (Heterogeneous-Agent PPO, Kuba et al. 2022) for the exploration task, CleanRL style.
+
+What the paper (§3.3, Alg. 1) and HARL (``harl/algorithms/actors/happo.py``,
+``harl/runners/on_policy_ha_runner.py``) do, and what this file does:
+
+* one non-shared actor per agent (its own observation + action mask -> 10 masked logits);
+* one centralised critic on ``env.state()``;
+* per update a random permutation of the agents; the first agent's objective uses the advantage,
+  each later agent's clipped objective is weighted by the correction factor
+  ``M = prod_{earlier agents j} pi_j_new(a_j|o_j) / pi_j_old(a_j|o_j)``, evaluated after agent j
+  was updated (``happo_surrogate`` / ``update_factor`` below, tested against hand numbers);
+* GAE (gamma 0.99, lambda 0.95), clip 0.2, Adam lr 5e-4 (eps 1e-5) for actors and critic, 5 epochs,
+  entropy bonus 0.01, value normalisation (HARL's ValueNorm), Huber value loss (delta 10) with value
+  clipping, max grad norm 10, proper time limits: a truncated episode bootstraps from
+  ``V(final_state)``; a terminated one from 0.
+* Rewards are per agent. ``advantage="team"`` (default) trains the critic on the team reward
+  (mean over agents), giving the joint advantage A(s, a) that HAPPO's theory is written for;
+  ``advantage="agent"`` gives the critic one head per agent and each actor its own advantage.
+
+Rollouts are episode-aligned: every update resets all envs with seeds derived from
+``(seed, update)`` and collects ``max_steps`` steps (envs that finish early auto-reset, and their
+unfinished episode bootstraps from the critic at the end). So a checkpoint between updates
+needs no environment state, and ``--resume`` reproduces an uninterrupted run bit for bit.
+Training env seeds lie in [0, 10**6); evaluation uses seeds from 10**6 on (see evaluate.py).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from explore_viz.env import BatchedExplorationEnv, EnvConfig
+from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn.networks import build_actor, build_critic
+
+TRAIN_SEED_SPACE = 10**6  # training env seeds are < this; evaluation seeds start here
+
+
+@dataclass
+class HappoConfig:
+    """Every HAPPO hyper-parameter (defaults: paper Table 3 / HARL happo.yaml)."""
+
+    arch: str = "compact"
+    num_envs: int = 8  # parallel envs per rollout (each rollout = num_envs x max_steps steps)
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    clip: float = 0.2
+    actor_lr: float = 5e-4
+    critic_lr: float = 5e-4
+    adam_eps: float = 1e-5
+    ppo_epochs: int = 5
+    critic_epochs: int = 5
+    actor_minibatches: int = 1
+    critic_minibatches: int = 1
+    entropy_coef: float = 0.01
+    value_loss_coef: float = 1.0
+    max_grad_norm: float = 10.0
+    huber_delta: float = 10.0
+    use_value_norm: bool = True
+    use_clipped_value_loss: bool = True
+    use_proper_time_limits: bool = True
+    advantage: str = "team"  # "team" (joint advantage, HAPPO theory) or "agent"
+    random_order: bool = True  # HAPPO's random agent permutation per update
+    chunk: int = 1024  # forward-pass chunk for no-grad evaluation
+
+    def __post_init__(self) -> None:
+        if self.advantage not in ("team", "agent"):
+            raise ValueError(f"advantage must be 'team' or 'agent', got {self.advantage!r}")
+        if self.num_envs <= 0:
+            raise ValueError(f"num_envs must be positive, got {self.num_envs}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "HappoConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in d.items() if k in known})
+
+
+# ---------------------------------------------------------------------------------------------
+# the math (pure functions, tested by hand)
+
+
+def masked_log_probs(logits: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """log pi(a) and entropy of the categorical over (already masked) logits."""
+    logp_all = F.log_softmax(logits, dim=-1)
+    probs = logp_all.exp()
+    logp = logp_all.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+    entropy = -(probs * logp_all).sum(-1)
+    return logp, entropy
+
+
+def happo_surrogate(logp_new: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor,
+                    factor: torch.Tensor, clip: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """HAPPO's clipped objective as a loss: -mean(M * min(r A, clip(r, 1±eps) A)).
+
+    ``factor`` is M's product of earlier agents' ratios (Alg. 1 folds it into M^{i_1:k} = factor·A;
+    since factor > 0 the two forms agree). Returns (loss, ratio)."""
+    ratio = torch.exp(logp_new - logp_old)
+    surr1 = ratio * adv
+    surr2 = torch.clamp(ratio, 1.0 - clip, 1.0 + clip) * adv
+    return -(factor * torch.min(surr1, surr2)).mean(), ratio
+
+
+def update_factor(factor: torch.Tensor, logp_new: torch.Tensor, logp_old: torch.Tensor) -> torch.Tensor:
+    """M^{i_1:k+1} / A = M^{i_1:k} / A * pi_new(a|o) / pi_old(a|o) for the agent just updated."""
+    return factor * torch.exp(logp_new - logp_old)
+
+
+def compute_gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, dones: np.ndarray,
+                gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
+    """GAE over time axis 0. ``values[t]`` = V(s_t); ``next_values[t]`` = the bootstrap value of
+    s_{t+1} (0 after termination, V(final_state) after truncation, V(s_{t+1}) otherwise);
+    ``dones[t]`` stops the trace (episode ended at t). Shapes [T, B, V] (dones [T, B, 1])."""
+    T = rewards.shape[0]
+    adv = np.zeros_like(rewards, dtype=np.float64)
+    last = np.zeros(rewards.shape[1:], dtype=np.float64)
+    for t in reversed(range(T)):
+        delta = rewards[t] + gamma * next_values[t] - values[t]
+        last = delta + gamma * lam * (1.0 - dones[t]) * last
+        adv[t] = last
+    return adv.astype(np.float32), (adv + values).astype(np.float32)
+
+
+class ValueNorm:
+    """HARL's running mean / variance of returns (debiased EMA, beta 0.99999)."""
+
+    def __init__(self, size: int, beta: float = 0.99999, eps: float = 1e-5) -> None:
+        self.beta, self.eps = beta, eps
+        self.mean = np.zeros(size, dtype=np.float64)
+        self.mean_sq = np.zeros(size, dtype=np.float64)
+        self.debias = 0.0
+
+    def update(self, x: np.ndarray) -> None:
+        x = x.reshape(-1, self.mean.size).astype(np.float64)
+        self.mean = self.beta * self.mean + (1 - self.beta) * x.mean(0)
+        self.mean_sq = self.beta * self.mean_sq + (1 - self.beta) * (x**2).mean(0)
+        self.debias = self.beta * self.debias + (1 - self.beta)
+
+    def stats(self) -> tuple[np.ndarray, np.ndarray]:
+        d = max(self.debias, self.eps)
+        mean = self.mean / d
+        var = np.clip(self.mean_sq / d - mean**2, 1e-2, None)
+        return mean, var
+
+    def normalize(self, x: np.ndarray) -> np.ndarray:
+        mean, var = self.stats()
+        return ((x - mean) / np.sqrt(var)).astype(np.float32)
+
+    def denormalize(self, x: np.ndarray) -> np.ndarray:
+        mean, var = self.stats()
+        return (x * np.sqrt(var) + mean).astype(np.float32)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean.tolist(), "mean_sq": self.mean_sq.tolist(), "debias": self.debias}
+
+    def load_dict(self, d: dict[str, Any]) -> None:
+        self.mean = np.asarray(d["mean"], dtype=np.float64)
+        self.mean_sq = np.asarray(d["mean_sq"], dtype=np.float64)
+        self.debias = float(d["debias"])
+
+
+def huber(x: torch.Tensor, delta: float) -> torch.Tensor:
+    a = x.abs()
+    return torch.where(a <= delta, 0.5 * x**2, delta * (a - 0.5 * delta))
+
+
+def sequential_actor_update(
+    actors: Sequence[nn.Module], optimizers: Sequence[torch.optim.Optimizer], order: Sequence[int],
+    obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], actions: Sequence[torch.Tensor],
+    logp_old: Sequence[torch.Tensor], adv: Sequence[torch.Tensor], cfg: HappoConfig,
+    rng: np.random.Generator,
+) -> tuple[dict[str, float], list[torch.Tensor]]:
+    """HAPPO's sequential actor update (Alg. 1 inner loop). Per-agent tensors are indexed by agent
+    id; ``adv[k]`` is agent k's advantage (the same tensor for all in team mode). Returns stats and
+    the factor each agent saw (``factors[i]`` for the i-th agent in ``order``)."""
+    n = obs[0].shape[0]
+    factor = torch.ones(n)
+    factors: list[torch.Tensor] = []
+    stats = {"policy_loss": 0.0, "entropy": 0.0, "clip_frac": 0.0, "approx_kl": 0.0}
+    count = 0
+    for k in order:
+        factors.append(factor.clone())
+        actor, opt = actors[k], optimizers[k]
+        for _ in range(cfg.ppo_epochs):
+            perm = rng.permutation(n)
+            for mb in np.array_split(perm, cfg.actor_minibatches):
+                idx = torch.from_numpy(mb)
+                logits = actor(obs[k][idx], masks[k][idx])
+                logp, ent = masked_log_probs(logits, actions[k][idx])
+                loss, ratio = happo_surrogate(logp, logp_old[k][idx], adv[k][idx], factor[idx], cfg.clip)
+                total = loss - cfg.entropy_coef * ent.mean()
+                opt.zero_grad()
+                total.backward()
+                nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
+                opt.step()
+                with torch.no_grad():
+                    stats["policy_loss"] += float(loss)
+                    stats["entropy"] += float(ent.mean())
+                    stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
+                    stats["approx_kl"] += float((logp_old[k][idx] - logp).mean())
+                count += 1
+        with torch.no_grad():
+            logp_new = evaluate_log_probs(actor, obs[k], masks[k], actions[k], cfg.chunk)
+        factor = update_factor(factor, logp_new, logp_old[k])
+    return {key: v / max(count, 1) for key, v in stats.items()}, factors
+
+
+@torch.no_grad()
+def evaluate_log_probs(actor: nn.Module, obs: torch.Tensor, masks: torch.Tensor, actions: torch.Tensor,
+                       chunk: int) -> torch.Tensor:
+    out = []
+    for i in range(0, obs.shape[0], chunk):
+        logp, _ = masked_log_probs(actor(obs[i:i + chunk], masks[i:i + chunk]), actions[i:i + chunk])
+        out.append(logp)
+    return torch.cat(out)
+
+
+# ---------------------------------------------------------------------------------------------
+# the trainer
+
+
+def rollout_seed(seed: int, update: int, num_envs: int) -> int:
+    """Env seeds of one rollout: envs b get rollout_seed + b, all inside [0, 10**6)."""
+    span = TRAIN_SEED_SPACE - num_envs
+    return int((seed * 7_919 + update * num_envs) % span)
+
+
+class Happo:
+    """Actors, critic, optimisers, value normaliser, RNGs and the batched env of one run."""
+
+    def __init__(self, cfg: HappoConfig, env_config: EnvConfig, seed: int = 0, threads: int = 1) -> None:
+        torch.set_num_threads(max(1, threads))
+        self.cfg, self.env_config, self.seed = cfg, env_config, seed
+        n, N = env_config.grid_size, env_config.n_agents
+        self.n_agents = N
+        self.n_values = 1 if cfg.advantage == "team" else N
+        torch.manual_seed(seed)  # weight init
+        self.actors = [build_actor(cfg.arch, n) for _ in range(N)]
+        self.critic = build_critic(cfg.arch, n, self.n_values, N)
+        self.actor_opts = [torch.optim.Adam(a.parameters(), lr=cfg.actor_lr, eps=cfg.adam_eps) for a in self.actors]
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
+        self.value_norm = ValueNorm(self.n_values)
+        self.rng = np.random.Generator(np.random.PCG64(seed))
+        self.gen = torch.Generator().manual_seed(seed)
+        self.env = BatchedExplorationEnv(env_config, num_envs=cfg.num_envs, seed=seed, autoreset=True)
+        self.update_idx = 0
+        self.agent_steps = 0
+        self.episodes = 0
+
+    # --- acting --------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def sample_actions(self, obs: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """obs [B, N, 3, n, n] -> (actions int64 [B, N], log-probs float32 [B, N])."""
+        o = torch.from_numpy(obs)
+        m = torch.from_numpy(masks)
+        acts, logps = [], []
+        for k, actor in enumerate(self.actors):
+            logits = actor(o[:, k], m[:, k])
+            probs = F.softmax(logits, dim=-1)
+            a = torch.multinomial(probs, 1, generator=self.gen).squeeze(-1)
+            logp, _ = masked_log_probs(logits, a)
+            acts.append(a)
+            logps.append(logp)
+        return torch.stack(acts, 1).numpy(), torch.stack(logps, 1).numpy()
+
+    @torch.no_grad()
+    def values(self, states: np.ndarray) -> np.ndarray:
+        """Normalised critic outputs [B, V]."""
+        s = torch.from_numpy(np.ascontiguousarray(states))
+        return torch.cat([self.critic(s[i:i + self.cfg.chunk]) for i in range(0, len(s), self.cfg.chunk)]).numpy()
+
+    # --- one update ------------------------------------------------------------------------------
+
+    def collect(self) -> dict[str, Any]:
+        cfg, ec = self.cfg, self.env_config
+        B, N, T, n = cfg.num_envs, self.n_agents, ec.max_steps, ec.grid_size
+        V = self.n_values
+        obs_buf = np.zeros((T, B, N, 3, n, n), dtype=np.uint8)
+        mask_buf = np.zeros((T, B, N, 10), dtype=np.int8)
+        act_buf = np.zeros((T, B, N), dtype=np.int64)
+        logp_buf = np.zeros((T, B, N), dtype=np.float32)
+        rew_buf = np.zeros((T, B, N), dtype=np.float32)
+        state_buf = np.zeros((T, B, 3, n, n), dtype=np.uint8)
+        val_buf = np.zeros((T, B, V), dtype=np.float32)  # normalised predictions
+        next_val = np.zeros((T, B, V), dtype=np.float32)  # denormalised bootstrap values
+        done_buf = np.zeros((T, B, 1), dtype=np.float32)
+        ep_return = np.zeros(B)
+        finished: list[dict[str, float]] = []
+
+        obs, masks = self.env.reset(seed=rollout_seed(self.seed, self.update_idx, B))
+        state = self.env.state()
+        for t in range(T):
+            obs_buf[t], mask_buf[t], state_buf[t] = obs, masks, state
+            val_buf[t] = self.values(state)
+            actions, logp = self.sample_actions(obs, masks)
+            act_buf[t], logp_buf[t] = actions, logp
+            obs, masks, rewards, term, trunc, info = self.env.step(actions)
+            rew_buf[t] = rewards
+            ep_return += rewards.mean(axis=1)
+            done = term | trunc
+            done_buf[t, :, 0] = done
+            state = self.env.state()
+            if done.any():
+                if cfg.use_proper_time_limits and (trunc & ~term).any():
+                    tb = np.flatnonzero(trunc & ~term)
+                    next_val[t, tb] = self.value_norm.denormalize(self.values(info["final_state"][tb]))
+                for b in np.flatnonzero(done):
+                    finished.append({"return": float(ep_return[b]), "coverage": float(info["final_coverage"][b]),
+                                     "length": int(info["final_steps"][b]), "success": bool(term[b]),
+                                     "d_shared": int(info["d_shared"][b])})
+                    ep_return[b] = 0.0
+        # Continuing envs bootstrap from V(s_{t+1}), the next step's prediction (or the last state).
+        last_val = self.values(state)
+        den_val = self.value_norm.denormalize(val_buf)
+        cont = done_buf[..., 0] == 0
+        nxt = np.concatenate([den_val[1:], self.value_norm.denormalize(last_val)[None]], axis=0)
+        next_val = np.where(cont[..., None], nxt, next_val)
+        self.agent_steps += T * B * N
+        self.episodes += len(finished)
+        return {"obs": obs_buf, "masks": mask_buf, "actions": act_buf, "logp": logp_buf, "rewards": rew_buf,
+                "states": state_buf, "values": val_buf, "den_values": den_val, "next_values": next_val,
+                "dones": done_buf, "episodes": finished,
+                "coverage_now": float(self.env.coverage.max(axis=1).mean())}
+
+    def train_on(self, batch: dict[str, Any]) -> dict[str, float]:
+        cfg = self.cfg
+        T, B, N = batch["actions"].shape
+        V = self.n_values
+        rewards = batch["rewards"].mean(axis=2, keepdims=True) if cfg.advantage == "team" else batch["rewards"]
+        adv, returns = compute_gae(rewards, batch["den_values"], batch["next_values"], batch["dones"],
+                                   cfg.gamma, cfg.gae_lambda)
+        flat_adv = adv.reshape(T * B, V)
+        flat_adv = (flat_adv - flat_adv.mean(0)) / (flat_adv.std(0) + 1e-5)
+        adv_t = torch.from_numpy(flat_adv.astype(np.float32))
+
+        obs = torch.from_numpy(batch["obs"]).reshape(T * B, N, *batch["obs"].shape[3:])
+        masks = torch.from_numpy(batch["masks"]).reshape(T * B, N, -1)
+        actions = torch.from_numpy(batch["actions"]).reshape(T * B, N)
+        logp_old = torch.from_numpy(batch["logp"]).reshape(T * B, N)
+        per_obs = [obs[:, k].contiguous() for k in range(N)]
+        per_mask = [masks[:, k].contiguous() for k in range(N)]
+        per_act = [actions[:, k] for k in range(N)]
+        per_logp = [logp_old[:, k] for k in range(N)]
+        per_adv = [adv_t[:, 0] if V == 1 else adv_t[:, k] for k in range(N)]
+        order = self.rng.permutation(N) if cfg.random_order else np.arange(N)
+        stats, _ = sequential_actor_update(self.actors, self.actor_opts, [int(k) for k in order], per_obs,
+                                           per_mask, per_act, per_logp, per_adv, cfg, self.rng)
+        stats.update(self.train_critic(batch["states"].reshape(T * B, *batch["states"].shape[2:]),
+                                       returns.reshape(T * B, V), batch["values"].reshape(T * B, V)))
+        return stats
+
+    def train_critic(self, states: np.ndarray, returns: np.ndarray, old_values: np.ndarray) -> dict[str, float]:
+        cfg = self.cfg
+        if cfg.use_value_norm:
+            self.value_norm.update(returns)
+            targets = self.value_norm.normalize(returns)
+        else:
+            targets = returns
+        s = torch.from_numpy(np.ascontiguousarray(states))
+        tgt = torch.from_numpy(targets)
+        old = torch.from_numpy(old_values)
+        total, count = 0.0, 0
+        for _ in range(cfg.critic_epochs):
+            perm = self.rng.permutation(len(s))
+            for mb in np.array_split(perm, cfg.critic_minibatches):
+                idx = torch.from_numpy(mb)
+                pred = self.critic(s[idx])
+                err = tgt[idx] - pred
+                loss = huber(err, cfg.huber_delta)
+                if cfg.use_clipped_value_loss:
+                    clipped = old[idx] + (pred - old[idx]).clamp(-cfg.clip, cfg.clip)
+                    loss = torch.max(loss, huber(tgt[idx] - clipped, cfg.huber_delta))
+                loss = cfg.value_loss_coef * loss.mean()
+                self.critic_opt.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(self.critic.parameters(), cfg.max_grad_norm)
+                self.critic_opt.step()
+                total += float(loss.detach())
+                count += 1
+        return {"value_loss": total / max(count, 1)}
+
+    def iteration(self, train_actors: bool = True) -> dict[str, Any]:
+        """Collect one rollout and update; returns stats (and the finished episodes)."""
+        t0 = time.perf_counter()
+        batch = self.collect()
+        t1 = time.perf_counter()
+        if train_actors:
+            stats = self.train_on(batch)
+        else:  # critic warm-up after imitation: leave the actors alone
+            T, B, N = batch["actions"].shape
+            rewards = batch["rewards"].mean(axis=2, keepdims=True) if self.cfg.advantage == "team" else batch["rewards"]
+            _, returns = compute_gae(rewards, batch["den_values"], batch["next_values"], batch["dones"],
+                                     self.cfg.gamma, self.cfg.gae_lambda)
+            stats = self.train_critic(batch["states"].reshape(T * B, *batch["states"].shape[2:]),
+                                      returns.reshape(T * B, -1), batch["values"].reshape(T * B, -1))
+        t2 = time.perf_counter()
+        self.update_idx += 1
+        eps = batch["episodes"]
+        stats.update({
+            "update": self.update_idx, "agent_steps": self.agent_steps, "episodes": self.episodes,
+            "collect_s": t1 - t0, "train_s": t2 - t1,
+            "mean_reward": float(batch["rewards"].mean()),
+            "ep_return": float(np.mean([e["return"] for e in eps])) if eps else float("nan"),
+            "ep_coverage": float(np.mean([e["coverage"] for e in eps])) if eps else float("nan"),
+            "ep_success": float(np.mean([e["success"] for e in eps])) if eps else float("nan"),
+            "ep_length": float(np.mean([e["length"] for e in eps])) if eps else float("nan"),
+            "n_finished": len(eps),
+        })
+        return stats
+
+    # --- state for checkpoints ---------------------------------------------------------------------
+
+    def state_tensors(self) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+        tensors: dict[str, torch.Tensor] = {}
+        meta: dict[str, Any] = {"actor_opts": [], "critic_opt": None}
+        for k, (a, o) in enumerate(zip(self.actors, self.actor_opts)):
+            tensors.update(ckpt.module_tensors(a, f"actor{k}."))
+            t, m = ckpt.optimizer_tensors(o, f"actor_opt{k}.")
+            tensors.update(t)
+            meta["actor_opts"].append(m)
+        tensors.update(ckpt.module_tensors(self.critic, "critic."))
+        t, m = ckpt.optimizer_tensors(self.critic_opt, "critic_opt.")
+        tensors.update(t)
+        meta["critic_opt"] = m
+        tensors["torch_generator"] = self.gen.get_state()
+        tensors["torch_global_rng"] = torch.get_rng_state()
+        meta.update({
+            "numpy_rng": ckpt.numpy_rng_state(self.rng), "value_norm": self.value_norm.to_dict(),
+            "update_idx": self.update_idx, "agent_steps": self.agent_steps, "episodes": self.episodes,
+        })
+        return tensors, meta
+
+    def load_state_tensors(self, tensors: dict[str, torch.Tensor], meta: dict[str, Any]) -> None:
+        for k, (a, o) in enumerate(zip(self.actors, self.actor_opts)):
+            ckpt.load_module_tensors(a, tensors, f"actor{k}.", "checkpoint")
+            ckpt.load_optimizer(o, tensors, meta["actor_opts"][k], f"actor_opt{k}.")
+        ckpt.load_module_tensors(self.critic, tensors, "critic.", "checkpoint")
+        ckpt.load_optimizer(self.critic_opt, tensors, meta["critic_opt"], "critic_opt.")
+        self.gen.set_state(tensors["torch_generator"])
+        torch.set_rng_state(tensors["torch_global_rng"])
+        ckpt.set_numpy_rng_state(self.rng, meta["numpy_rng"])
+        self.value_norm.load_dict(meta["value_norm"])
+        self.update_idx = int(meta["update_idx"])
+        self.agent_steps = int(meta["agent_steps"])
+        self.episodes = int(meta["episodes"])

@@ -1,0 +1,105 @@
+"""Warm start: behaviour cloning of the frontier baseline (DAgger-style mixing).
+
+Rollouts run a batched env; each step executes the frontier action with probability ``beta``
+(decaying linearly from ``beta_start`` to ``beta_end``) and the learner's own sample otherwise, and
+always records the frontier action as the label, so the learner also sees the states its own
+mistakes lead to. One actor is trained on all agents' samples (the agents are homogeneous and the
+frontier rule is symmetric) by masked cross-entropy from a replay of recent samples, then copied
+into every agent's actor; HAPPO fine-tuning differentiates them afterwards.
+
+The frontier's comm timing uses a step counter the observation does not contain, so a memoryless
+actor can only learn how often to take comm when linked, not when.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from explore_viz.env import BatchedExplorationEnv, EnvConfig
+from explore_viz.learn.baselines import FrontierBatch
+from explore_viz.learn.happo import TRAIN_SEED_SPACE
+
+
+@dataclass
+class ImitationConfig:
+    samples: int = 1_000_000  # agent-steps of labels collected
+    num_envs: int = 16
+    chunk_steps: int = 50  # env steps per collection chunk
+    replay: int = 60_000  # samples kept for minibatches
+    reuse: float = 2.0  # each collected sample is used this many times on average
+    batch_size: int = 256
+    lr: float = 5e-4
+    beta_start: float = 1.0
+    beta_end: float = 0.3
+    max_grad_norm: float = 10.0
+
+
+def behaviour_clone(actors: Sequence[nn.Module], env_config: EnvConfig, cfg: ImitationConfig, seed: int = 0,
+                    progress: Callable[[dict[str, float]], None] | None = None) -> dict[str, float]:
+    """Train actors[0] to imitate the frontier baseline, then copy it into the other actors."""
+    rng = np.random.default_rng(seed + 12_345)
+    gen = torch.Generator().manual_seed(seed + 12_345)
+    learner = actors[0]
+    opt = torch.optim.Adam(learner.parameters(), lr=cfg.lr, eps=1e-5)
+    B, N, n = cfg.num_envs, env_config.n_agents, env_config.grid_size
+    env = BatchedExplorationEnv(env_config, num_envs=B, autoreset=True)
+    obs, masks = env.reset(seed=(seed * 104_729 + 500_000) % (TRAIN_SEED_SPACE - B))
+    expert = FrontierBatch(B, N, seed=seed)
+    R = cfg.replay
+    r_obs = np.zeros((R, 3, n, n), dtype=np.uint8)
+    r_mask = np.zeros((R, 10), dtype=np.int8)
+    r_lab = np.zeros(R, dtype=np.int64)
+    filled, head, collected = 0, 0, 0
+    t0 = time.perf_counter()
+    stats = {"bc_loss": float("nan"), "bc_accuracy": float("nan")}
+    while collected < cfg.samples:
+        beta = cfg.beta_start + (cfg.beta_end - cfg.beta_start) * min(1.0, collected / max(cfg.samples, 1))
+        for _ in range(cfg.chunk_steps):
+            labels = expert.act(obs, masks)
+            with torch.no_grad():
+                o = torch.from_numpy(obs).reshape(B * N, 3, n, n)
+                m = torch.from_numpy(masks).reshape(B * N, 10)
+                probs = F.softmax(learner(o, m), -1)
+                own = torch.multinomial(probs, 1, generator=gen).squeeze(-1).numpy().reshape(B, N)
+            use_expert = rng.random((B, N)) < beta
+            actions = np.where(use_expert, labels, own)
+            expert.last_action = actions.copy()  # its collision check must see what was executed
+            idx = (head + np.arange(B * N)) % R
+            r_obs[idx] = obs.reshape(B * N, 3, n, n)
+            r_mask[idx] = masks.reshape(B * N, 10)
+            r_lab[idx] = labels.reshape(-1)
+            head = (head + B * N) % R
+            filled = min(R, filled + B * N)
+            collected += B * N
+            obs, masks, _, term, trunc, _ = env.step(actions)
+            done = term | trunc
+            if done.any():
+                expert.reset(np.flatnonzero(done))
+        n_updates = max(1, int(cfg.reuse * cfg.chunk_steps * B * N / cfg.batch_size))
+        losses, accs = [], []
+        for _ in range(n_updates):
+            mb = rng.integers(0, filled, size=cfg.batch_size)
+            logits = learner(torch.from_numpy(r_obs[mb]), torch.from_numpy(r_mask[mb]))
+            lab = torch.from_numpy(r_lab[mb])
+            loss = F.cross_entropy(logits, lab)
+            opt.zero_grad()
+            loss.backward()
+            nn.utils.clip_grad_norm_(learner.parameters(), cfg.max_grad_norm)
+            opt.step()
+            losses.append(float(loss.detach()))
+            accs.append(float((logits.argmax(-1) == lab).float().mean()))
+        stats = {"bc_loss": float(np.mean(losses)), "bc_accuracy": float(np.mean(accs)), "beta": beta,
+                 "samples": collected, "seconds": time.perf_counter() - t0}
+        if progress is not None:
+            progress(stats)
+    state = learner.state_dict()
+    for a in actors[1:]:
+        a.load_state_dict(state)
+    return stats

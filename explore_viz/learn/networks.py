@@ -1,0 +1,233 @@
+"""Actor and critic networks.
+
+Two architectures, chosen by name:
+
+* ``paper`` — the network of the paper (§3.3, Fig. 6, Table 4), exactly: Conv2d(3→64, k3, s1) + ReLU
+  → flatten 64·(n−2)² → FC 128 + ReLU → FC 128 + ReLU → 10 logits (actor) or 1 value (critic).
+  It takes the raw observation values (0/1/2, transmission 0..3) as floats, as the paper does.
+  18.9 M parameters at n = 50: selectable, too slow to train on two CPU cores.
+* ``compact`` — designed for CPU. It one-hot encodes the cell values and re-centres the agent's own
+  observation on the agent (its position is the cell whose transmission value is 3), so the local
+  view is translation invariant: an egocentric ``window × window`` crop (off-map cells marked in an
+  extra plane) goes through three strided 3×3 convs; a coarse global-frame summary (average-pooled
+  planes, ``coarse × coarse``) says where the rest of the map is known. ~0.34 M parameters at n = 50.
+
+Both actors return *masked* logits: forbidden actions get a large negative logit, so sampling and
+log-probabilities honour the action mask (an all-zero mask row is treated as all-allowed).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+N_ACTIONS = 10  # fixed by the action space (8 moves, stay, comm)
+MASKED_LOGIT = -1e8
+ARCHS = ("paper", "compact")
+
+
+def init_layer(layer: nn.Module, gain: float = math.sqrt(2.0)) -> nn.Module:
+    """Orthogonal weights, zero bias (HARL's default init)."""
+    if isinstance(layer, (nn.Linear, nn.Conv2d)):
+        nn.init.orthogonal_(layer.weight, gain=gain)
+        nn.init.zeros_(layer.bias)
+    return layer
+
+
+def apply_mask(logits: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Replace logits of forbidden actions (mask == 0) by a large negative number."""
+    if mask is None:
+        return logits
+    allowed = mask.to(torch.bool)
+    # A row with nothing allowed would give NaNs; fall back to all-allowed for it.
+    allowed = allowed | ~allowed.any(dim=-1, keepdim=True)
+    return logits.masked_fill(~allowed, MASKED_LOGIT)
+
+
+def conv_out(n: int, k: int = 3, s: int = 1, p: int = 0) -> int:
+    return (n + 2 * p - k) // s + 1
+
+
+# ---------------------------------------------------------------------------------------------
+# paper architecture
+
+
+class PaperTrunk(nn.Module):
+    """Conv(3→64, k3, s1) + ReLU → flatten → FC 128 + ReLU → FC 128 + ReLU (paper Fig. 6)."""
+
+    def __init__(self, grid_size: int) -> None:
+        super().__init__()
+        side = conv_out(grid_size, 3, 1)
+        self.conv = init_layer(nn.Conv2d(3, 64, kernel_size=3, stride=1))
+        self.fc1 = init_layer(nn.Linear(64 * side * side, 128))
+        self.fc2 = init_layer(nn.Linear(128, 128))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        h = F.relu(self.conv(x.float()))
+        h = F.relu(self.fc1(h.flatten(1)))
+        return F.relu(self.fc2(h))
+
+
+class PaperActor(nn.Module):
+    def __init__(self, grid_size: int) -> None:
+        super().__init__()
+        self.trunk = PaperTrunk(grid_size)
+        self.head = init_layer(nn.Linear(128, N_ACTIONS), gain=0.01)
+
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        return apply_mask(self.head(self.trunk(obs)), mask)
+
+
+class PaperCritic(nn.Module):
+    def __init__(self, grid_size: int, n_values: int = 1) -> None:
+        super().__init__()
+        self.trunk = PaperTrunk(grid_size)
+        self.head = init_layer(nn.Linear(128, n_values), gain=1.0)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.head(self.trunk(state))
+
+
+# ---------------------------------------------------------------------------------------------
+# compact architecture
+
+N_PLANES = 8  # local planes: collaborative free/occupied/unknown, own-known, in comm square,
+#               linked agent, self, off-map
+N_COARSE = 4  # global planes: collaborative occupied/unknown, own-known, self
+OFF_MAP = 4  # pad value of the raw observation outside the arena
+
+
+def own_positions(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The agent's (y, x) from its transmission map (value 3 marks its own cell)."""
+    n = obs.shape[-1]
+    flat = (obs[:, 2] == 3).flatten(1).to(torch.uint8).argmax(dim=1)
+    return flat // n, flat % n
+
+
+def egocentric_crop(obs: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor, window: int) -> torch.Tensor:
+    """uint8 [B, 3, n, n] -> uint8 [B, 3, window, window] centred on (ys, xs); cells outside the
+    arena hold OFF_MAP. (A loop of slices beats advanced indexing by ~20x on CPU.)"""
+    half = window // 2
+    padded = F.pad(obs, (half, half, half, half), value=OFF_MAP)
+    yl, xl = ys.tolist(), xs.tolist()
+    return torch.stack([padded[b, :, y:y + window, x:x + window] for b, (y, x) in enumerate(zip(yl, xl))])
+
+
+def local_planes(crop: torch.Tensor) -> torch.Tensor:
+    """One-hot float planes [B, 8, w, w] of a raw (cropped) observation."""
+    spec, coll, trans = crop[:, 0], crop[:, 1], crop[:, 2]
+    return torch.stack([coll == 0, coll == 1, coll == 2, spec < 2, trans == 1, trans == 2, trans == 3,
+                        coll == OFF_MAP], dim=1).float()
+
+
+def coarse_planes(obs: torch.Tensor, size: int) -> torch.Tensor:
+    """Global-frame summary [B, 4·size·size]: share of occupied / unknown / own-known cells and
+    the agent's own cell per block."""
+    spec, coll, trans = obs[:, 0], obs[:, 1], obs[:, 2]
+    planes = torch.stack([coll == 1, coll == 2, spec < 2, trans == 3], dim=1).float()
+    n = obs.shape[-1]
+    pooled = F.avg_pool2d(planes, n // size) if n % size == 0 else F.adaptive_avg_pool2d(planes, size)
+    return pooled.flatten(1)
+
+
+class StridedConv(nn.Module):
+    """Three 3×3 convs with stride 2 (padding 1) + ReLU, flattened."""
+
+    def __init__(self, in_ch: int, side: int, channels: tuple[int, ...]) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        ch = in_ch
+        for out in channels:
+            layers += [init_layer(nn.Conv2d(ch, out, 3, stride=2, padding=1)), nn.ReLU()]
+            ch = out
+            side = conv_out(side, 3, 2, 1)
+        self.net = nn.Sequential(*layers)
+        self.out_features = ch * side * side
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x).flatten(1)
+
+
+@dataclass(frozen=True)
+class CompactSpec:
+    window: int
+    coarse: int
+    channels: tuple[int, ...] = (16, 32, 32)
+    hidden: int = 128
+
+    @staticmethod
+    def for_grid(grid_size: int) -> "CompactSpec":
+        return CompactSpec(window=grid_size, coarse=min(10, grid_size))
+
+
+class CompactActor(nn.Module):
+    def __init__(self, grid_size: int) -> None:
+        super().__init__()
+        spec = CompactSpec.for_grid(grid_size)
+        self.spec = spec
+        self.local = StridedConv(N_PLANES, spec.window, spec.channels)
+        n_global = N_COARSE * spec.coarse * spec.coarse
+        self.fc1 = init_layer(nn.Linear(self.local.out_features + n_global, spec.hidden))
+        self.fc2 = init_layer(nn.Linear(spec.hidden, spec.hidden))
+        self.head = init_layer(nn.Linear(spec.hidden, N_ACTIONS), gain=0.01)
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        ys, xs = own_positions(obs)
+        local = self.local(local_planes(egocentric_crop(obs, ys, xs, self.spec.window)))
+        coarse = coarse_planes(obs, self.spec.coarse)
+        h = F.relu(self.fc1(torch.cat([local, coarse], dim=1)))
+        return F.relu(self.fc2(h))
+
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        return apply_mask(self.head(self.features(obs)), mask)
+
+
+class CompactCritic(nn.Module):
+    """Centralised critic on env.state() (uint8 [B, 3, n, n], global frame).
+
+    Each state channel is one-hot encoded over 0..N (team map 0/1/2, agent index + 1 on agent
+    cells, how many agents know the cell).
+    """
+
+    def __init__(self, grid_size: int, n_values: int = 1, n_agents: int = 4) -> None:
+        super().__init__()
+        spec = CompactSpec.for_grid(grid_size)
+        self.n_state_values = max(3, n_agents + 1)
+        self.conv = StridedConv(3 * self.n_state_values, grid_size, spec.channels)
+        self.fc1 = init_layer(nn.Linear(self.conv.out_features, spec.hidden))
+        self.fc2 = init_layer(nn.Linear(spec.hidden, spec.hidden))
+        self.head = init_layer(nn.Linear(spec.hidden, n_values), gain=1.0)
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        v = self.n_state_values
+        s = state.long().clamp(max=v - 1)
+        onehot = F.one_hot(s, v).permute(0, 1, 4, 2, 3).flatten(1, 2).float()
+        h = F.relu(self.fc1(self.conv(onehot)))
+        return self.head(F.relu(self.fc2(h)))
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def check_arch(arch: str) -> str:
+    if arch not in ARCHS:
+        raise ValueError(f"unknown architecture {arch!r}; choose one of {', '.join(ARCHS)}")
+    return arch
+
+
+def build_actor(arch: str, grid_size: int) -> nn.Module:
+    return PaperActor(grid_size) if check_arch(arch) == "paper" else CompactActor(grid_size)
+
+
+def build_critic(arch: str, grid_size: int, n_values: int = 1, n_agents: int = 4) -> nn.Module:
+    if check_arch(arch) == "paper":
+        return PaperCritic(grid_size, n_values)
+    return CompactCritic(grid_size, n_values, n_agents)
+
+
+def n_parameters(module: nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())

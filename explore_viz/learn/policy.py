@@ -1,0 +1,217 @@
+"""Policies usable wherever one is needed (app, recorder, robots, evaluation).
+
+``load_policy(spec, config, seed)`` with spec a policy folder, ``"frontier"`` or ``"random"``.
+Every policy acts on observations only, through two entry points:
+
+* ``act(observations: dict[agent, {"observation", "action_mask"}]) -> dict[agent, int]``
+  (one ExplorationEnv / TurtleBotEnv step);
+* ``act_batch(obs uint8[B, N, 3, n, n], masks int8[B, N, 10]) -> int64[B, N]`` (a batched env), with
+  ``reset(envs=None)`` to start new episodes in some or all envs.
+
+A policy folder (DESIGN.md "Files"): ``agent_<k>.safetensors`` per agent (actor weights, float32
+or float16 — loading restores float32) and ``policy.json``::
+
+    {"format": "explore-viz-policy", "version": 1, "arch": "compact", "grid_size": 50,
+     "n_agents": 4, "study_case": 4, "env_config": {...EnvConfig...},
+     "training": {"command", "seed", "agent_steps", "episodes", "updates", "wall_clock_s", "happo": {...}},
+     "evaluation": {...results it was shipped with...}}
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Protocol, Sequence
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from explore_viz.env import EnvConfig
+from explore_viz.errors import UserError
+from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn.baselines import FrontierBatch, random_actions
+from explore_viz.learn.networks import ARCHS, build_actor
+
+POLICY_FORMAT = "explore-viz-policy"
+POLICY_VERSION = 1
+BUILTIN = ("frontier", "random")
+
+
+class Policy(Protocol):
+    name: str
+    n_agents: int
+
+    def reset(self, envs: np.ndarray | None = None) -> None: ...
+
+    def act(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]: ...
+
+    def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray: ...
+
+
+def _stack_observations(observations: dict[str, dict[str, np.ndarray]], n_agents: int) -> tuple[list[str], np.ndarray, np.ndarray]:
+    agents = sorted(observations, key=lambda a: int(a.rsplit("_", 1)[-1]) if a.rsplit("_", 1)[-1].isdigit() else a)
+    if len(agents) != n_agents:
+        raise UserError(f"the policy controls {n_agents} agents, the environment has {len(agents)}")
+    obs = np.stack([np.asarray(observations[a]["observation"], dtype=np.uint8) for a in agents])[None]
+    masks = np.stack([np.asarray(observations[a]["action_mask"], dtype=np.int8) for a in agents])[None]
+    return agents, obs, masks
+
+
+class _BasePolicy:
+    name = "policy"
+    n_agents = 0
+
+    def act(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
+        agents, obs, masks = _stack_observations(observations, self.n_agents)
+        actions = self.act_batch(obs, masks)[0]
+        return {a: int(actions[k]) for k, a in enumerate(agents)}
+
+    def reset(self, envs: np.ndarray | None = None) -> None:
+        pass
+
+    def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:  # pragma: no cover
+        raise NotImplementedError
+
+
+class RandomPolicy(_BasePolicy):
+    """Uniform over each agent's allowed actions (action mask)."""
+
+    def __init__(self, n_agents: int, seed: int = 0) -> None:
+        self.name, self.n_agents = "random", n_agents
+        self.rng = np.random.default_rng(seed)
+
+    def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        return random_actions(masks, self.rng)
+
+
+class FrontierPolicy(_BasePolicy):
+    """Decentralized nearest-frontier (see baselines.py); memory per env and agent."""
+
+    def __init__(self, n_agents: int, seed: int = 0, comm_every: int = 5) -> None:
+        self.name, self.n_agents = "frontier", n_agents
+        self.seed, self.comm_every = seed, comm_every
+        self._batch: FrontierBatch | None = None
+
+    def _ensure(self, num_envs: int) -> FrontierBatch:
+        if self._batch is None or self._batch.B != num_envs:
+            self._batch = FrontierBatch(num_envs, self.n_agents, seed=self.seed, comm_every=self.comm_every)
+        return self._batch
+
+    def reset(self, envs: np.ndarray | None = None) -> None:
+        if self._batch is not None:
+            self._batch.reset(envs)
+
+    def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        return self._ensure(obs.shape[0]).act(obs, masks)
+
+
+class NetworkPolicy(_BasePolicy):
+    """One actor per agent; samples from the masked categorical (or argmax if deterministic)."""
+
+    def __init__(self, actors: Sequence[torch.nn.Module], arch: str, name: str = "network",
+                 deterministic: bool = False, seed: int = 0, meta: dict[str, Any] | None = None) -> None:
+        self.actors = list(actors)
+        for a in self.actors:
+            a.eval()
+        self.arch, self.name, self.n_agents = arch, name, len(self.actors)
+        self.deterministic = deterministic
+        self.gen = torch.Generator().manual_seed(seed)
+        self.meta = meta or {}
+
+    @torch.no_grad()
+    def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.uint8))
+        m = torch.from_numpy(np.ascontiguousarray(masks, dtype=np.int8))
+        out = []
+        for k, actor in enumerate(self.actors):
+            logits = actor(o[:, k], m[:, k])
+            if self.deterministic:
+                out.append(logits.argmax(-1))
+            else:
+                out.append(torch.multinomial(F.softmax(logits, -1), 1, generator=self.gen).squeeze(-1))
+        return torch.stack(out, 1).numpy().astype(np.int64)
+
+
+# ---------------------------------------------------------------------------------------------
+# policy folders
+
+
+def save_policy_folder(path: str | Path, actors: Sequence[torch.nn.Module], arch: str, env_config: EnvConfig,
+                       training: dict[str, Any] | None = None, evaluation: dict[str, Any] | None = None,
+                       half: bool = False) -> Path:
+    """Write agent_<k>.safetensors + policy.json (each file atomically)."""
+    path = Path(path)
+    path.mkdir(parents=True, exist_ok=True)
+    for k, actor in enumerate(actors):
+        ckpt.save_tensors_atomic(path / f"agent_{k}.safetensors", ckpt.module_tensors(actor, half=half),
+                                 metadata={"arch": arch, "agent": f"agent_{k}"})
+    meta = {
+        "format": POLICY_FORMAT, "version": POLICY_VERSION, "arch": arch,
+        "grid_size": env_config.grid_size, "n_agents": env_config.n_agents, "study_case": env_config.study_case,
+        "env_config": env_config.to_dict(), "training": training or {}, "evaluation": evaluation or {},
+    }
+    ckpt.save_json_atomic(path / "policy.json", meta)
+    return path
+
+
+def read_policy_meta(path: str | Path) -> dict[str, Any]:
+    path = Path(path)
+    if not path.is_dir():
+        raise UserError(f"policy {path}: no such folder (or use 'frontier' / 'random')")
+    meta = ckpt.load_json(path / "policy.json")
+    if not isinstance(meta, dict) or meta.get("format") != POLICY_FORMAT:
+        raise UserError(f"policy {path}: policy.json is not an explore-viz policy file")
+    for key in ("arch", "grid_size", "n_agents"):
+        if key not in meta:
+            raise UserError(f"policy {path}: policy.json lacks '{key}'")
+    if meta["arch"] not in ARCHS:
+        raise UserError(f"policy {path}: unknown architecture {meta['arch']!r} (known: {', '.join(ARCHS)})")
+    return meta
+
+
+def load_actors(path: str | Path, config: EnvConfig | None = None, arch: str | None = None) -> tuple[list[torch.nn.Module], dict[str, Any]]:
+    """Actors of a policy folder, checked against the config (grid size, agent count) and arch."""
+    path = Path(path)
+    meta = read_policy_meta(path)
+    if config is not None:
+        if int(meta["grid_size"]) != config.grid_size:
+            raise UserError(f"policy {path} was trained on a {meta['grid_size']}x{meta['grid_size']} grid, "
+                            f"the environment is {config.grid_size}x{config.grid_size}")
+        if int(meta["n_agents"]) != config.n_agents:
+            raise UserError(f"policy {path} controls {meta['n_agents']} agents, the environment has {config.n_agents}")
+    if arch is not None and arch != meta["arch"]:
+        raise UserError(f"policy {path} has architecture {meta['arch']!r}, expected {arch!r}")
+    actors = []
+    for k in range(int(meta["n_agents"])):
+        actor = build_actor(meta["arch"], int(meta["grid_size"]))
+        ckpt.load_module_tensors(actor, ckpt.load_tensors(path / f"agent_{k}.safetensors"), "",
+                                 f"{path}/agent_{k}.safetensors")
+        actors.append(actor)
+    return actors, meta
+
+
+def load_policy(spec: str | os.PathLike, config: EnvConfig | None = None, seed: int = 0,
+                deterministic: bool = False) -> _BasePolicy:
+    """A policy by name ("frontier", "random") or policy folder path."""
+    config = config or EnvConfig()
+    s = str(spec)
+    if s == "frontier":
+        return FrontierPolicy(config.n_agents, seed=seed)
+    if s == "random":
+        return RandomPolicy(config.n_agents, seed=seed)
+    actors, meta = load_actors(s, config)
+    # A few observations per call: one thread is fastest, and far faster than two when other
+    # processes share the cores (OpenMP workers spin).
+    torch.set_num_threads(1)
+    name = Path(s).name or s
+    return NetworkPolicy(actors, meta["arch"], name=name, deterministic=deterministic, seed=seed, meta=meta)
+
+
+def available_policies(policies_dir: str | os.PathLike = "policies") -> list[str]:
+    """Policy folders under ``policies_dir`` (those holding a policy.json) + the baselines."""
+    root = Path(policies_dir)
+    found = []
+    if root.is_dir():
+        found = sorted(str(p) for p in root.iterdir() if (p / "policy.json").is_file())
+    return found + list(BUILTIN)

@@ -1,0 +1,317 @@
+"""``explore-viz train``: HAPPO training with checkpoints, resume, curves and a policy folder.
+
+Output folder ``OUT`` (it is itself a policy folder, usable as ``--policy OUT`` at any time):
+
+    OUT/agent_<k>.safetensors, OUT/policy.json   the policy (updated at every checkpoint)
+    OUT/checkpoint/state.safetensors             weights, Adam state, torch RNG states
+    OUT/checkpoint/state.json                    run arguments, numpy RNG state, value norm, counters
+    OUT/train.csv, OUT/train.png                 training curve (one row per update)
+
+Budget: ``--episodes N`` is the paper's unit (N × max_steps env steps); each update collects
+``num_envs`` episode slots, so it runs ceil(N / num_envs) updates. ``--minutes`` stops earlier on
+wall-clock time. ``--resume`` continues from the last checkpoint and, for the same arguments,
+reaches exactly the weights an uninterrupted run reaches (rollouts are episode-aligned and every
+RNG state is saved). Ctrl-C finishes the current update, saves and exits 0; a second Ctrl-C aborts.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import shlex
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from explore_viz.env import EnvConfig
+from explore_viz.errors import UserError
+from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn.happo import Happo, HappoConfig
+from explore_viz.learn.imitation import ImitationConfig, behaviour_clone
+from explore_viz.learn.policy import load_actors, save_policy_folder
+
+CSV_FIELDS = ["update", "agent_steps", "episodes", "wall_s", "ep_return", "ep_coverage", "ep_success", "ep_length",
+              "mean_reward", "policy_loss", "value_loss", "entropy", "clip_frac", "approx_kl", "collect_s", "train_s"]
+# Arguments that must match to resume a run.
+RUN_IDENTITY = ("case", "seed", "num_envs", "grid_size", "agents", "max_steps", "arch", "advantage",
+                "actor_minibatches", "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "critic_warmup")
+
+
+@dataclass
+class TrainArgs:
+    """explore-viz train: HAPPO for one study case."""
+
+    case: int = 4
+    out: Path = Path("runs/case4")
+    episodes: int = 10_000  # budget in episodes of max_steps steps (paper: 10,000)
+    seed: int = 0
+    resume: bool = False
+    num_envs: int = 8  # envs per rollout
+    minutes: float | None = None  # wall-clock budget of the HAPPO phase; stops (and saves) when spent
+    grid_size: int = 50
+    agents: int = 4
+    max_steps: int = 200  # training episode length (paper: 200)
+    arch: str = "compact"  # compact | paper
+    advantage: str = "team"  # team (joint advantage) | agent (per-agent rewards and critic heads)
+    actor_minibatches: int = 4
+    entropy_coef: float = 0.01
+    actor_lr: float = 5e-4  # paper; a warm-started policy may prefer less (e.g. 1e-4)
+    critic_lr: float = 5e-4
+    init_from: Path | None = None  # warm start: actors from this policy folder
+    imitate_frontier: int = 0  # warm start: behaviour-clone the frontier baseline on N samples first
+    critic_warmup: int = 0  # updates that train only the critic after a warm start
+    checkpoint_every: int = 5  # updates
+    eval_episodes: int = 20  # final evaluation (max_steps 1000) stored in policy.json; 0 skips
+    threads: int = 1  # torch threads: 1 is ~10x faster than 2 when other processes share the 2 cores
+    progress: bool = True
+
+
+def env_config_of(args: TrainArgs) -> EnvConfig:
+    try:
+        return EnvConfig(grid_size=args.grid_size, n_agents=args.agents, study_case=args.case, max_steps=args.max_steps)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def happo_config_of(args: TrainArgs) -> HappoConfig:
+    try:
+        return HappoConfig(arch=args.arch, num_envs=args.num_envs, advantage=args.advantage,
+                           actor_minibatches=args.actor_minibatches, entropy_coef=args.entropy_coef,
+                           actor_lr=args.actor_lr, critic_lr=args.critic_lr)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def command_line(args: TrainArgs) -> str:
+    parts = ["explore-viz", "train", "--case", str(args.case), "--out", str(args.out), "--episodes", str(args.episodes),
+             "--seed", str(args.seed)]
+    defaults = TrainArgs()
+    for name in ("num_envs", "minutes", "grid_size", "agents", "max_steps", "arch", "advantage", "actor_minibatches",
+                 "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "critic_warmup"):
+        v = getattr(args, name)
+        if v != getattr(defaults, name):
+            parts += [f"--{name.replace('_', '-')}", str(v)]
+    return shlex.join(parts)
+
+
+def _identity(args: TrainArgs) -> dict[str, Any]:
+    return {k: (str(getattr(args, k)) if isinstance(getattr(args, k), Path) else getattr(args, k)) for k in RUN_IDENTITY}
+
+
+class Run:
+    """The state of one training run on disk."""
+
+    def __init__(self, args: TrainArgs) -> None:
+        self.args = args
+        self.out = Path(args.out)
+        self.ckpt_dir = self.out / "checkpoint"
+        self.csv_path = self.out / "train.csv"
+
+    def save(self, trainer: Happo, wall_s: float, extra: dict[str, Any]) -> None:
+        tensors, meta = trainer.state_tensors()
+        update = trainer.update_idx
+        ckpt.save_tensors_atomic(self.ckpt_dir / "state.safetensors", tensors, metadata={"update": str(update)})
+        meta.update({"identity": _identity(self.args), "wall_s": wall_s, "extra": extra})
+        ckpt.save_json_atomic(self.ckpt_dir / "state.json", meta)
+
+    def load(self, trainer: Happo) -> dict[str, Any]:
+        meta = ckpt.load_json(self.ckpt_dir / "state.json")
+        ident = _identity(self.args)
+        saved = meta.get("identity", {})
+        defaults = _identity(TrainArgs())
+        # A key newer than the checkpoint matches when it holds its default.
+        diff = [k for k in ident if saved.get(k, defaults[k]) != ident[k]]
+        if diff:
+            k = diff[0]
+            raise UserError(f"--resume: {k} is {ident[k]!r} but the checkpoint in {self.ckpt_dir} used "
+                            f"{saved.get(k, defaults[k])!r}")
+        from safetensors import safe_open
+
+        path = self.ckpt_dir / "state.safetensors"
+        with safe_open(str(path), "pt") as f:
+            saved_update = int((f.metadata() or {}).get("update", -1))
+        if saved_update != int(meta["update_idx"]):
+            raise UserError(f"--resume: {self.ckpt_dir} is inconsistent (weights of update {saved_update}, "
+                            f"state of update {meta['update_idx']}); delete it to start over")
+        trainer.load_state_tensors(ckpt.load_tensors(path), meta)
+        return meta
+
+    def csv_rows(self) -> list[dict[str, str]]:
+        if not self.csv_path.is_file():
+            return []
+        with open(self.csv_path, newline="") as fh:
+            return list(csv.DictReader(fh))
+
+    def write_csv(self, rows: list[dict[str, Any]]) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        tmp = self.out / ".train.csv.tmp"
+        with open(tmp, "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+            w.writeheader()
+            for r in rows:
+                w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+        tmp.replace(self.csv_path)
+
+    def plot(self, rows: list[dict[str, Any]]) -> None:
+        if not rows:
+            return
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        x = np.array([float(r["agent_steps"]) for r in rows]) / 1e6
+        fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+        for ax, key, label in zip(axes, ("ep_return", "ep_coverage", "ep_success"),
+                                  ("episode return (mean over agents)", "team coverage at episode end",
+                                   f"share of episodes reaching the target")):
+            y = np.array([float(r[key]) if r[key] not in ("", None) else np.nan for r in rows])
+            ax.plot(x, y, lw=0.8, alpha=0.5)
+            if len(y) >= 5:
+                k = max(1, len(y) // 20)
+                smooth = np.convolve(np.nan_to_num(y, nan=np.nanmean(y)), np.ones(k) / k, mode="valid")
+                ax.plot(x[k - 1:], smooth, lw=1.6)
+            ax.set_xlabel("agent-steps (millions)")
+            ax.set_title(label, fontsize=10)
+        fig.suptitle(f"HAPPO, study case {self.args.case}, seed {self.args.seed}")
+        fig.tight_layout()
+        tmp = self.out / ".train.png.tmp.png"
+        fig.savefig(tmp, dpi=100)
+        plt.close(fig)
+        tmp.replace(self.out / "train.png")
+
+
+def _final_eval(out: Path, config: EnvConfig, episodes: int, seed: int) -> dict[str, Any]:
+    from explore_viz.learn.evaluate import evaluate_policy, make_tasks, quick_summary
+
+    eval_cfg = config.replace(max_steps=1000)
+    rs = evaluate_policy(str(out), eval_cfg, make_tasks(episodes, seed, None), seed=seed, desc="final evaluation")
+    return {"episodes": episodes, "max_steps": 1000, "seed": seed, "arenas": "generated (evaluate.eval_seed)",
+            "summary": quick_summary(rs)}
+
+
+def run_train(args: TrainArgs) -> int:
+    if args.episodes <= 0:
+        raise UserError(f"--episodes must be positive, got {args.episodes}")
+    env_config = env_config_of(args)
+    cfg = happo_config_of(args)
+    run = Run(args)
+    out = run.out
+    if out.exists() and not out.is_dir():
+        raise UserError(f"--out {out} is a file")
+    init_actors = None
+    if args.init_from is not None and not args.resume:  # check it before creating anything
+        init_actors, _ = load_actors(args.init_from, env_config, arch=cfg.arch)
+    has_ckpt = (run.ckpt_dir / "state.json").is_file()
+    if has_ckpt and not args.resume:
+        raise UserError(f"{out} already holds a training run: pass --resume to continue it or choose another --out")
+    if args.resume and not has_ckpt:
+        raise UserError(f"--resume: no checkpoint in {run.ckpt_dir}")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UserError(f"--out {out}: cannot create ({e.strerror})") from None
+
+    trainer = Happo(cfg, env_config, seed=args.seed, threads=args.threads)
+    n_updates = math.ceil(args.episodes / cfg.num_envs)
+    rows: list[dict[str, Any]] = []
+    wall_before = 0.0
+    extra: dict[str, Any] = {}
+    if args.resume:
+        meta = run.load(trainer)
+        wall_before = float(meta.get("wall_s", 0.0))
+        extra = meta.get("extra", {})
+        rows = [r for r in run.csv_rows() if int(r["update"]) <= trainer.update_idx]
+    else:
+        if init_actors is not None:
+            for a, src in zip(trainer.actors, init_actors):
+                a.load_state_dict(src.state_dict())
+            extra["init_from"] = str(args.init_from)
+        if args.imitate_frontier > 0:
+            bar = tqdm(total=args.imitate_frontier, desc="imitating frontier", unit="sample", disable=not args.progress)
+            last = [0]
+
+            def prog(s: dict[str, float]) -> None:
+                bar.update(int(s["samples"]) - last[0])
+                last[0] = int(s["samples"])
+                bar.set_postfix(loss=f"{s['bc_loss']:.3f}", acc=f"{s['bc_accuracy']:.2f}")
+
+            bc = behaviour_clone(trainer.actors, env_config, ImitationConfig(samples=args.imitate_frontier),
+                                 seed=args.seed, progress=prog)
+            bar.close()
+            extra["imitation"] = bc
+            # Keep the pure behaviour-cloning policy for comparison with the fine-tuned one.
+            save_policy_folder(out / "imitation", trainer.actors, cfg.arch, env_config,
+                               {"command": command_line(args), "seed": args.seed, "algorithm": "behaviour cloning "
+                                "of the frontier baseline", "imitation": bc})
+        # The RNG streams of the HAPPO phase start from here in both fresh and resumed runs.
+        run.save(trainer, 0.0, extra)
+
+    stop = {"requested": False}
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        if stop["requested"]:
+            raise KeyboardInterrupt
+        stop["requested"] = True
+        tqdm.write("Ctrl-C: finishing this update, saving, exiting (Ctrl-C again to abort)")
+
+    previous = signal.signal(signal.SIGINT, on_sigint)
+    t_start = time.perf_counter()
+    bar = tqdm(total=n_updates, initial=min(trainer.update_idx, n_updates), desc=f"HAPPO case {args.case}",
+               unit="update", disable=not args.progress)
+    reason = "budget"
+    try:
+        while trainer.update_idx < n_updates:
+            if stop["requested"]:
+                reason = "interrupted"
+                break
+            if args.minutes is not None and (time.perf_counter() - t_start) > 60 * args.minutes:
+                reason = "minutes"
+                break
+            warm = trainer.update_idx < args.critic_warmup
+            stats = trainer.iteration(train_actors=not warm)
+            stats["wall_s"] = wall_before + time.perf_counter() - t_start
+            rows.append(stats)
+            bar.update(1)
+            bar.set_postfix(ret=f"{stats['ep_return']:.2f}", cov=f"{stats['ep_coverage']:.2f}",
+                            succ=f"{stats['ep_success']:.2f}")
+            if trainer.update_idx % args.checkpoint_every == 0 or trainer.update_idx == n_updates:
+                _checkpoint(run, trainer, env_config, args, rows, wall_before + time.perf_counter() - t_start, extra)
+    finally:
+        bar.close()
+        signal.signal(signal.SIGINT, previous)
+    wall = wall_before + time.perf_counter() - t_start
+    _checkpoint(run, trainer, env_config, args, rows, wall, extra)
+    if reason != "interrupted" and args.eval_episodes > 0:
+        evaluation = _final_eval(out, env_config, args.eval_episodes, args.seed)
+        _write_policy(run, trainer, env_config, args, wall, extra, evaluation)
+        s = evaluation["summary"]
+        print(f"evaluation ({args.eval_episodes} arenas, 1000 steps): robustness {s['robustness']:.2f}, "
+              f"n_steps {s['n_steps_mean']}, coverage {s['final_coverage_mean']:.3f}")
+    print(f"{reason}: {trainer.update_idx}/{n_updates} updates, {trainer.agent_steps} agent-steps, "
+          f"{wall / 60:.1f} min; policy in {out}")
+    return 0
+
+
+def _write_policy(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainArgs, wall: float,
+                  extra: dict[str, Any], evaluation: dict[str, Any] | None = None) -> None:
+    training = {"command": command_line(args), "seed": args.seed, "updates": trainer.update_idx,
+                "agent_steps": trainer.agent_steps, "episodes": trainer.episodes, "wall_clock_s": round(wall, 1),
+                "algorithm": "HAPPO", "happo": trainer.cfg.to_dict(), **extra}
+    save_policy_folder(run.out, trainer.actors, trainer.cfg.arch, env_config, training, evaluation or {})
+
+
+def _checkpoint(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainArgs, rows: list[dict[str, Any]],
+                wall: float, extra: dict[str, Any]) -> None:
+    run.save(trainer, wall, extra)
+    _write_policy(run, trainer, env_config, args, wall, extra)
+    run.write_csv(rows)
+    run.plot(rows)
+
+
+__all__ = ["TrainArgs", "run_train", "command_line"]

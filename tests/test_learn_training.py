@@ -1,0 +1,167 @@
+"""Training, resume, baselines and evaluation end to end (small arenas, ~30 s in all)."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from explore_viz.env import BatchedExplorationEnv, EnvConfig
+from explore_viz.errors import UserError
+from explore_viz.learn.checkpoint import load_tensors
+from explore_viz.learn.evaluate import EvaluateArgs, mean_episode_return, run_evaluate
+from explore_viz.learn.happo import Happo, HappoConfig
+from explore_viz.learn.policy import FrontierPolicy, NetworkPolicy, RandomPolicy, load_policy
+from explore_viz.learn.train import TrainArgs, run_train
+
+BENCH = Path(__file__).resolve().parents[2] / "shared" / "arenas" / "explore-bench"
+
+
+@pytest.mark.slow
+def test_short_happo_training_beats_random() -> None:
+    # 12x12, 2 agents, 50-step episodes: 25 updates of 8 envs (20k agent-steps, ~12 s on 2 cores).
+    # Measured: trained 4.6 vs random -1.7 (frontier 7.9) mean return on 16 held-out arenas.
+    ec = EnvConfig(grid_size=12, n_agents=2, max_steps=50, study_case=4)
+    h = Happo(HappoConfig(num_envs=8, actor_minibatches=4), ec, seed=0, threads=1)
+    for _ in range(25):
+        h.iteration()
+    trained = mean_episode_return(NetworkPolicy(h.actors, "compact", seed=0), ec, 16)
+    random = mean_episode_return(RandomPolicy(2, seed=0), ec, 16)
+    assert trained > random + 3.0, (trained, random)
+
+
+def _small_args(out: Path, episodes: int, resume: bool = False) -> TrainArgs:
+    return TrainArgs(case=4, out=out, episodes=episodes, seed=7, resume=resume, num_envs=2, grid_size=12, agents=2,
+                     max_steps=20, checkpoint_every=1, eval_episodes=0, threads=1, progress=False)
+
+
+def test_resume_equals_uninterrupted_run(tmp_path) -> None:
+    assert run_train(_small_args(tmp_path / "full", 8)) == 0  # 4 updates
+    assert run_train(_small_args(tmp_path / "part", 4)) == 0  # 2 updates ...
+    assert run_train(_small_args(tmp_path / "part", 8, resume=True)) == 0  # ... then 2 more
+    a = load_tensors(tmp_path / "full" / "checkpoint" / "state.safetensors")
+    b = load_tensors(tmp_path / "part" / "checkpoint" / "state.safetensors")
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    rows_a = list(csv.DictReader(open(tmp_path / "full" / "train.csv")))
+    rows_b = list(csv.DictReader(open(tmp_path / "part" / "train.csv")))
+    assert [r["ep_return"] for r in rows_a] == [r["ep_return"] for r in rows_b] and len(rows_a) == 4
+    meta = json.loads((tmp_path / "part" / "policy.json").read_text())
+    assert meta["arch"] == "compact" and meta["study_case"] == 4 and meta["training"]["updates"] == 4
+    assert (tmp_path / "part" / "train.png").is_file()
+    pol = load_policy(tmp_path / "part", EnvConfig(grid_size=12, n_agents=2))
+    assert pol.n_agents == 2
+    with pytest.raises(UserError, match="already holds a training run"):
+        run_train(_small_args(tmp_path / "part", 8))
+    bad = _small_args(tmp_path / "part", 8, resume=True)
+    bad.seed = 8
+    with pytest.raises(UserError, match="seed"):
+        run_train(bad)
+
+
+def test_frontier_corridor_exact_steps() -> None:
+    # A 1-cell corridor y = 10, x = 0..19 in a 20x20 arena; one agent at its left end.
+    # Detection padding 2: at x the agent knows x-2..x+2, so after k steps right it knows
+    # x = 0..k+2, i.e. k+3 of the 20 free cells. 90 % = 18 cells needs k = 15, and the nearest
+    # frontier (the last known cell, 2 ahead) always lies straight ahead: exactly 15 steps.
+    grid = np.ones((20, 20), dtype=np.uint8)
+    grid[10, :] = 0
+    cfg = EnvConfig(grid_size=20, n_agents=1, max_steps=100)
+    env = BatchedExplorationEnv(cfg, num_envs=1, autoreset=False)
+    env.reset(arenas=[grid], starts=[[(10, 0)]])
+    pol = FrontierPolicy(1, seed=0)
+    for step in range(1, 101):
+        _, _, _, term, _, info = env.step(pol.act_batch(env.maps, env.action_masks))
+        if term[0]:
+            break
+    assert step == 15
+
+
+@pytest.mark.skipif(not BENCH.is_dir(), reason="explore-bench arenas not available")
+def test_frontier_explores_explore_bench_maps() -> None:
+    # Lower bound (physics of the model): team coverage is at most the union of the agents' own
+    # detections, which starts at <= 25 cells per agent and grows by <= e_max = 9 cells per agent
+    # and step, so n_steps >= (0.9·F - 25·N) / (9·N). Upper bound: every map must be explored
+    # within 400 steps (24 runs measured: 15..260 steps; the paper's HAPPO needs 454 ± 185 on
+    # random arenas).
+    from explore_viz.learn.evaluate import evaluate_policy, make_tasks
+
+    cfg = EnvConfig(max_steps=400)
+    tasks = make_tasks(12, 0, BENCH)
+    results = evaluate_policy("frontier", cfg, tasks, show_progress=False)
+    for task, r in zip(tasks, results):
+        free = int((task.arena == 0).sum())
+        assert r.reached, task.name
+        assert r.n_steps >= (0.9 * free - 25 * 4) / (9 * 4), task.name
+
+
+def test_evaluate_writes_table_files(tmp_path, capsys) -> None:
+    args = EvaluateArgs(policy=["frontier", "random"], episodes=4, max_steps=120, out=tmp_path / "ev",
+                        grid_size=12, agents=2, num_envs=2)
+    assert run_evaluate(args) == 0
+    printed = capsys.readouterr().out
+    assert "n_steps mean" in printed and "robustness" in printed and "frontier" in printed
+    data = json.loads((tmp_path / "ev" / "results.json").read_text())
+    assert set(data["summary"]) == {"frontier", "random"}
+    assert data["summary"]["frontier"]["robustness"] == 1.0  # 12x12 with 2 agents: easy
+    rows = list(csv.DictReader(open(tmp_path / "ev" / "episodes.csv")))
+    assert len(rows) == 8
+    assert (tmp_path / "ev" / "steps.png").is_file() and (tmp_path / "ev" / "coverage.png").is_file()
+    # Same seed -> the same arenas and the same numbers.
+    assert run_evaluate(EvaluateArgs(policy=["frontier"], episodes=4, max_steps=120, grid_size=12, agents=2,
+                                     num_envs=2, out=tmp_path / "ev2")) == 0
+    again = json.loads((tmp_path / "ev2" / "results.json").read_text())
+    assert again["summary"]["frontier"] == data["summary"]["frontier"]
+    with pytest.raises(UserError, match="no such file"):
+        run_evaluate(EvaluateArgs(policy=["frontier"], arenas=tmp_path / "missing.json"))
+
+
+def test_ctrl_c_saves_and_exits_cleanly(tmp_path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "run"
+    code = ("import sys; from pathlib import Path; from explore_viz.learn.train import TrainArgs, run_train; "
+            f"sys.exit(run_train(TrainArgs(out=Path({str(out)!r}), episodes=100000, num_envs=2, grid_size=12, agents=2, "
+            "max_steps=20, checkpoint_every=1000, eval_episodes=0, progress=False)))")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 60
+        while not (out / "checkpoint" / "state.json").is_file() and time.time() < deadline:
+            time.sleep(0.2)
+        time.sleep(1.0)  # a few updates
+        proc.send_signal(signal.SIGINT)
+        output, _ = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, output
+    assert "interrupted" in output
+    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    assert state["update_idx"] >= 1  # saved at the interruption, not only at the start
+    rows = list(csv.DictReader(open(out / "train.csv")))
+    assert len(rows) == state["update_idx"]
+
+
+def test_imitation_warm_start_and_init_from(tmp_path) -> None:
+    args = _small_args(tmp_path / "bc", 2)
+    args.imitate_frontier = 600
+    args.critic_warmup = 1
+    assert run_train(args) == 0
+    meta = json.loads((tmp_path / "bc" / "imitation" / "policy.json").read_text())
+    assert meta["training"]["imitation"]["samples"] >= 600
+    warm = _small_args(tmp_path / "warm", 2)
+    warm.init_from = tmp_path / "bc" / "imitation"
+    assert run_train(warm) == 0
+    bad = _small_args(tmp_path / "bad", 2)
+    bad.init_from = tmp_path / "bc" / "imitation"
+    bad.agents = 3
+    with pytest.raises(UserError, match="controls 2 agents"):
+        run_train(bad)
