@@ -112,6 +112,9 @@ def test_evaluate_writes_table_files(tmp_path, capsys) -> None:
     rows = list(csv.DictReader(open(tmp_path / "ev" / "episodes.csv")))
     assert len(rows) == 8
     assert (tmp_path / "ev" / "steps.png").is_file() and (tmp_path / "ev" / "coverage.png").is_file()
+    md = (tmp_path / "ev" / "results.md").read_text().splitlines()
+    assert md[2].startswith("| frontier |") and md[2].endswith("| 1.00 |")
+    assert any(line.startswith("| paper case 4 | 454.33 |") for line in md)
     # Same seed -> the same arenas and the same numbers.
     assert run_evaluate(EvaluateArgs(policy=["frontier"], episodes=4, max_steps=120, grid_size=12, agents=2,
                                      num_envs=2, out=tmp_path / "ev2")) == 0

@@ -29,7 +29,9 @@ from tqdm import tqdm
 
 from explore_viz.env import BatchedExplorationEnv, EnvConfig, load_arena, metrics
 from explore_viz.errors import UserError
+from explore_viz.fileio import atomic_write_text
 from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn.paper import markdown_table
 
 EVAL_SEED_OFFSET = 10**6
 
@@ -247,6 +249,7 @@ def write_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
                 w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
                             r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
     os.replace(tmp, out / "episodes.csv")
+    atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
     plot_results(out, config, results)
 
 
@@ -335,7 +338,7 @@ def run_evaluate(args: EvaluateArgs) -> int:
     if args.out is not None:
         args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
         write_outputs(Path(args.out), config, args_dict, results, summaries)
-        print(f"wrote {Path(args.out) / 'results.json'}, episodes.csv, steps.png, coverage.png")
+        print(f"wrote {Path(args.out) / 'results.json'}, results.md, episodes.csv, steps.png, coverage.png")
     return 0
 
 
