@@ -26,6 +26,7 @@ import numpy as np
 from explore_viz.env import Arena, EnvConfig, ExplorationEnv, load_arena, metrics, save_arena
 from explore_viz.env.arena import free_components as _free_labels
 from explore_viz.env.grid import ACTION_NAMES, COMM, N_ACTIONS, STAY, network_ids
+from explore_viz.paths import policies_dirs
 from explore_viz.errors import UserError
 
 APP_MAX_STEPS = 1000
@@ -59,15 +60,19 @@ class SimEnv(Protocol):
 
 
 def default_policy() -> str:
-    """`policies/case4` when that folder exists (relative to the working folder), else frontier."""
-    return "policies/case4" if Path("policies/case4").is_dir() else "frontier"
+    """`policies/case4` (in the working folder, else the shipped one), else frontier."""
+    for d in policies_dirs():
+        if (d / "case4" / "policy.json").is_file():
+            return str(d / "case4")
+    return "frontier"
 
 
 def policy_choices() -> list[str]:
     """Every policy folder in policies/, then frontier, random, and manual (the user picks)."""
     from explore_viz.learn.policy import available_policies
 
-    return [*dict.fromkeys(available_policies("policies")), MANUAL]
+    found = [p for d in policies_dirs() for p in available_policies(d)]
+    return [*dict.fromkeys(found), MANUAL]
 
 
 def make_policy(spec: str, config: Any, seed: int) -> Any:

@@ -34,13 +34,14 @@ import numpy as np
 from scipy import ndimage
 
 from explore_viz.fileio import atomic_write_text, read_json
+from explore_viz.paths import STATIC_DIR
 from explore_viz.errors import UserError
 
 if TYPE_CHECKING:
     from explore_viz.env.arena import Arena
 
 ROBOT_RADIUS = 0.105  # TurtleBot3 Burger footprint radius (m)
-WORLDS_DIR = Path(__file__).resolve().parents[2] / "static" / "worlds"
+WORLDS_DIR = STATIC_DIR / "worlds"
 
 
 @dataclass(frozen=True)
