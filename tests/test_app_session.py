@@ -253,9 +253,15 @@ def test_upload_bytes_loads_the_arena(session: Session, tmp_path: Path) -> None:
 def test_policy_choices_and_default(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     from explore_viz.app.session import default_policy, policy_choices
 
+    import explore_viz.paths as paths
+
     monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(paths, "SHIPPED_POLICIES", tmp_path / "shipped")  # no shipped policies
     assert default_policy() == "frontier"
     assert policy_choices()[-3:] == ["frontier", "random", "manual"]
+    (tmp_path / "shipped" / "case1").mkdir(parents=True)
+    (tmp_path / "shipped" / "case1" / "policy.json").write_text("{}")
+    assert policy_choices()[0] == str(tmp_path / "shipped" / "case1")  # found from anywhere
     (tmp_path / "policies" / "case4").mkdir(parents=True)
     (tmp_path / "policies" / "case4" / "policy.json").write_text("{}")
     assert default_policy() == "policies/case4"

@@ -71,7 +71,7 @@ def policy_choices() -> list[str]:
     """Every policy folder in policies/, then frontier, random, and manual (the user picks)."""
     from explore_viz.learn.policy import available_policies
 
-    found = [p for d in policies_dirs() for p in available_policies(d)]
+    found = [p for d in policies_dirs() for p in available_policies(d)] + available_policies(None)
     return [*dict.fromkeys(found), MANUAL]
 
 

@@ -208,10 +208,10 @@ def load_policy(spec: str | os.PathLike, config: EnvConfig | None = None, seed: 
     return NetworkPolicy(actors, meta["arch"], name=name, deterministic=deterministic, seed=seed, meta=meta)
 
 
-def available_policies(policies_dir: str | os.PathLike = "policies") -> list[str]:
+def available_policies(policies_dir: str | os.PathLike | None = "policies") -> list[str]:
     """Policy folders under ``policies_dir`` (those holding a policy.json) + the baselines."""
-    root = Path(policies_dir)
     found = []
-    if root.is_dir():
+    root = Path(policies_dir) if policies_dir is not None else None
+    if root is not None and root.is_dir():
         found = sorted(str(p) for p in root.iterdir() if (p / "policy.json").is_file())
     return found + list(BUILTIN)
