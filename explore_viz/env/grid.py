@@ -10,7 +10,6 @@ from __future__ import annotations
 import numpy as np
 
 FREE, OCCUPIED, UNKNOWN = 0, 1, 2
-CELL_NAMES = {FREE: "free", OCCUPIED: "occupied", UNKNOWN: "unknown"}
 
 # Transmission-map values.
 TM_OUTSIDE, TM_INSIDE, TM_LINKED_AGENT, TM_SELF = 0, 1, 2, 3
@@ -19,7 +18,6 @@ TM_OUTSIDE, TM_INSIDE, TM_LINKED_AGENT, TM_SELF = 0, 1, 2, 3
 ACTION_NAMES: tuple[str, ...] = (
     "up", "up-right", "right", "down-right", "down", "down-left", "left", "up-left", "stay", "comm",
 )
-ACTION_ARROWS: tuple[str, ...] = ("↑", "↗", "→", "↘", "↓", "↙", "←", "↖", "·", "comm")
 N_ACTIONS = 10
 N_MOVES = 8
 STAY = 8

@@ -39,7 +39,6 @@ class ExplorationEnv(ParallelEnv):
         self._seeded = False
         self._done = True
         self.trajectories: dict[AgentID, list[tuple[int, int]]] = {}
-        self.d_shared_per_agent = np.zeros(self.config.n_agents, dtype=np.int64)
 
     # spaces are cached so every call returns the same object (PettingZoo API test)
     @functools.lru_cache(maxsize=None)
@@ -67,7 +66,6 @@ class ExplorationEnv(ParallelEnv):
         self.agents = list(self.possible_agents)
         self._done = False
         self.trajectories = {a: [self.positions[a]] for a in self.agents}
-        self.d_shared_per_agent[:] = 0
         coverage = self.core.coverage[0].tolist()
         network = self.core.reach[0].argmax(axis=-1).tolist()
         infos = {a: {"coverage": coverage[k], "discovered": 0, "comm_gain": 0, "network": network[k],
@@ -89,7 +87,6 @@ class ExplorationEnv(ParallelEnv):
         for a, p in self.positions.items():
             self.trajectories[a].append(p)
         gain = info["comm_gain"][0]
-        self.d_shared_per_agent += gain
         coverage = info["coverage"][0].tolist()
         discovered = info["discovered"][0].tolist()
         gain_l = gain.tolist()
