@@ -352,23 +352,24 @@ class Recorder:
             self.steps_logged += 1
             self._end_of_step()
 
+    def _flush_locked(self) -> None:
+        self._flush_rows()
+        if self._attached:
+            self._rec.flush()
+
     def flush(self) -> None:
         """Send every buffered step and wait until rerun has written it to its sink."""
         with self._lock:
-            if self._closed:
-                return
-            self._flush_rows()
-            if self._attached:
-                self._rec.flush()
+            if not self._closed:
+                self._flush_locked()
 
     def close(self) -> None:
         """Flush, finalize the file (footer) and release the stream. Idempotent."""
         with self._lock:
             if self._closed:
                 return
-            self._flush_rows()
+            self._flush_locked()
             if self._attached:
-                self._rec.flush()
                 if self._memory is not None:
                     self._take_piece()
                 self._rec.disconnect()
