@@ -22,7 +22,7 @@ import numpy as np
 from explore_viz.env.arena import Start, generate_arena, validate_arena, validate_starts
 from explore_viz.env.config import EnvConfig
 from explore_viz.env import kernels
-from explore_viz.env.grid import FREE, N_ACTIONS, OCCUPIED, UNKNOWN
+from explore_viz.env.grid import N_ACTIONS, UNKNOWN, merge_maps
 
 SPECIFIC, COLLABORATIVE, TRANSMISSION = 0, 1, 2
 # reward_terms: each term as it enters the agent's reward (p is the case's weight on r_com).
@@ -198,8 +198,7 @@ class BatchedExplorationEnv:
         B, N, n = self.num_envs, self.n_agents, self.n
         co = self.maps[:, :, COLLABORATIVE]
         out = np.zeros((B, STATE_CHANNELS, n, n), dtype=np.uint8)
-        out[:, 0] = np.where((co == OCCUPIED).any(axis=1), OCCUPIED,
-                             np.where((co == FREE).any(axis=1), FREE, UNKNOWN))  # the union rule
+        out[:, 0] = merge_maps(co, axis=1)
         pos = self.positions
         out.reshape(B, STATE_CHANNELS, -1)[self._env_index, 1, pos[..., 0] * n + pos[..., 1]] = (
             np.arange(1, N + 1, dtype=np.uint8))

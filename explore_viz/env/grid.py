@@ -29,12 +29,12 @@ MOVES = np.array(
 ACTION_DELTAS = np.concatenate([MOVES, np.zeros((2, 2), dtype=np.int64)])
 
 
-def merge_maps(maps: np.ndarray) -> np.ndarray:
-    """Union of occupancy maps ``[k, n, n]`` (Eq. 1): a cell known in any map is known; where
-    maps disagree (only sensed maps can), occupied wins."""
+def merge_maps(maps: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Union of occupancy maps stacked on ``axis`` (Eq. 1): a cell known in any map is known;
+    where maps disagree (only sensed maps can), occupied wins."""
     maps = np.asarray(maps)
-    any_occupied = (maps == OCCUPIED).any(axis=0)
-    any_free = (maps == FREE).any(axis=0)
+    any_occupied = (maps == OCCUPIED).any(axis=axis)
+    any_free = (maps == FREE).any(axis=axis)
     return np.where(any_occupied, OCCUPIED, np.where(any_free, FREE, UNKNOWN)).astype(np.uint8)
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from explore_viz.env.grid import FREE, OCCUPIED, UNKNOWN
+from explore_viz.env.grid import FREE, OCCUPIED, UNKNOWN, merge_maps
 
 AGENT_COLORS = np.array(
     [(228, 26, 28), (55, 126, 184), (77, 175, 74), (152, 78, 163), (255, 127, 0),
@@ -38,7 +38,7 @@ def render_rgb(arena: np.ndarray, maps: np.ndarray, positions: np.ndarray, links
                scale: int = 10) -> np.ndarray:
     """The true arena, dimmed where no agent knows it, with agents and their direct links."""
     n = arena.shape[0]
-    team = maps[:, 1].min(axis=0)  # union of collaborative maps (grid maps agree with truth)
+    team = merge_maps(maps[:, 1])  # what the team knows
     base = np.where(arena == OCCUPIED, OCCUPIED, FREE)
     colors = MAP_COLORS[base].astype(np.float32)
     unknown = team == UNKNOWN
