@@ -129,8 +129,8 @@ def test_trajectory_and_heading(app) -> None:
         s.step()
     app.refresh()
     pts = app.view.trajs[0].points
-    assert pts.shape == (3, 2, 3)
-    assert np.allclose(pts[-1, 1, :2], [0.75, 2.25])  # (y, x) = (4, 1)
+    assert pts.shape == (1, 2, 3)  # three moves up: one straight segment
+    assert np.allclose(pts[0, :, :2], [[0.75, 0.75], [0.75, 2.25]])  # (y, x) = (1, 1) -> (4, 1)
     assert grid_heading(np.array([[1, 1], [2, 1], [2, 1]])) == pytest.approx(np.pi / 2)
 
 
@@ -238,3 +238,16 @@ def test_drag_start_snaps_to_cell(app) -> None:
     app._on_start_drag(None, "agent_2", 0.1, 0.1)  # onto the wall: refused, gizmo put back
     assert app.session.starts[2] == (15, 10)
     assert np.allclose(app.view.start_gizmos[2].position[:2], (5.25, 7.75))
+
+
+def test_path_segments_merge_runs_and_repeats() -> None:
+    from explore_viz.app.scene import path_segments
+
+    # right, right, stay, back left (a repeat), diagonal down-right... in (y, x)
+    path = np.array([[1, 1], [1, 2], [1, 3], [1, 3], [1, 2], [2, 3], [3, 4], [3, 3]])
+    got = {tuple(map(tuple, s)) for s in path_segments(path).tolist()}
+    assert got == {((1, 1), (1, 3)),  # (1,1)-(1,2)-(1,3) and the walk back: one piece
+                   ((1, 2), (3, 4)),  # two diagonal moves merged
+                   ((3, 3), (3, 4))}  # the last move left, stored in canonical direction
+    assert path_segments(np.array([[5, 5], [5, 5]])).tolist() == [[[5, 5], [5, 5]]]  # only stays
+    assert path_segments(np.zeros((0, 2))).shape == (0, 2, 2)

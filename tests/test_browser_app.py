@@ -208,3 +208,72 @@ def test_record_toggle_and_export_download(live: Live) -> None:
     page.get_by_label("Record", exact=True).uncheck()
     _wait_text(page, r"stopped; last recording in memory can be exported")
     assert live.session.recorder is None
+
+
+def _top_down_over(live: Live, x: float, y: float, height: float = 8.0) -> float:
+    """Point every client's camera straight down at world (x, y); returns pixels per metre at
+    the ground (canvas centre = (x, y), +x right, +y up on screen)."""
+    import math
+
+    for c in live.app.server.get_clients().values():
+        c.camera.up_direction = (0.0, 0.0, 1.0)
+        c.camera.position = (x, y - 0.05, height)  # a hair off vertical: "up" stays defined
+        c.camera.look_at = (x, y, 0.0)
+    live.page.wait_for_timeout(1500)
+    fov = next(iter(live.app.server.get_clients().values())).camera.fov  # vertical, radians
+    box = live.page.locator("canvas").first.bounding_box()
+    return box["height"] / 2 / (height * math.tan(fov / 2))
+
+
+def _plane_handle(page: Any) -> tuple[float, float]:
+    """Screen position of the XY-plane handle (the blue square) of the gizmo at the canvas centre."""
+    from PIL import Image
+
+    box = page.locator("canvas").first.bounding_box()
+    cx, cy = int(box["x"] + box["width"] / 2), int(box["y"] + box["height"] / 2)
+    page.mouse.move(box["x"] + 5, box["y"] + box["height"] - 5)  # a hovered handle turns yellow
+    page.wait_for_timeout(400)
+    img = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+    win = img[cy - 60: cy + 1, cx: cx + 61]  # the handle sits up and right of the gizmo's origin
+    r, g, b = win[..., 0], win[..., 1], win[..., 2]
+    ys, xs = np.nonzero((b > 200) & (r < 90) & (g > 90) & (g < 170))
+    assert len(xs) > 50, "no drag handle found at the start gizmo"
+    return cx + float(xs.mean()), cy - 60 + float(ys.mean())
+
+
+def _drag(page: Any, start: tuple[float, float], dx: float, dy: float) -> None:
+    page.mouse.move(*start)
+    page.mouse.down()
+    page.mouse.move(start[0] + dx, start[1] + dy, steps=12)
+    page.mouse.up()
+
+
+def test_drag_start_positions_in_the_browser(live: Live) -> None:
+    """A real drag of agent_2's start gizmo: the start snaps to the cell under it; a drag onto an
+    obstacle is refused with a visible message and the start stays."""
+    _restart(live)
+    s, page = live.session, live.page
+    l = s.config.cell_size
+    page.get_by_text("Edit", exact=True).click()
+    page.get_by_label("Drag starts", exact=True).check()
+    try:
+        y0, x0 = s.starts[2]
+        ppm = _top_down_over(live, (x0 + 0.5) * l, (y0 + 0.5) * l)
+        _drag(page, _plane_handle(page), 3 * l * ppm, 3 * l * ppm)  # 3 cells right, 3 down (-y)
+        _wait_text(page, r"agent_2 at \(37, 43\)")
+        assert s.starts[2] == (37, 43) and s.snapshot().positions[2].tolist() == [37, 43]
+
+        s.toggle_cell(37, 45, 1)  # an obstacle two cells right of the new start
+        live.app.refresh(sync_inputs=True, force_agents=True)
+        ppm = _top_down_over(live, (43 + 0.5) * l, (37 + 0.5) * l)
+        _drag(page, _plane_handle(page), 2 * l * ppm, 0.0)
+        _wait_text(page, r"agent_2's start \(37, 45\) would be on an obstacle")
+        assert s.starts[2] == (37, 43)
+        gizmo = live.app.view.start_gizmos[2].position
+        assert np.allclose(gizmo[:2], [(43 + 0.5) * l, (37 + 0.5) * l])  # put back
+    finally:
+        page.get_by_label("Drag starts", exact=True).uncheck()
+        cam = live.app.server.initial_camera
+        for c in live.app.server.get_clients().values():
+            c.camera.position, c.camera.look_at = cam.position, cam.look_at
+        page.wait_for_timeout(1000)

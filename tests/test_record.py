@@ -385,3 +385,137 @@ def test_other_sizes(tmp_path, grid_size, n_agents):
     for t, m in enumerate(maps):
         np.testing.assert_array_equal(decode_map(ent.latest_at(t, BUF)[0], grid_size), m)
     assert len(data["/metrics/jaccard"].rows_with(SCALARS)) == len(maps)
+
+
+# ------------------------------------------------------------------------------ the writer process
+
+def _rows_by_entity(data: dict) -> dict:
+    """Entity -> sorted list of (step, component, repr of its instances): comparable across files
+    (chunk boundaries may differ, rows may not)."""
+    out = {}
+    for path, ent in data.items():
+        rows = []
+        for s, v in zip(ent.steps, ent.values):
+            for comp, inst in v.items():
+                rows.append((-1 if s is None else s, comp, repr([np.asarray(x).tolist() if isinstance(x, np.ndarray)
+                                                                 else x for x in inst])))
+        out[path] = sorted(rows)
+    return out
+
+
+def test_background_writer_writes_what_the_inline_writer_writes(tmp_path):
+    """File recordings run the writer in its own process; the rows must be the same as with the
+    writer in this process (two episodes, several flushes, double-buffered blocks)."""
+    files = {}
+    for background in (True, False):
+        path = tmp_path / f"{'bg' if background else 'inline'}.rrd"
+        rec = Recorder(path, flush_steps=8, background=background)
+        assert rec.background is background
+        for seed in (1, 2):
+            _run(path, 30, forced=seed == 1, seed=seed, rec=rec)
+        rec.close()
+        files[background] = _rows_by_entity(read_recording(path))
+    assert files[True].keys() == files[False].keys()
+    assert "/agents/agent_2/collaborative" in files[True]
+    for path in files[True]:
+        if path != "/__properties":  # recording start time
+            assert files[True][path] == files[False][path], path
+    steps = [s for s, comp, _ in files[True]["/metrics/team_coverage"] if comp == SCALARS]
+    assert steps == list(range(62))  # 2 x (reset + 30 steps) on one timeline
+
+
+_CRASH_SCRIPT = """
+import os, signal, sys
+import numpy as np
+from explore_viz.env import EnvConfig, ExplorationEnv
+from explore_viz.record import Recorder
+env = ExplorationEnv(EnvConfig(max_steps=100))
+rec = Recorder(sys.argv[1], flush_steps=10)
+obs, infos = env.reset(seed=0)
+rec.log_reset(env, infos)
+for t in range(24):
+    obs, r, te, tr, infos = env.step({a: 9 if t % 3 else 0 for a in env.agents})
+    rec.log_step(env, None, r, infos, terminations=te, truncations=tr)
+if sys.argv[2] == "kill":
+    os.kill(os.getpid(), signal.SIGKILL)  # no close, no atexit
+# "exit": the script ends without rec.close()
+"""
+
+
+@pytest.mark.parametrize("how,expected", [("kill", 20), ("exit", 25)])
+def test_crash_or_forgotten_close_keeps_the_recording(tmp_path, how, expected):
+    """SIGKILL of the recording process loses only the steps not handed over (blocks of 10: the
+    reset row + 19 steps reached the writer, 5 did not); a script that never calls close() gets
+    every step. Either way the writer finishes the file with its footer."""
+    path = tmp_path / f"{how}.rrd"
+    proc = subprocess.run([sys.executable, "-c", _CRASH_SCRIPT, str(path), how], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == (-9 if how == "kill" else 0), proc.stderr[-500:]
+    import time
+
+    deadline = time.monotonic() + 30  # after a kill, the writer finishes on its own
+    while time.monotonic() < deadline:
+        if path.exists() and subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)],
+                                            capture_output=True).returncode == 0:
+            break
+        time.sleep(0.2)
+    verify = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr[-500:]
+    steps = [s for s, _ in read_recording(path)["/metrics/team_coverage"].rows_with(SCALARS)]
+    assert steps == list(range(expected))
+
+
+def test_writer_process_death_is_a_clear_error(tmp_path):
+    env = ExplorationEnv(EnvConfig(max_steps=50))
+    rec = Recorder(tmp_path / "dead.rrd", flush_steps=4)
+    obs, infos = env.reset(seed=0)
+    rec.log_reset(env, infos)
+    rec._sink._proc.kill()
+    rec._sink._proc.wait()
+    with pytest.raises(RuntimeError, match="recording failed .*writer process exited with code -9"):
+        for _ in range(20):
+            obs, r, te, tr, infos = env.step({a: 9 for a in env.agents})
+            rec.log_step(env, None, r, infos, terminations=te, truncations=tr)
+        rec.flush()
+    with pytest.raises(RuntimeError, match="recording failed"):
+        rec.close()
+    rec.close()  # idempotent after the error
+
+
+class _WithoutCore:
+    """The env seen through its documented views only (no batched core): the recorder's generic
+    capture path, as used for envs other than ExplorationEnv."""
+
+    def __init__(self, env: ExplorationEnv) -> None:
+        self._env = env
+
+    def __getattr__(self, name: str):
+        if name == "core":
+            raise AttributeError(name)
+        return getattr(self._env, name)
+
+
+def test_fast_capture_equals_the_generic_capture(tmp_path):
+    """log_step reads an ExplorationEnv's batched core directly; the rows must be exactly what
+    the generic path (maps, positions, links and infos through the public views) produces."""
+    files = {}
+    for fast in (True, False):
+        path = tmp_path / f"{'fast' if fast else 'generic'}.rrd"
+        env = ExplorationEnv(EnvConfig(max_steps=25))
+        view = env if fast else _WithoutCore(env)
+        rng = np.random.default_rng(5)
+        with Recorder(path, flush_steps=7, background=False) as rec:
+            obs, infos = env.reset(seed=5, options={"starts": STARTS})
+            rec.log_reset(view, infos)
+            assert rec._fast is fast
+            t = 0
+            while env.agents:
+                t += 1
+                actions = _forced_actions(obs, t, rng)
+                obs, rewards, terms, truncs, infos = env.step(actions)
+                rec.log_step(view, actions, rewards, infos, terminations=terms, truncations=truncs)
+        files[fast] = _rows_by_entity(read_recording(path))
+    assert any("merge" in r[2] for r in files[True]["/events"])  # the forced comm steps merged
+    for path in files[True]:
+        if path != "/__properties":
+            assert files[True][path] == files[False][path], path

@@ -78,6 +78,54 @@ def scan_points(pose: tuple[float, float, float], ranges: np.ndarray, z: float =
     return out
 
 
+# Canonical directions of a grid move, (dy, dx) with the first nonzero component positive.
+_DIRECTIONS = np.array([[0, 1], [1, 0], [1, 1], [1, -1]], dtype=np.int64)
+
+
+def path_segments(cells: np.ndarray) -> np.ndarray:
+    """A grid path ``int [T, 2]`` of (y, x) cells as the fewest segments that draw it:
+    ``int [S, 2, 2]`` endpoint cells. Stays are dropped, a move walked more than once (either
+    way) is drawn once, and collinear moves that touch are merged into one segment. Why: fat
+    line segments cost the browser per segment every frame (software WebGL: ~25 ms per 1000),
+    and a 1000-step random walk is ~1000 moves but a few hundred distinct straight pieces.
+
+    Assumes one-cell moves (the grid world); longer jumps are kept as they are.
+    """
+    p = np.asarray(cells, dtype=np.int64).reshape(-1, 2)
+    if len(p) == 0:
+        return np.zeros((0, 2, 2), np.int64)
+    p = p[np.concatenate([[True], (np.diff(p, axis=0) != 0).any(axis=1)])]
+    if len(p) < 2:
+        return np.stack([p[:1], p[:1]], axis=1)
+    a, b = p[:-1], p[1:]
+    d = b - a
+    flip = (d[:, 0] < 0) | ((d[:, 0] == 0) & (d[:, 1] < 0))
+    start = np.where(flip[:, None], b, a)
+    d = np.where(flip[:, None], -d, d)
+    unit = (np.abs(d) <= 1).all(axis=1)
+    long = np.stack([start[~unit], start[~unit] + d[~unit]], axis=1)
+    start, d = start[unit], d[unit]
+    dir_id = (d[:, None, :] == _DIRECTIONS[None]).all(axis=2).argmax(axis=1)
+    # the line a move lies on, and its position along that line
+    y, x = start[:, 0], start[:, 1]
+    line = np.select([dir_id == 0, dir_id == 1, dir_id == 2], [y, x, x - y], x + y)
+    along = np.where(dir_id == 0, x, y)
+    keys = np.unique(np.stack([dir_id, line, along], axis=1), axis=0)  # sorted: dir, line, along
+    new_run = np.ones(len(keys), bool)
+    new_run[1:] = (keys[1:, 0] != keys[:-1, 0]) | (keys[1:, 1] != keys[:-1, 1]) | (keys[1:, 2] != keys[:-1, 2] + 1)
+    first = np.flatnonzero(new_run)
+    last = np.r_[first[1:], len(keys)] - 1
+    runs = keys[first]
+    length = keys[last, 2] - keys[first, 2] + 1
+    dirs = _DIRECTIONS[runs[:, 0]]
+    ly, al = runs[:, 1], runs[:, 2]
+    sy = np.select([runs[:, 0] == 0, runs[:, 0] == 1, runs[:, 0] == 2], [ly, al, al], al)
+    sx = np.select([runs[:, 0] == 0, runs[:, 0] == 1, runs[:, 0] == 2], [al, ly, al + ly], ly - al)
+    s0 = np.stack([sy, sx], axis=1)
+    merged = np.stack([s0, s0 + dirs * length[:, None]], axis=1)
+    return np.concatenate([merged, long.reshape(-1, 2, 2)], axis=0)
+
+
 def grid_heading(traj: np.ndarray) -> float:
     """Yaw (rad, CCW from +x) of the last move in a cell trajectory [T, 2] (y, x); 0 if none."""
     if len(traj) >= 2:
@@ -320,14 +368,15 @@ class SceneView:
                 h.visible = self.show_squares
             if snap.pose_trails is not None:
                 xy = snap.pose_trails[i][:, :2].astype(np.float32)
+                pts = np.zeros((max(1, len(xy) - 1), 2, 3), np.float32)
+                if len(xy) >= 2:
+                    pts[:, 0, :2], pts[:, 1, :2] = xy[:-1], xy[1:]
+                elif len(xy) == 1:
+                    pts[0, 0, :2] = pts[0, 1, :2] = xy[0]
             else:
-                xy = (snap.trajectories[i][:, ::-1].astype(np.float32) + 0.5) * l
-            tr = xy
-            pts = np.zeros((max(1, len(tr) - 1), 2, 3), np.float32)
-            if len(tr) >= 2:
-                pts[:, 0, :2], pts[:, 1, :2] = xy[:-1], xy[1:]
-            elif len(tr) == 1:
-                pts[0, 0, :2] = pts[0, 1, :2] = xy[0]
+                seg = path_segments(snap.trajectories[i])
+                pts = np.zeros((max(1, len(seg)), 2, 3), np.float32)
+                pts[: len(seg), :, :2] = (seg[:, :, ::-1].astype(np.float32) + 0.5) * l
             pts[:, :, 2] = 0.04
             self.trajs[i].points = pts
         self._draw_edges(snap)

@@ -64,9 +64,14 @@ at the episode's first step. The default blueprint (``build_blueprint``, embedde
 lays out the arena, the time series, the event log and a row of per-agent map tabs
 (collaborative / specific / transmission) on the ``step`` timeline.
 
-Streaming: rows are buffered and sent every ``flush_steps`` (256) steps or ``flush_seconds`` (1 s),
-and at ``flush()`` / ``close()`` / ``drain_bytes()`` / the next ``log_reset``; a crash loses at
-most the rows since the last flush. ``close()`` writes the file footer (``rerun rrd verify``).
+Streaming: ``log_step`` copies the step's state into a buffer; every ``flush_steps`` (256) steps
+or ``flush_seconds`` (1 s), and at ``flush()`` / ``close()`` / ``drain_bytes()`` / the next
+``log_reset``, the buffered steps go to the writer, which turns them into rows and streams them
+to the file. File recordings run the writer in a process of its own (``python -m
+explore_viz.record.worker``, fed through shared memory; ``Recorder(..., background=False)``
+keeps it in-process; memory recordings always are). A crash of the recording process loses at
+most the steps since the last flush: the writer then finishes the file itself. ``close()``
+(also run at interpreter exit) writes the footer (``rerun rrd verify``).
 Reading back: ``explore_viz.record.readback.read_recording(path)`` (rerun's ``RrdReader``).
 """
 

@@ -5,18 +5,19 @@ masked-random actions from a seeded generator, so a recorded and an unrecorded e
 the same seed step through the same states. "Stepping alone" = drawing the actions + env.step.
 
 Figures:
-- per-step overhead: episodes alternate recorded / not recorded, the recorded ones all going
-  into one file (as in the app or a long run), so the cost per step includes capturing, the
-  flushes and each episode's start (constants, ground truth), but not opening/closing files;
-- per-file cost: opening a recording (default blueprint), its first reset and close (footer);
-- one-episode file: ``explore-viz record`` style, one 200-step episode per file, all costs in;
+- per-step overhead: episodes alternate not recorded / recorded (writer process, the default
+  for files) / recorded with the writer in this process, each recorded mode into one file (as
+  in the app or a long run), so the cost per step includes capturing, hand-offs and each
+  episode's start, and the wait at close for the last block; not the file's open;
+- the writer process's own CPU per step (it runs on another core);
+- per-file cost: opening a recording (writer process start, blueprint), a reset and close;
 - bytes per step of the recording.
 Medians over ``repeats``; the machine may be busy, so interleaving keeps the ratio fair.
 """
 
 from __future__ import annotations
 
-import statistics
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -57,37 +58,55 @@ def _episode(env: ExplorationEnv, seed: int, rec: Recorder | None, close: bool =
     return steps, time.perf_counter() - t0, time.process_time() - c0
 
 
-def bench_record(episodes: int = 4, repeats: int = 5, seed: int = 0, verbose: bool = True) -> dict[str, Any]:
-    """Recording overhead per step (steady and one-episode files), per-file cost, bytes per step.
+def _process_cpu(pid: int) -> float:
+    """CPU seconds (user + system) a live process has used so far (Linux /proc; 0 elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
-    Per mode the best of ``repeats`` rounds is kept (the least disturbed by other processes);
-    overheads are given on wall-clock time and on process CPU time (which counts rerun's
-    background writer threads too)."""
+
+def bench_record(episodes: int = 4, repeats: int = 5, seed: int = 0, verbose: bool = True) -> dict[str, Any]:
+    """Recording overhead per step (writer in its own process, the default for files, and in
+    this process), the writer's CPU, per-file cost, bytes per step.
+
+    Per mode the best of ``repeats`` rounds is kept (the least disturbed by other processes)."""
     env = ExplorationEnv(EnvConfig())
-    modes = ("alone", "steady", "single")
+    modes = ("alone", "steady", "inline")
     wall: dict[str, list[float]] = {m: [] for m in modes}
     cpu: dict[str, list[float]] = {m: [] for m in modes}
+    writer_cpu: list[float] = []
     fixed: list[float] = []
     with tempfile.TemporaryDirectory(prefix="explore-viz-bench-") as d:
-        _episode(env, seed + 10_000, Recorder(Path(d) / "warm.rrd"), close=True)  # JIT, caches
+        _episode(env, seed + 10_000, Recorder(Path(d) / "warm.rrd", background=False), close=True)  # JIT, caches
         bytes_per_step = 0.0
         for r in range(repeats):
-            rec = Recorder(Path(d) / f"steady{r}.rrd")
+            recs = {"steady": Recorder(Path(d) / f"steady{r}.rrd"),
+                    "inline": Recorder(Path(d) / f"inline{r}.rrd", background=False)}
+            recs["steady"].flush()  # the writer process is up (its start is a per-file cost)
+            writer_pid = recs["steady"]._sink._proc.pid
+            c0 = _process_cpu(writer_pid)
             tot = {m: [0, 0.0, 0.0] for m in modes}
             for e in range(episodes):
                 for m in modes:
-                    target = None if m == "alone" else rec if m == "steady" else Recorder(Path(d) / f"s{r}_{e}.rrd")
-                    n, w, c = _episode(env, seed + e, target, close=(m == "single"))
+                    n, w, c = _episode(env, seed + e, recs.get(m))
                     tot[m][0] += n
                     tot[m][1] += w
                     tot[m][2] += c
-            rec.close()
+            t0 = time.perf_counter()
+            recs["steady"].flush()  # the tail of the last episode is written here: count it
+            tail = time.perf_counter() - t0
+            writer_cpu.append((_process_cpu(writer_pid) - c0) / tot["steady"][0])
+            recs["steady"].close()
+            tot["steady"][1] += tail
+            recs["inline"].close()
             if r == 0:
                 bytes_per_step = (Path(d) / "steady0.rrd").stat().st_size / tot["steady"][0]
             for m in modes:
                 wall[m].append(tot[m][1] / tot[m][0])
                 cpu[m].append(tot[m][2] / tot[m][0])
-            t0 = time.perf_counter()  # per-file cost: open (blueprint), one reset, close (footer)
+            t0 = time.perf_counter()  # per-file cost: open (writer process, blueprint), one reset, close
             obs, infos = env.reset(seed=seed)
             with Recorder(Path(d) / f"empty{r}.rrd") as empty:
                 empty.log_reset(env, infos)
@@ -100,23 +119,27 @@ def bench_record(episodes: int = 4, repeats: int = 5, seed: int = 0, verbose: bo
         "step_recorded_us": w["steady"] * 1e6,
         "overhead_us_per_step": (w["steady"] - w["alone"]) * 1e6,
         "overhead_pct": 100.0 * (w["steady"] - w["alone"]) / w["alone"],
+        "step_recorded_inline_us": w["inline"] * 1e6,
+        "inline_overhead_pct": 100.0 * (w["inline"] - w["alone"]) / w["alone"],
         "cpu_step_alone_us": c["alone"] * 1e6,
         "cpu_step_recorded_us": c["steady"] * 1e6,
         "cpu_overhead_pct": 100.0 * (c["steady"] - c["alone"]) / c["alone"],
+        "writer_cpu_us_per_step": min(writer_cpu) * 1e6,
         "file_open_close_ms": min(fixed) * 1e3,
-        "one_episode_file_overhead_pct": 100.0 * (w["single"] - w["alone"]) / w["alone"],
         "bytes_per_step": bytes_per_step,
         "target_overhead_pct": 25.0,
     }
     if verbose:
         print(f"bench record: paper defaults, masked-random actions; best of {repeats} rounds x {episodes} episodes")
-        print(f"  step alone                  {out['step_alone_us']:7.1f} µs wall   {out['cpu_step_alone_us']:7.1f} µs CPU")
-        print(f"  step + record (steady)      {out['step_recorded_us']:7.1f} µs wall   {out['cpu_step_recorded_us']:7.1f} µs CPU")
-        print(f"  overhead                    {out['overhead_pct']:7.1f} % wall     {out['cpu_overhead_pct']:7.1f} % CPU"
-              f"   (target <= 25 %)")
-        print(f"  per file: open+reset+close  {out['file_open_close_ms']:7.1f} ms")
-        print(f"  one 200-step episode/file   {out['one_episode_file_overhead_pct']:7.1f} % wall (file costs included)")
-        print(f"  size                        {out['bytes_per_step']:7.0f} B/step")
+        print(f"  step alone                    {out['step_alone_us']:7.1f} µs wall   {out['cpu_step_alone_us']:7.1f} µs CPU")
+        print(f"  step + record (writer process){out['step_recorded_us']:7.1f} µs wall   {out['cpu_step_recorded_us']:7.1f} µs CPU"
+              f" + writer {out['writer_cpu_us_per_step']:.1f} µs CPU")
+        print(f"  overhead                      {out['overhead_pct']:7.1f} % wall     {out['cpu_overhead_pct']:7.1f} % CPU"
+              f" of this process   (target <= 25 %)")
+        print(f"  writer in this process        {out['step_recorded_inline_us']:7.1f} µs wall   "
+              f"({out['inline_overhead_pct']:.1f} % overhead)")
+        print(f"  per file: open+reset+close    {out['file_open_close_ms']:7.1f} ms (writer process start included)")
+        print(f"  size                          {out['bytes_per_step']:7.0f} B/step")
     return out
 
 

@@ -5,11 +5,15 @@ See the package docstring (explore_viz/record/__init__.py) for entity paths and 
 Why it is built this way (profiled at paper defaults, where an env step costs ~55-75 µs):
 - ``rr.log`` costs 25-150 µs per entity and ``rr.send_columns`` 150-300 µs per call, mostly in
   the SDK's Python conversion layer; ~25 entities per step that way cost ~10x the env step.
-- So ``log_step`` only copies the step's state into preallocated arrays / small lists
-  (~18 µs). At a flush (every ``flush_steps`` steps or ``flush_seconds`` s, and at
-  ``close``/``drain_bytes``/the next ``log_reset``) the buffered steps become rows vectorized,
-  and each entity goes out as one arrow chunk straight to the rerun binding, with the
-  component descriptors and arrow types the SDK itself produces (looked up once).
+- So ``log_step`` only copies the step's state into a preallocated block (~6 µs: a handful of
+  array copies straight from the env's batched core). At a flush (every ``flush_steps`` steps
+  or ``flush_seconds`` s, and at ``close``/``drain_bytes``/the next ``log_reset``) the block
+  goes to the writer (``_Writer``), which turns the buffered steps into rows vectorized and
+  sends each entity as one arrow chunk straight to the rerun binding, with the component
+  descriptors and arrow types the SDK itself produces (looked up once).
+- That flush still costs ~40 µs per step, plus rerun's encoding; for file recordings the writer
+  runs in a process of its own (``explore_viz.record.worker``) on the other core, reading the
+  blocks from shared memory (two blocks: one filling while the other is written).
 - Only what changed becomes a row: a map when one of its cells changed (whole-word compare),
   positions / squares / trajectories when an agent moved, network lines when a link or a
   position changed, merge lines when merges start or stop; per-episode constants (colours,
@@ -18,6 +22,7 @@ Why it is built this way (profiled at paper defaults, where an env step costs ~5
 
 from __future__ import annotations
 
+import atexit
 import functools
 import os
 import subprocess
@@ -25,6 +30,7 @@ import tempfile
 import threading
 import time
 import uuid
+import weakref
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -156,74 +162,106 @@ def batched_mean_jaccard(specific_maps: np.ndarray) -> np.ndarray:
 
 # ------------------------------------------------------------------------------ buffers
 
-class _Block:
-    """The raw state of up to ``cap`` steps, captured by log_step and turned into rows at flush."""
+_ALIGN = 64
 
-    def __init__(self, cap: int, n_agents: int, n: int, scan_beams: int) -> None:
+
+def _block_layout(cap: int, n_agents: int, n: int, beams: int) -> list[tuple[str, tuple[int, ...], Any]]:
+    """The numeric arrays of a block: what ``_capture`` writes per step, nothing derived."""
+    N = n_agents
+    return [
+        # entity-major [agent*3 + kind, step, cell], in the env's [y, x] order (flipped when sent):
+        # an entity's rows are contiguous in time, compared as whole words at flush
+        ("maps", (N * 3, cap, n * n), np.uint8),
+        ("scans", (cap, N, max(beams, 1)), np.float32),
+        ("raw", (cap, N, 3), np.float32),  # (y, x, 0) cells or (x, y, yaw) metres
+        ("links", (cap, N, N), np.bool_),
+        ("merged", (cap, N, N), np.bool_),  # [k, j]: k received j's map this step
+        ("collided", (cap, N), np.bool_),
+        ("net", (cap, N), np.int64),
+        ("gain", (cap, N), np.int64),
+        ("action", (cap, N), np.int64),
+        ("cov", (cap, N), np.float64),
+        ("rew", (cap, N), np.float64),  # NaN: no reward (reset rows)
+        ("team", (cap,), np.float64),
+        ("dsh", (cap,), np.float64),
+        ("step", (cap,), np.int64),
+        ("env_step", (cap,), np.int64),
+        ("sim", (cap,), np.float64),
+        ("force", (cap,), np.bool_),  # an episode's first row: log everything
+    ]
+
+
+class _Block:
+    """The raw state of up to ``cap`` steps, captured by ``Recorder._capture`` and turned into
+    rows by ``_Writer.rows``. Its arrays live in one buffer: private memory, or a named
+    shared-memory segment when the writer runs in its own process (``shm_name``: attach)."""
+
+    def __init__(self, cap: int, n_agents: int, n: int, beams: int, *, shared: bool = False,
+                 shm_name: str | None = None) -> None:
+        self.key = (cap, n_agents, n, beams)
         self.cap, self.count = cap, 0
+        layout, offsets, size = _block_layout(cap, n_agents, n, beams), [], 0
+        for _, shape, dtype in layout:
+            offsets.append(size)
+            size += -(-int(np.prod(shape)) * np.dtype(dtype).itemsize // _ALIGN) * _ALIGN
+        self.shm: Any = None
+        if shm_name is not None or shared:
+            from multiprocessing import resource_tracker, shared_memory
+
+            if shm_name is None:
+                self.shm = shared_memory.SharedMemory(create=True, size=max(size, 1))
+            else:
+                self.shm = shared_memory.SharedMemory(name=shm_name)
+                # the creator owns (and unlinks) it; Python < 3.13 would unlink it at our exit
+                resource_tracker.unregister(self.shm._name, "shared_memory")
+            buf: Any = self.shm.buf
+        else:
+            buf = np.zeros(max(size, 1), np.uint8)
+        for (name, shape, dtype), off in zip(layout, offsets):
+            setattr(self, name, np.ndarray(shape, dtype, buffer=buf, offset=off))
         nn = n * n
-        # entity-major [agent*3 + kind, step, cell]: an entity's rows are contiguous in time, so
-        # sending them needs no gather; compared as whole words (uint64/32/16 when n*n allows)
-        self.maps = np.zeros((n_agents * 3, cap, nn), np.uint8)
         self.word = next(w for w in (np.uint64, np.uint32, np.uint16, np.uint8) if nn % np.dtype(w).itemsize == 0)
-        self.pos = np.zeros((cap, n_agents, 2), np.float32)  # scene coordinates
-        self.yaw = np.zeros((cap, n_agents), np.float32)
-        self.scans = np.zeros((cap, n_agents, max(scan_beams, 1)), np.float32)
-        self.links = np.zeros((cap, n_agents, n_agents), bool)
-        self.net = np.zeros((cap, n_agents), np.int64)
-        self.merged = np.zeros((cap, n_agents, n_agents), bool)
-        self.collided = np.zeros((cap, n_agents), bool)
-        self.gain = np.zeros((cap, n_agents), np.int64)
-        self.action = np.zeros((cap, n_agents), np.int64)
-        self.cov = np.zeros((cap, n_agents), np.float64)
-        self.rew = np.zeros((cap, n_agents), np.float64)
-        self.team = np.zeros(cap, np.float64)
-        self.dsh = np.zeros(cap, np.float64)
-        self.step = np.zeros(cap, np.int64)
-        self.env_step = np.zeros(cap, np.int64)
-        self.sim = np.zeros(cap, np.float64)
-        self.force = np.zeros(cap, bool)  # episode's first row: log everything
         self.end: list[str | None] = [None] * cap
         self.notes: list[list[tuple[str, str]]] = [[] for _ in range(cap)]
-        # captured cheaply per step, turned into the arrays above by materialize()
-        self.raw = np.zeros((cap, n_agents, 3), np.float32)  # (y, x, 0) cells or (x, y, yaw) metres
-        self.small: list[tuple[Any, ...]] = []
 
-    def materialize(self, ep: "_Episode") -> None:
-        """Move the per-step Python values into the arrays (one bulk conversion per flush)."""
-        c = self.count
-        small, self.small = self.small, []
-        cols = list(zip(*small))
-        self.raw[:c] = cols[12]
-        if ep.has_poses:
-            self.pos[:c] = style.metres_to_scene(self.raw[:c, :, :2], ep.n, ep.cell_size)
-            self.yaw[:c] = self.raw[:c, :, 2]
-        else:
-            self.pos[:c] = style.cell_to_scene(self.raw[:c, :, :2], ep.n)
-        self.step[:c], self.env_step[:c], self.sim[:c] = cols[0], cols[1], cols[2]
-        self.cov[:c], self.net[:c], self.gain[:c] = cols[3], cols[4], cols[5]
-        self.collided[:c], self.action[:c] = cols[6], cols[7]
-        self.rew[:c] = [np.full(len(ep.agents), np.nan) if r is None else r for r in cols[8]]
-        self.team[:c], self.dsh[:c] = cols[9], cols[10]
-        self.merged[:c] = False
-        for i, pairs in enumerate(cols[11]):
-            for k, j in pairs:
-                self.merged[i, k, j] = True
+    @property
+    def name(self) -> str:
+        return "" if self.shm is None else self.shm.name
+
+    def release(self, unlink: bool) -> None:
+        if self.shm is None:
+            return
+        for name, _, _ in _block_layout(*self.key):
+            setattr(self, name, None)  # drop the views before the segment closes
+        self.shm.close()
+        if unlink:
+            self.shm.unlink()
+        self.shm = None
 
 
 @dataclass
-class _Episode:
-    """Per-episode state kept across flushes to log only what changed."""
+class _EpisodeMeta:
+    """What the writer needs to start an episode (sent to the writer process: plain data)."""
 
     agents: list[str]
     n: int
     cell_size: float
-    offset: int  # global step = offset + env.step_count
+    t0: int  # the episode's first logged step
     has_sim_time: bool
     has_scans: bool
     has_poses: bool
-    block: _Block
-    index: dict[str, int] = field(default_factory=dict)
+    arena: np.ndarray
+    sim_time: float
+    detection_pad: int
+    comm_pad: int
+    seed_trail: list[np.ndarray] | None  # path before the recording started (scene points)
+
+
+@dataclass
+class _Episode:
+    """Per-episode state the writer keeps across flushes to log only what changed."""
+
+    meta: _EpisodeMeta
     maps: np.ndarray | None = None  # words of the last captured maps [N*3, W]
     pos: np.ndarray | None = None  # last logged scene positions
     links: np.ndarray | None = None
@@ -235,38 +273,22 @@ class _Episode:
     trail: np.ndarray = field(default_factory=lambda: np.zeros((0, 0, 2), np.float32))
     trail_len: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     frozen: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    seed_trail: list[np.ndarray] | None = None  # path before the recording started (scene points)
+    seed_trail: list[np.ndarray] | None = None
     collisions: int = 0
     merges: int = 0
-    done: bool = False
 
 
-class Recorder:
-    """Stream a run to a rerun recording: ``.rrd`` file, or in memory (``path=None``).
+# ------------------------------------------------------------------------------ the writer
 
-    ``rec.log_reset(env, infos)`` after ``env.reset``; ``rec.log_step(env, actions, rewards,
-    infos)`` after every ``env.step``; ``rec.close()`` at the end (or use it as a context
-    manager). Works with ``ExplorationEnv`` and ``TurtleBotEnv`` (laser scans, robot poses and
-    the ``sim_time`` timeline when the env has them). Several episodes can go into one
-    recording: each ``log_reset`` continues the ``step`` timeline after the last step logged.
+class _Writer:
+    """Everything that talks to rerun: the stream and its sink, blueprint, per-episode constants,
+    and the flush that turns a block of captured steps into arrow chunks. Runs in the recording
+    process (memory recordings) or in a writer process of its own (file recordings)."""
 
-    A bad path raises :class:`UserError` here, before any run. File recordings stream as the run
-    goes: buffered steps reach the file at every flush (every ``flush_steps`` steps or
-    ``flush_seconds`` s, whichever first), so a crash loses at most the steps since the last
-    flush; ``close`` writes the footer. Thread-safe (one lock); every row carries explicit
-    times, so any thread may call it.
-    """
-
-    def __init__(self, path: str | os.PathLike[str] | None, app_id: str = APP_ID, *,
-                 name: str | None = None, flush_steps: int = 256, flush_seconds: float = 1.0) -> None:
-        self.path: Path | None = None if path is None else check_writable(path)
-        if flush_steps < 1:
-            raise ValueError(f"flush_steps must be >= 1, got {flush_steps}")
-        self.app_id = app_id
+    def __init__(self, path: str | None, app_id: str, name: str | None, recording_id: str) -> None:
+        self.path = path
         self.name = name
-        self.flush_steps = int(flush_steps)
-        self.flush_seconds = float(flush_seconds)
-        self._rec = rr.RecordingStream(app_id, recording_id=uuid.uuid4())
+        self._rec = rr.RecordingStream(app_id, recording_id=recording_id)
         self._rec.set_log_time_enabled(False)  # only our timelines: step (and sim_time)
         self._native = self._rec.to_native()
         self._memory: Any = None
@@ -274,140 +296,10 @@ class Recorder:
         self._attached = False
         self._blueprint_key: tuple[Any, ...] | None = None
         self._constants_key: tuple[Any, ...] | None = None
-        self._lock = threading.RLock()
-        self._last_flush = time.monotonic()
         self._ep: _Episode | None = None
-        self._next_step = 0
         self._episodes = 0
-        self._closed = False
-        self.steps_logged = 0
 
-    # ------------------------------------------------------------------------------ public API
-
-    def log_reset(self, env: Any, infos: Mapping[str, Mapping[str, Any]] | None = None) -> None:
-        """Start an episode: per-episode constants, the ground-truth arena and the first maps."""
-        with self._lock:
-            self._check_open()
-            self._flush_rows()
-            agents = _agent_names(env)
-            cfg = env.config
-            n = int(cfg.grid_size)
-            scans = getattr(env, "scans", None)
-            beams = len(next(iter(scans.values()))) if scans else 0
-            self._attach(agents, n, scans is not None)
-            # step == env.step_count where the timeline allows it (a recording started mid-episode
-            # begins at that step); a later episode continues after the last logged step
-            t_start = max(self._next_step, int(env.step_count))
-            offset = t_start - int(env.step_count)
-            old = self._ep.block if self._ep is not None else None
-            if old is not None and old.maps.shape == (len(agents) * 3, self.flush_steps, n * n) \
-                    and old.scans.shape[2] == max(beams, 1):
-                block = old
-            else:
-                block = _Block(self.flush_steps, len(agents), n, beams)
-            seed_trail = None
-            if getattr(env, "robot_poses", None) is None and getattr(env, "trajectories", None):
-                seed_trail = [_dedupe(style.cell_to_scene(np.asarray(env.trajectories[a], np.float32).reshape(-1, 2), n))
-                              for a in agents]  # a recording started mid-episode keeps the path so far
-            ep = _Episode(agents=agents, n=n, cell_size=float(cfg.cell_size), offset=offset, seed_trail=seed_trail,
-                          has_sim_time=getattr(env, "sim_time", None) is not None,
-                          has_scans=scans is not None, has_poses=getattr(env, "robot_poses", None) is not None,
-                          block=block, index={a: k for k, a in enumerate(agents)})
-            self._ep = ep
-            self._episodes += 1
-            t0 = offset + int(env.step_count)
-            self._log_constants(env, ep, t0)
-            i = self._capture(env, ep, None, None, infos, None)
-            block.force[i] = True
-            what = (f"episode {self._episodes} start" if int(env.step_count) == 0 else
-                    f"episode {self._episodes}: recording starts at step {int(env.step_count)}")
-            block.notes[i].append((f"{what}: {len(agents)} agents, {n}x{n} arena, "
-                                   f"study case {getattr(cfg, 'study_case', '?')}", "INFO"))
-            self._end_of_step()
-
-    def log_step(self, env: Any, actions: Mapping[str, int] | None, rewards: Mapping[str, float] | None,
-                 infos: Mapping[str, Mapping[str, Any]], *,
-                 terminations: Mapping[str, bool] | None = None,
-                 truncations: Mapping[str, bool] | None = None,
-                 observations: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> None:
-        """Log the state after one ``env.step`` (call once per step, after the step).
-
-        ``terminations``/``truncations`` (as returned by ``env.step``) say when the episode
-        ended; without them the end is inferred from coverage and ``max_steps``. Passing the
-        step's ``observations`` saves reading the maps back from the env (a little faster).
-        """
-        with self._lock:
-            self._check_open()
-            ep = self._ep
-            if ep is None:
-                raise RuntimeError("Recorder.log_step before log_reset")
-            i = self._capture(env, ep, actions, rewards, infos, observations)
-            blk = ep.block
-            blk.force[i] = False
-            if not ep.done:
-                how = _episode_over(env, terminations, truncations)
-                if how is not None:
-                    ep.done = True
-                    blk.end[i] = how
-            self.steps_logged += 1
-            self._end_of_step()
-
-    def _flush_locked(self) -> None:
-        self._flush_rows()
-        if self._attached:
-            self._rec.flush()
-
-    def flush(self) -> None:
-        """Send every buffered step and wait until rerun has written it to its sink."""
-        with self._lock:
-            if not self._closed:
-                self._flush_locked()
-
-    def close(self) -> None:
-        """Flush, finalize the file (footer) and release the stream. Idempotent."""
-        with self._lock:
-            if self._closed:
-                return
-            self._flush_locked()
-            if self._attached:
-                if self._memory is not None:
-                    self._take_piece()
-                self._rec.disconnect()
-            self._closed = True
-
-    def drain_bytes(self) -> bytes:
-        """The whole recording so far as ``.rrd`` bytes (for a browser download).
-
-        Does not consume: a later call returns the longer recording. In memory mode the result
-        is a complete file (footer included; several drains are merged with the bundled rerun
-        CLI). For a file recording still open it is the file as streamed so far (no footer yet:
-        the viewer opens it, ``rerun rrd verify`` wants the footer ``close`` writes).
-        """
-        with self._lock:
-            if not self._closed:
-                self.flush()
-            if self.path is not None:
-                return self.path.read_bytes() if self.path.exists() else b""
-            if not self._closed and self._memory is not None:
-                self._take_piece()
-            if not self._pieces:
-                return b""
-            if len(self._pieces) > 1:
-                self._pieces = [_merge_rrd(self._pieces)]
-            return self._pieces[0]
-
-    def __enter__(self) -> "Recorder":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    @property
-    def current_step(self) -> int:
-        """The ``step`` value the next ``log_reset`` would start at."""
-        return self._next_step
-
-    # ------------------------------------------------------------------------------ sinks
+    # --- sinks
 
     def _attach(self, agents: list[str], n: int, scans: bool) -> None:
         """Attach the sink at the first episode, with a default blueprint for these agents."""
@@ -434,108 +326,56 @@ class Recorder:
         if piece:
             self._pieces.append(piece)
 
-    def _check_open(self) -> None:
-        if self._closed:
-            raise RuntimeError("Recorder is closed")
+    def sync(self) -> None:
+        """Wait until rerun has written everything sent so far to its sink."""
+        if self._attached:
+            self._rec.flush()
 
-    # ------------------------------------------------------------------------------ capture
+    def close(self) -> None:
+        self.sync()
+        if self._attached:
+            if self._memory is not None:
+                self._take_piece()
+            self._rec.disconnect()
 
-    def _capture(self, env: Any, ep: _Episode, actions: Mapping[str, int] | None,
-                 rewards: Mapping[str, float] | None, infos: Mapping[str, Mapping[str, Any]] | None,
-                 observations: Mapping[str, Mapping[str, np.ndarray]] | None) -> int:
-        """Copy one step's state into the block (maps and positions straight into arrays, the
-        small per-agent values as Python lists); returns its row. Kept lean: it runs every step."""
-        blk = ep.block
-        if blk.count == blk.cap:
-            self._flush_rows()
-        i = blk.count
-        agents, nn = ep.agents, ep.n * ep.n
-        env_step = int(env.step_count)
-        t = ep.offset + env_step
-        # stored already flipped (row 0 = top = largest y), the way the images are logged
-        n = ep.n
-        maps = blk.maps[:, i].reshape(len(agents), 3, n, n)  # a view into the block
-        if observations is not None:
-            for k, a in enumerate(agents):
-                maps[k] = observations[a]["observation"][:, ::-1]
-        else:
-            for k, a in enumerate(agents):
-                maps[k, 0] = env.agent_specific_map(a)[::-1]
-                maps[k, 1] = env.collaborative_map(a)[::-1]
-                maps[k, 2] = env.transmission_map(a)[::-1]
-        if ep.has_poses:
-            poses = env.robot_poses
-            where = [tuple(poses[a][:3]) for a in agents]
-        else:
-            p = env.positions
-            where = [(*p[a], 0.0) for a in agents]
-        if ep.has_scans:
-            scans = env.scans
-            for k, a in enumerate(agents):
-                blk.scans[i, k] = scans[a]
-        blk.links[i] = env.links
-        pairs: list[tuple[int, int]] = []
-        if infos is not None:
-            idx = ep.index
-            cov, net, gain, col, act = [], [], [], [], []
-            for k, a in enumerate(agents):
-                inf = infos[a]
-                cov.append(inf["coverage"])
-                net.append(inf["network"])
-                gain.append(inf.get("comm_gain", 0))
-                col.append(inf.get("collided", False))
-                x = inf.get("action")
-                act.append(-1 if x is None else x)
-                mw = inf.get("merged_with")
-                if mw:
-                    pairs += [(k, idx[b]) for b in mw]
-        else:
-            cov = _coverages(env, agents)
-            net = network_ids(np.asarray(env.links, bool)).tolist()
-            gain, col = [0] * len(agents), [False] * len(agents)
-            act = [int(actions[a]) for a in agents] if actions is not None else [-1] * len(agents)
-        rew = None if rewards is None else [rewards[a] for a in agents]
-        sim = float(env.sim_time) if ep.has_sim_time else 0.0
-        blk.small.append((t, env_step, sim, cov, net, gain, col, act, rew, env.team_coverage, env.d_shared, pairs,
-                          where))
-        blk.end[i] = None
-        robot = getattr(env, "collided_robot", None)
-        blk.notes[i] = [] if robot is None else [(f"step {env_step}: {robot} in contact (robot collision)", "WARN")]
-        blk.count = i + 1
-        self._next_step = t + 1
-        return i
+    def drain(self, closed: bool) -> bytes:
+        """Memory recordings: the whole recording so far as one complete ``.rrd``."""
+        if not closed and self._memory is not None:
+            self._take_piece()
+        if not self._pieces:
+            return b""
+        if len(self._pieces) > 1:
+            self._pieces = [_merge_rrd(self._pieces)]
+        return self._pieces[0]
 
-    def _end_of_step(self) -> None:
-        ep = self._ep
-        if (ep is not None and ep.block.count >= ep.block.cap) or time.monotonic() - self._last_flush >= self.flush_seconds:
-            self._flush_rows()
+    # --- per-episode constants
 
-    # ------------------------------------------------------------------------------ per-episode constants
-
-    def _log_constants(self, env: Any, ep: _Episode, t0: int) -> None:
-        """Per-episode constants, logged once at the episode's first step (not static, so a
-        recording of several episodes keeps each one's arena and agent set)."""
+    def reset(self, meta: _EpisodeMeta) -> None:
+        """Start an episode: attach (first time), per-episode constants, the ground truth.
+        Logged at the episode's first step, not static, so a recording of several episodes keeps
+        each one's arena and agent set."""
+        self._attach(meta.agents, meta.n, meta.has_scans)
+        self._episodes += 1
+        self._ep = _Episode(meta=meta, seed_trail=meta.seed_trail)
         rec = self._rec
         rec.reset_time()
-        rec.set_time("step", sequence=t0)
-        if ep.has_sim_time:
-            rec.set_time("sim_time", duration=float(env.sim_time))
-        arena = np.asarray(env.arena, np.uint8)
-        rec.log("/arena/ground_truth", rr.SegmentationImage(np.ascontiguousarray(arena[::-1]),
+        rec.set_time("step", sequence=meta.t0)
+        if meta.has_sim_time:
+            rec.set_time("sim_time", duration=float(meta.sim_time))
+        rec.log("/arena/ground_truth", rr.SegmentationImage(np.ascontiguousarray(meta.arena[::-1]),
                                                             draw_order=style.DRAW_GROUND_TRUTH))
-        cfg = env.config
-        key = (tuple(ep.agents), ep.n, int(cfg.detection_pad), int(cfg.comm_pad), ep.has_scans, ep.has_poses)
+        key = (tuple(meta.agents), meta.n, meta.detection_pad, meta.comm_pad, meta.has_scans, meta.has_poses)
         if key != self._constants_key:  # unchanged since the last episode: still in effect (latest-at)
             for path, arch in _episode_constants(*key):
                 rec.log(path, arch)
             self._constants_key = key
         if self._episodes == 1:
             tctx = _transmission_context()
-            for a in ep.agents:
+            for a in meta.agents:
                 rec.log(f"/agents/{a}/transmission", tctx, static=True)
         rec.reset_time()
 
-    # ------------------------------------------------------------------------------ flush
+    # --- flush
 
     def _send(self, path: str, steps: np.ndarray, sims: np.ndarray | None, comps: dict[str, pa.Array]) -> None:
         timelines: dict[str, pa.Array] = {"step": pa.array(steps, pa.int64())}
@@ -545,18 +385,27 @@ class Recorder:
                                         components={_spec(c)[0]: arr for c, arr in comps.items()},
                                         recording=self._native)
 
-    def _flush_rows(self) -> None:
+    def rows(self, blk: _Block) -> None:
+        """Send the block's ``blk.count`` captured steps as rows: one arrow chunk per entity.
+
+        pa.array(numpy) shares memory and rerun may encode later on its own thread, so every
+        array handed over is a fresh one, never a view into the (reused) block."""
         ep = self._ep
-        self._last_flush = time.monotonic()
-        if ep is None or ep.block.count == 0:
-            return
-        blk = ep.block
         c = blk.count
-        blk.materialize(ep)
-        steps = blk.step[:c]
-        sims = blk.sim[:c] if ep.has_sim_time else None
+        if ep is None or c == 0:
+            return
+        m = ep.meta
+        steps = blk.step[:c].copy()
+        sims = blk.sim[:c].copy() if m.has_sim_time else None
         force = blk.force[:c]
-        agents, n, nn, n_agents = ep.agents, ep.n, ep.n * ep.n, len(ep.agents)
+        agents, n, n_agents = m.agents, m.n, len(m.agents)
+        raw = blk.raw[:c]
+        if m.has_poses:
+            pos = style.metres_to_scene(raw[:, :, :2], n, m.cell_size)
+            yaw = raw[:, :, 2].copy()
+        else:
+            pos = style.cell_to_scene(raw[:, :, :2], n)
+            yaw = None
 
         def send(path: str, rows: np.ndarray, comps: dict[str, pa.Array]) -> None:
             self._send(path, steps[rows], None if sims is None else sims[rows], comps)
@@ -568,11 +417,11 @@ class Recorder:
         np.not_equal(words[:, 1:], words[:, :-1]).any(axis=2, out=changed[:, 1:])
         changed[:, force] = True
         ep.maps = words[:, c - 1].copy()
+        nn = n * n
         for e in np.flatnonzero(changed.any(axis=1)):
             rows = np.flatnonzero(changed[e])
             k, ch = divmod(int(e), 3)
-            # [R, nn], flipped at capture; a copy (see _fsl2), not a view into the block
-            img = blk.maps[e, :c].copy() if len(rows) == c else blk.maps[e].take(rows, axis=0)
+            img = blk.maps[e].reshape(blk.cap, n, n)[rows, ::-1]  # a fresh array, flipped: +y up
             buf = pa.ListArray.from_arrays(pa.array(np.arange(0, len(rows) * nn + 1, nn, dtype=np.int32)),
                                            pa.array(img.reshape(-1), pa.uint8()),
                                            type=_spec("SegmentationImage:buffer")[1])
@@ -590,7 +439,6 @@ class Recorder:
         ep.jaccard = float(jac[-1])
 
         # --- positions, squares, trajectories
-        pos = blk.pos[:c]
         prevpos = np.concatenate([ep.pos[None] if ep.pos is not None else pos[:1] + 1.0, pos[:-1]])
         moved = (pos != prevpos).any(axis=2)
         moved[force] = True
@@ -630,10 +478,9 @@ class Recorder:
         ep.merging = bool(has_merge[-1])
 
         # --- TurtleBot3 extras: laser hits and headings
-        if ep.has_scans:
-            self._scan_rows(ep, blk, c, send)
-        if ep.has_poses:
-            yaw = blk.yaw[:c]
+        if m.has_scans and yaw is not None:
+            self._scan_rows(ep, blk, c, pos, yaw, send)
+        if yaw is not None:
             vec = np.stack([np.cos(yaw), -np.sin(yaw)], axis=2) * 1.5  # scene v points down
             all_rows = np.arange(c)
             lengths = np.full(c, n_agents)
@@ -643,8 +490,9 @@ class Recorder:
 
         # --- scalars
         all_rows = np.arange(c)
+
         def scalars(path: str, rows: np.ndarray, values: np.ndarray) -> None:
-            values = np.array(values, np.float64, copy=True).reshape(len(rows), -1)  # copy: see _fsl2
+            values = np.array(values, np.float64, copy=True).reshape(len(rows), -1)
             send(path, rows, {"Scalars:scalars": _rows(pa.array(values.reshape(-1)), np.full(len(rows), values.shape[1]), len(rows))})
         scalars("/metrics/coverage", all_rows, blk.cov[:c])
         rew_rows = np.flatnonzero(~np.isnan(blk.rew[:c]).any(axis=1))
@@ -656,8 +504,6 @@ class Recorder:
 
         # --- text events
         self._event_rows(ep, blk, c, jac, send)
-
-        blk.count = 0
 
     def _trajectory_rows(self, ep: _Episode, pos: np.ndarray, moved: np.ndarray, force: np.ndarray, send: Any) -> None:
         """Trajectories cost O(1) per step instead of O(t): ``recent`` holds each agent's path
@@ -719,26 +565,27 @@ class Recorder:
             s, cnt = strips(np.zeros((1, n_agents), np.int64), ln[None, :])
             send("/arena/trajectories/frozen", r0, {"LineStrips2D:strips": _rows(s, cnt, 1)})
 
-    def _scan_rows(self, ep: _Episode, blk: _Block, c: int, send: Any) -> None:
+    def _scan_rows(self, ep: _Episode, blk: _Block, c: int, pos: np.ndarray, yaw: np.ndarray, send: Any) -> None:
+        m = ep.meta
         beams = blk.scans.shape[2]
         ang0 = np.deg2rad(np.arange(beams, dtype=np.float32) * (360.0 / beams))
         xy_scene_rows = np.arange(c)
-        for k, a in enumerate(ep.agents):
+        for k, a in enumerate(m.agents):
             r = blk.scans[:c, k]
             hit = np.isfinite(r) & (r > 0) & (r < SCAN_RANGE_MAX)
             # robot position back in metres from its scene coords
-            px = blk.pos[:c, k, 0] * ep.cell_size
-            py = (ep.n - blk.pos[:c, k, 1]) * ep.cell_size
-            ang = blk.yaw[:c, k, None] + ang0[None, :]
+            px = pos[:, k, 0] * m.cell_size
+            py = (m.n - pos[:, k, 1]) * m.cell_size
+            ang = yaw[:, k, None] + ang0[None, :]
             rr_ = np.where(hit, r, 0.0)
             x = px[:, None] + rr_ * np.cos(ang)
             y = py[:, None] + rr_ * np.sin(ang)
-            pts = style.metres_to_scene(np.stack([x[hit], y[hit]], axis=1), ep.n, ep.cell_size)
+            pts = style.metres_to_scene(np.stack([x[hit], y[hit]], axis=1), m.n, m.cell_size)
             send(f"/arena/scans/{a}", xy_scene_rows, {
                 "Points2D:positions": _rows(_vec2("Points2D:positions", pts), hit.sum(axis=1), c)})
 
     def _event_rows(self, ep: _Episode, blk: _Block, c: int, jac: np.ndarray, send: Any) -> None:
-        agents = ep.agents
+        agents = ep.meta.agents
         texts: list[str] = []
         levels: list[str] = []
         rows: list[int] = []
@@ -778,6 +625,482 @@ class Recorder:
             r = np.asarray(rows)
             send("/events", r, {"TextLog:text": _rows(pa.array(texts, pa.utf8()), None, len(r)),
                                 "TextLog:level": _rows(pa.array(levels, pa.utf8()), None, len(r))})
+
+
+# ------------------------------------------------------------------------------ where the writer runs
+
+class _InlineSink:
+    """The writer in this process: a block is free again as soon as ``rows`` returns."""
+
+    blocks_per_shape = 1
+    shared = False
+
+    def __init__(self, writer: _Writer) -> None:
+        self.writer = writer
+
+    def new_block(self, blk: _Block) -> None:
+        pass
+
+    def reset(self, meta: _EpisodeMeta) -> None:
+        self.writer.reset(meta)
+
+    def rows(self, blk: _Block) -> None:
+        self.writer.rows(blk)
+
+    def wait_free(self, blk: _Block) -> None:
+        pass
+
+    def sync(self) -> None:
+        self.writer.sync()
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+class _ProcessSink:
+    """The writer in a process of its own (``python -m explore_viz.record.worker``), fed through
+    a socket pair; the captured steps travel in shared-memory blocks (double-buffered: the
+    recording process fills one while the writer turns the other into rows).
+
+    The writer finishes the file (footer included) when told to close or when this process goes
+    away (socket EOF), so a crash here loses only the steps not yet handed over."""
+
+    blocks_per_shape = 2
+    shared = True
+
+    def __init__(self, path: str, app_id: str, name: str | None, recording_id: str) -> None:
+        import socket
+        import subprocess as sp
+        import sys
+        from multiprocessing.connection import Connection
+
+        ours, theirs = socket.socketpair()
+        env = dict(os.environ)  # the package as imported here, installed or not
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(Path(__file__).resolve().parents[2]),
+                                                        env.get("PYTHONPATH")) if p)
+        try:
+            self._proc = sp.Popen([sys.executable, "-m", "explore_viz.record.worker", str(theirs.fileno())],
+                                  pass_fds=(theirs.fileno(),), stdin=sp.DEVNULL, close_fds=True, env=env)
+        finally:
+            theirs.close()
+        self._conn = Connection(ours.detach())
+        self._busy: set[str] = set()
+        self._synced = 0
+        self._error: str | None = None
+        self._closed = False
+        self._send(("open", path, app_id, name, recording_id))
+
+    def _fail(self, what: str) -> RuntimeError:
+        code = self._proc.poll()
+        msg = self._error or f"the writer process {'exited with code ' + str(code) if code is not None else 'stopped answering'}"
+        return RuntimeError(f"recording failed while {what}: {msg}")
+
+    def _send(self, msg: tuple[Any, ...]) -> None:
+        if self._error is not None:
+            raise self._fail("sending")
+        try:
+            self._conn.send(msg)
+        except OSError:
+            raise self._fail("sending") from None
+
+    def _receive(self) -> None:
+        """Handle one reply (blocks until there is one)."""
+        try:
+            reply = self._conn.recv()
+        except (EOFError, OSError):
+            raise self._fail("waiting for the writer") from None
+        kind = reply[0]
+        if kind == "free":
+            self._busy.discard(reply[1])
+        elif kind == "synced":
+            self._synced += 1
+        elif kind == "error":
+            self._error = reply[1]
+            raise self._fail("writing")
+
+    def _drain_replies(self) -> None:
+        while self._conn.poll():
+            self._receive()
+
+    def new_block(self, blk: _Block) -> None:
+        self._send(("block", blk.name, blk.key))
+
+    def reset(self, meta: _EpisodeMeta) -> None:
+        self._send(("reset", meta))
+
+    def rows(self, blk: _Block) -> None:
+        c = blk.count
+        self._busy.add(blk.name)
+        self._send(("rows", blk.name, c, blk.end[:c], blk.notes[:c]))
+        self._drain_replies()
+
+    def wait_free(self, blk: _Block) -> None:
+        while blk.name in self._busy:
+            self._receive()
+
+    def sync(self) -> None:
+        target = self._synced + 1
+        self._send(("sync",))
+        while self._synced < target:
+            self._receive()
+
+    def close(self, timeout: float = 120.0) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._send(("close",))
+            while True:
+                try:
+                    reply = self._conn.recv()
+                except (EOFError, OSError):
+                    break
+                if reply[0] == "closed":
+                    break
+                if reply[0] == "error":
+                    self._error = reply[1]
+        finally:
+            self._conn.close()
+            try:
+                self._proc.wait(timeout=timeout)
+            except Exception:
+                self._proc.kill()
+        if self._error is not None:
+            raise self._fail("closing")
+
+
+_OPEN_RECORDERS: "weakref.WeakSet[Recorder]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_recorders() -> None:
+    """A script that forgets ``close()`` still gets every step and a footer."""
+    for rec in list(_OPEN_RECORDERS):
+        try:
+            rec.close()
+        except Exception:
+            pass
+
+
+# ------------------------------------------------------------------------------ the recorder
+
+class Recorder:
+    """Stream a run to a rerun recording: ``.rrd`` file, or in memory (``path=None``).
+
+    ``rec.log_reset(env, infos)`` after ``env.reset``; ``rec.log_step(env, actions, rewards,
+    infos)`` after every ``env.step``; ``rec.close()`` at the end (or use it as a context
+    manager). Works with ``ExplorationEnv`` and ``TurtleBotEnv`` (laser scans, robot poses and
+    the ``sim_time`` timeline when the env has them). Several episodes can go into one
+    recording: each ``log_reset`` continues the ``step`` timeline after the last step logged.
+
+    A bad path raises :class:`UserError` here, before any run. ``log_step`` only copies the
+    step's state into a buffer; every ``flush_steps`` steps or ``flush_seconds`` s (and at
+    ``flush``/``close``/``drain_bytes``/the next ``log_reset``) the buffered steps go to the
+    writer, which turns them into rows and streams them to the file. File recordings run the
+    writer in a process of its own (``background=False`` keeps it in this one), so recording
+    costs the stepping process little more than the copy. A crash loses at most the steps since
+    the last flush; ``close`` (also run at interpreter exit) writes the footer. Thread-safe (one
+    lock); every row carries explicit times, so any thread may call it.
+    """
+
+    def __init__(self, path: str | os.PathLike[str] | None, app_id: str = APP_ID, *,
+                 name: str | None = None, flush_steps: int = 256, flush_seconds: float = 1.0,
+                 background: bool | None = None) -> None:
+        self.path: Path | None = None if path is None else check_writable(path)
+        if flush_steps < 1:
+            raise ValueError(f"flush_steps must be >= 1, got {flush_steps}")
+        self.app_id = app_id
+        self.name = name
+        self.flush_steps = int(flush_steps)
+        self.flush_seconds = float(flush_seconds)
+        if background and self.path is None:
+            raise ValueError("background=True needs a file path (memory recordings stay in this process)")
+        self.background = self.path is not None if background is None else bool(background)
+        recording_id = str(uuid.uuid4())
+        self._writer: _Writer | None = None
+        if self.background:
+            self._sink: Any = _ProcessSink(str(self.path), app_id, name, recording_id)
+        else:
+            self._writer = _Writer(None if self.path is None else str(self.path), app_id, name, recording_id)
+            self._sink = _InlineSink(self._writer)
+        self._lock = threading.RLock()
+        self._last_flush = time.monotonic()
+        self._blocks: dict[tuple[int, int, int, int], list[_Block]] = {}
+        self._block: _Block | None = None
+        self._agents: list[str] = []
+        self._index: dict[str, int] = {}
+        self._fast = False  # the env has a batched core with B = 1: capture straight from its arrays
+        self._done = False
+        self._has_poses = self._has_scans = self._has_sim_time = False
+        self._offset = 0
+        self._next_step = 0
+        self._episodes = 0
+        self._closed = False
+        self.steps_logged = 0
+        _OPEN_RECORDERS.add(self)
+
+    # ------------------------------------------------------------------------------ public API
+
+    def log_reset(self, env: Any, infos: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+        """Start an episode: per-episode constants, the ground-truth arena and the first maps."""
+        with self._lock:
+            self._check_open()
+            self._hand_off()
+            agents = _agent_names(env)
+            cfg = env.config
+            n = int(cfg.grid_size)
+            scans = getattr(env, "scans", None)
+            beams = len(next(iter(scans.values()))) if scans else 0
+            self._agents, self._index = agents, {a: k for k, a in enumerate(agents)}
+            self._has_poses = getattr(env, "robot_poses", None) is not None
+            self._has_scans = scans is not None
+            self._has_sim_time = getattr(env, "sim_time", None) is not None
+            core = getattr(env, "core", None)
+            self._fast = (not self._has_poses and not self._has_scans and getattr(core, "num_envs", 0) == 1
+                          and hasattr(core, "last_info") and getattr(core, "maps", None) is not None
+                          and core.maps.shape[1:] == (len(agents), 3, n, n))
+            self._use_block((self.flush_steps, len(agents), n, beams))
+            # step == env.step_count where the timeline allows it (a recording started mid-episode
+            # begins at that step); a later episode continues after the last logged step
+            t_start = max(self._next_step, int(env.step_count))
+            self._offset = t_start - int(env.step_count)
+            seed_trail = None
+            if not self._has_poses and getattr(env, "trajectories", None):
+                seed_trail = [_dedupe(style.cell_to_scene(np.asarray(env.trajectories[a], np.float32).reshape(-1, 2), n))
+                              for a in agents]  # a recording started mid-episode keeps the path so far
+            self._episodes += 1
+            self._done = False
+            self._sink.reset(_EpisodeMeta(
+                agents=agents, n=n, cell_size=float(cfg.cell_size), t0=t_start, has_sim_time=self._has_sim_time,
+                has_scans=self._has_scans, has_poses=self._has_poses, arena=np.array(env.arena, np.uint8),
+                sim_time=float(env.sim_time) if self._has_sim_time else 0.0,
+                detection_pad=int(cfg.detection_pad), comm_pad=int(cfg.comm_pad), seed_trail=seed_trail))
+            i = self._capture_slow(env, None, None, infos, None)
+            blk = self._block
+            blk.force[i] = True
+            what = (f"episode {self._episodes} start" if int(env.step_count) == 0 else
+                    f"episode {self._episodes}: recording starts at step {int(env.step_count)}")
+            blk.notes[i].append((f"{what}: {len(agents)} agents, {n}x{n} arena, "
+                                 f"study case {getattr(cfg, 'study_case', '?')}", "INFO"))
+            self._end_of_step()
+
+    def log_step(self, env: Any, actions: Mapping[str, int] | None, rewards: Mapping[str, float] | None,
+                 infos: Mapping[str, Mapping[str, Any]], *,
+                 terminations: Mapping[str, bool] | None = None,
+                 truncations: Mapping[str, bool] | None = None,
+                 observations: Mapping[str, Mapping[str, np.ndarray]] | None = None) -> None:
+        """Log the state after one ``env.step`` (call once per step, after the step).
+
+        ``terminations``/``truncations`` (as returned by ``env.step``) say when the episode
+        ended; without them the end is inferred from coverage and ``max_steps``. ``observations``
+        is accepted for compatibility (the maps are read from the env).
+        """
+        with self._lock:
+            self._check_open()
+            if self._block is None:
+                raise RuntimeError("Recorder.log_step before log_reset")
+            if self._fast and infos is not None:
+                i = self._capture_fast(env, rewards)
+            else:
+                i = self._capture_slow(env, actions, rewards, infos, observations)
+            blk = self._block
+            blk.force[i] = False
+            if not self._done:
+                how = _episode_over(env, terminations, truncations)
+                if how is not None:
+                    self._done = True
+                    blk.end[i] = how
+            self.steps_logged += 1
+            self._end_of_step()
+
+    def flush(self) -> None:
+        """Send every buffered step and wait until it is written to the file / memory sink."""
+        with self._lock:
+            if not self._closed:
+                self._hand_off()
+                self._sink.sync()
+
+    def close(self) -> None:
+        """Flush, finalize the file (footer) and release the stream. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            _OPEN_RECORDERS.discard(self)
+            try:
+                self._hand_off()
+            finally:
+                try:
+                    self._sink.close()
+                finally:
+                    for blocks in self._blocks.values():
+                        for blk in blocks:
+                            blk.release(unlink=True)
+                    self._blocks.clear()
+                    self._block = None
+
+    def drain_bytes(self) -> bytes:
+        """The whole recording so far as ``.rrd`` bytes (for a browser download).
+
+        Does not consume: a later call returns the longer recording. In memory mode the result
+        is a complete file (footer included; several drains are merged with the bundled rerun
+        CLI). For a file recording still open it is the file as streamed so far (no footer yet:
+        the viewer opens it, ``rerun rrd verify`` wants the footer ``close`` writes).
+        """
+        with self._lock:
+            if not self._closed:
+                self.flush()
+            if self.path is not None:
+                return self.path.read_bytes() if self.path.exists() else b""
+            assert self._writer is not None
+            return self._writer.drain(self._closed)
+
+    def __enter__(self) -> "Recorder":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    @property
+    def current_step(self) -> int:
+        """The ``step`` value the next ``log_reset`` would start at."""
+        return self._next_step
+
+    # ------------------------------------------------------------------------------ buffers
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise RuntimeError("Recorder is closed")
+
+    def _use_block(self, key: tuple[int, int, int, int]) -> None:
+        if self._block is not None and self._block.key == key:
+            return
+        blocks = self._blocks.get(key)
+        if blocks is None:
+            blocks = [_Block(*key, shared=self._sink.shared) for _ in range(self._sink.blocks_per_shape)]
+            for blk in blocks:
+                self._sink.new_block(blk)
+            self._blocks[key] = blocks
+        self._block = blocks[0]
+        self._sink.wait_free(self._block)
+
+    def _hand_off(self) -> None:
+        """Give the buffered steps to the writer and continue in a free block."""
+        self._last_flush = time.monotonic()
+        blk = self._block
+        if blk is None or blk.count == 0:
+            return
+        self._sink.rows(blk)
+        blk.count = 0
+        blocks = self._blocks[blk.key]
+        nxt = blocks[(blocks.index(blk) + 1) % len(blocks)]
+        self._sink.wait_free(nxt)
+        self._block = nxt
+
+    def _end_of_step(self) -> None:
+        blk = self._block
+        if blk.count >= blk.cap or time.monotonic() - self._last_flush >= self.flush_seconds:
+            self._hand_off()
+
+    # ------------------------------------------------------------------------------ capture
+
+    def _row(self, env: Any) -> tuple[_Block, int, int, int]:
+        blk = self._block
+        if blk.count == blk.cap:
+            self._hand_off()
+            blk = self._block
+        i = blk.count
+        env_step = int(env.step_count)
+        t = self._offset + env_step
+        blk.count = i + 1
+        self._next_step = t + 1
+        blk.end[i] = None
+        return blk, i, env_step, t
+
+    def _capture_fast(self, env: Any, rewards: Mapping[str, float] | None) -> int:
+        """One step of an env with a batched core (B = 1): a handful of array copies. The core's
+        ``last_info`` holds the arrays the env's per-agent ``infos`` were built from."""
+        blk, i, env_step, t = self._row(env)
+        core = env.core
+        info = core.last_info
+        blk.maps[:, i] = core.maps[0].reshape(blk.maps.shape[0], -1)
+        blk.raw[i, :, :2] = core.positions[0]
+        blk.links[i] = core.links[0]
+        blk.merged[i] = info["exchange"][0]
+        blk.collided[i] = info["collided"][0]
+        blk.net[i] = info["network"][0]
+        blk.gain[i] = info["comm_gain"][0]
+        blk.action[i] = info["actions"][0]
+        blk.cov[i] = info["coverage"][0]
+        if rewards is None:
+            blk.rew[i] = np.nan
+        else:
+            blk.rew[i] = [rewards[a] for a in self._agents]
+        blk.team[i] = info["team_coverage"][0]
+        blk.dsh[i] = core.d_shared[0]
+        blk.step[i] = t
+        blk.env_step[i] = env_step
+        notes = blk.notes[i]
+        if notes:
+            notes.clear()
+        return i
+
+    def _capture_slow(self, env: Any, actions: Mapping[str, int] | None, rewards: Mapping[str, float] | None,
+                      infos: Mapping[str, Mapping[str, Any]] | None,
+                      observations: Mapping[str, Mapping[str, np.ndarray]] | None) -> int:
+        """One step of any env with the documented views (maps, positions or robot poses, links,
+        coverage; TurtleBot3: scans, sim_time); ``infos`` None: reset row or recording start."""
+        blk, i, env_step, t = self._row(env)
+        agents = self._agents
+        n = int(env.config.grid_size)
+        maps = blk.maps[:, i].reshape(len(agents), 3, n, n)  # a view into the block
+        if observations is not None:
+            for k, a in enumerate(agents):
+                maps[k] = observations[a]["observation"]
+        else:
+            for k, a in enumerate(agents):
+                maps[k, 0] = env.agent_specific_map(a)
+                maps[k, 1] = env.collaborative_map(a)
+                maps[k, 2] = env.transmission_map(a)
+        if self._has_poses:
+            poses = env.robot_poses
+            blk.raw[i] = [tuple(poses[a][:3]) for a in agents]
+        else:
+            p = env.positions
+            blk.raw[i] = [(*p[a], 0.0) for a in agents]
+        if self._has_scans:
+            scans = env.scans
+            for k, a in enumerate(agents):
+                blk.scans[i, k] = scans[a]
+        blk.links[i] = env.links
+        blk.merged[i] = False
+        if infos is not None:
+            idx = self._index
+            for k, a in enumerate(agents):
+                inf = infos[a]
+                blk.cov[i, k] = inf["coverage"]
+                blk.net[i, k] = inf["network"]
+                blk.gain[i, k] = inf.get("comm_gain", 0)
+                blk.collided[i, k] = inf.get("collided", False)
+                x = inf.get("action")
+                blk.action[i, k] = -1 if x is None else x
+                for b in inf.get("merged_with") or ():
+                    blk.merged[i, k, idx[b]] = True
+        else:
+            blk.cov[i] = _coverages(env, agents)
+            blk.net[i] = network_ids(np.asarray(env.links, bool))
+            blk.gain[i] = 0
+            blk.collided[i] = False
+            blk.action[i] = [int(actions[a]) for a in agents] if actions is not None else -1
+        blk.rew[i] = np.nan if rewards is None else [rewards[a] for a in agents]
+        blk.team[i] = env.team_coverage
+        blk.dsh[i] = env.d_shared
+        blk.step[i] = t
+        blk.env_step[i] = env_step
+        blk.sim[i] = float(env.sim_time) if self._has_sim_time else 0.0
+        robot = getattr(env, "collided_robot", None)
+        blk.notes[i] = [] if robot is None else [(f"step {env_step}: {robot} in contact (robot collision)", "WARN")]
+        return i
 
 
 def _pair_segments(pairs: np.ndarray, pos: np.ndarray, iu0: np.ndarray, iu1: np.ndarray

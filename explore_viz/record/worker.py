@@ -1,0 +1,98 @@
+"""The writer process of a file recording: ``python -m explore_viz.record.worker FD``.
+
+Started by ``Recorder`` (``_ProcessSink``) with one end of a socket pair as FD. It receives
+plain-data messages (``multiprocessing.connection`` framing, pickles built by the recorder
+only) and reads the captured steps from the recorder's shared-memory blocks:
+
+- ``("open", path, app_id, name, recording_id)``: the rerun stream (file sink at the first reset);
+- ``("block", shm_name, key)``: attach a block;
+- ``("reset", meta)``: start an episode;
+- ``("rows", shm_name, count, end, notes)``: turn the block's steps into rows; answers ``("free", shm_name)``;
+- ``("sync",)``: wait until written; answers ``("synced",)``;
+- ``("close",)``: footer, answers ``("closed",)``, exits.
+
+End of input (the recording process exited or crashed) closes the file the same way. Any
+error is answered as ``("error", one line)`` and ends the process. Ctrl-C is left to the
+recording process, which then closes the recording.
+"""
+
+from __future__ import annotations
+
+import signal
+import sys
+from multiprocessing.connection import Connection
+from typing import Any
+
+from explore_viz.record.recorder import _Block, _Writer
+
+
+def serve(conn: Connection) -> int:
+    writer: _Writer | None = None
+    blocks: dict[str, _Block] = {}
+    code = 0
+    try:
+        while True:
+            try:
+                msg: tuple[Any, ...] = conn.recv()
+            except (EOFError, OSError):
+                break  # the recording process is gone: finish the file
+            kind = msg[0]
+            if kind == "rows":
+                _, name, count, end, notes = msg
+                blk = blocks[name]
+                blk.count = count
+                blk.end[:count] = end
+                blk.notes[:count] = notes
+                assert writer is not None
+                writer.rows(blk)
+                conn.send(("free", name))
+            elif kind == "reset":
+                assert writer is not None
+                writer.reset(msg[1])
+            elif kind == "block":
+                _, name, key = msg
+                blocks[name] = _Block(*key, shm_name=name)
+            elif kind == "open":
+                _, path, app_id, name, recording_id = msg
+                writer = _Writer(path, app_id, name, recording_id)
+            elif kind == "sync":
+                if writer is not None:
+                    writer.sync()
+                conn.send(("synced",))
+            elif kind == "close":
+                break
+            else:
+                raise ValueError(f"unknown message {kind!r}")
+    except Exception as e:  # one line back to the recording process
+        code = 1
+        try:
+            conn.send(("error", f"{type(e).__name__}: {e}".splitlines()[0]))
+        except OSError:
+            pass
+    finally:
+        try:
+            if writer is not None:
+                writer.close()
+        finally:
+            for blk in blocks.values():
+                blk.release(unlink=False)
+            try:
+                conn.send(("closed",))
+            except OSError:
+                pass
+            conn.close()
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1 or not args[0].isdigit():
+        print("usage: python -m explore_viz.record.worker FD (started by explore_viz.record.Recorder)",
+              file=sys.stderr)
+        return 2
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return serve(Connection(int(args[0])))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
