@@ -519,3 +519,13 @@ def test_fast_capture_equals_the_generic_capture(tmp_path):
     for path in files[True]:
         if path != "/__properties":
             assert files[True][path] == files[False][path], path
+
+
+def test_no_shared_memory_room_keeps_the_writer_in_process(tmp_path, monkeypatch):
+    import explore_viz.record.recorder as recorder_module
+
+    monkeypatch.setattr(recorder_module, "_shared_memory_room", lambda: 1 << 20)
+    rec, history, env = _run(tmp_path / "inline.rrd", 5, forced=False)
+    assert rec.background is False
+    rec.close()
+    assert len(read_recording(tmp_path / "inline.rrd")["/metrics/team_coverage"].rows_with(SCALARS)) == 6

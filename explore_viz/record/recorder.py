@@ -769,6 +769,20 @@ class _ProcessSink:
             raise self._fail("closing")
 
 
+SHM_ROOM_NEEDED = 64 * 2**20  # bytes free in /dev/shm to use a writer process by default
+# (two 50x50, 4-agent blocks of 256 steps take 16 MiB; containers often have only 64 MiB, and a
+# write to shared memory beyond what is free kills the process with SIGBUS)
+
+
+def _shared_memory_room() -> int:
+    """Bytes free where POSIX shared memory lives (Linux /dev/shm); 0 when unknown."""
+    try:
+        st = os.statvfs("/dev/shm")
+    except OSError:
+        return 0
+    return st.f_bavail * st.f_frsize
+
+
 _OPEN_RECORDERS: "weakref.WeakSet[Recorder]" = weakref.WeakSet()
 
 
@@ -797,8 +811,8 @@ class Recorder:
     step's state into a buffer; every ``flush_steps`` steps or ``flush_seconds`` s (and at
     ``flush``/``close``/``drain_bytes``/the next ``log_reset``) the buffered steps go to the
     writer, which turns them into rows and streams them to the file. File recordings run the
-    writer in a process of its own (``background=False`` keeps it in this one), so recording
-    costs the stepping process little more than the copy. A crash loses at most the steps since
+    writer in a process of its own (``background=False`` keeps it in this one; so does a lack of
+    free shared memory), so recording costs the stepping process little more than the copy. A crash loses at most the steps since
     the last flush; ``close`` (also run at interpreter exit) writes the footer. Thread-safe (one
     lock); every row carries explicit times, so any thread may call it.
     """
@@ -815,7 +829,9 @@ class Recorder:
         self.flush_seconds = float(flush_seconds)
         if background and self.path is None:
             raise ValueError("background=True needs a file path (memory recordings stay in this process)")
-        self.background = self.path is not None if background is None else bool(background)
+        if background is None:  # files: a writer process, when shared memory has room for its blocks
+            background = self.path is not None and _shared_memory_room() >= SHM_ROOM_NEEDED
+        self.background = bool(background)
         recording_id = str(uuid.uuid4())
         self._writer: _Writer | None = None
         if self.background:
