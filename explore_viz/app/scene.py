@@ -106,23 +106,24 @@ def path_segments(cells: np.ndarray) -> np.ndarray:
     long = np.stack([start[~unit], start[~unit] + d[~unit]], axis=1)
     start, d = start[unit], d[unit]
     dir_id = (d[:, None, :] == _DIRECTIONS[None]).all(axis=2).argmax(axis=1)
-    # the line a move lies on, and its position along that line
+    # the line a move lies on and its position along it, packed into one int key per move:
+    # sorted unique keys put the moves of a line in order, and a run is keys one apart
     y, x = start[:, 0], start[:, 1]
+    m = 2 * int(np.abs(p).max()) + 2  # |line| <= 2 max|coordinate|
+    base = 2 * m + 1
     line = np.select([dir_id == 0, dir_id == 1, dir_id == 2], [y, x, x - y], x + y)
-    along = np.where(dir_id == 0, x, y)
-    keys = np.unique(np.stack([dir_id, line, along], axis=1), axis=0)  # sorted: dir, line, along
-    new_run = np.ones(len(keys), bool)
-    new_run[1:] = (keys[1:, 0] != keys[:-1, 0]) | (keys[1:, 1] != keys[:-1, 1]) | (keys[1:, 2] != keys[:-1, 2] + 1)
-    first = np.flatnonzero(new_run)
+    along = np.where(dir_id == 0, x, y) + m
+    keys = np.unique((dir_id * base + line + m) * base + along)
+    first = np.flatnonzero(np.concatenate([[True], np.diff(keys) != 1]))
     last = np.r_[first[1:], len(keys)] - 1
-    runs = keys[first]
-    length = keys[last, 2] - keys[first, 2] + 1
-    dirs = _DIRECTIONS[runs[:, 0]]
-    ly, al = runs[:, 1], runs[:, 2]
-    sy = np.select([runs[:, 0] == 0, runs[:, 0] == 1, runs[:, 0] == 2], [ly, al, al], al)
-    sx = np.select([runs[:, 0] == 0, runs[:, 0] == 1, runs[:, 0] == 2], [al, ly, al + ly], ly - al)
+    length = keys[last] - keys[first] + 1
+    al = keys[first] % base - m
+    rest = keys[first] // base
+    ly, dirs_id = rest % base - m, rest // base
+    sy = np.where(dirs_id == 0, ly, al)
+    sx = np.select([dirs_id == 0, dirs_id == 1, dirs_id == 2], [al, ly, al + ly], ly - al)
     s0 = np.stack([sy, sx], axis=1)
-    merged = np.stack([s0, s0 + dirs * length[:, None]], axis=1)
+    merged = np.stack([s0, s0 + _DIRECTIONS[dirs_id] * length[:, None]], axis=1)
     return np.concatenate([merged, long.reshape(-1, 2, 2)], axis=0)
 
 

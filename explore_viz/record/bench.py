@@ -5,10 +5,10 @@ masked-random actions from a seeded generator, so a recorded and an unrecorded e
 the same seed step through the same states. "Stepping alone" = drawing the actions + env.step.
 
 Figures:
-- per-step overhead: episodes alternate not recorded / recorded (writer process, the default
-  for files) / recorded with the writer in this process, each recorded mode into one file (as
-  in the app or a long run), so the cost per step includes capturing, hand-offs and each
-  episode's start, and the wait at close for the last block; not the file's open;
+- per-step overhead: a run of episodes not recorded, then recorded into one file (writer
+  process, the default for files), then with the writer in this process, each recorded run
+  ending when every step is written; the cost per step includes capturing, hand-offs, each
+  episode's start and waiting for a writer that falls behind; not the file's open and close;
 - the writer process's own CPU per step (it runs on another core);
 - per-file cost: opening a recording (writer process start, blueprint), a reset and close;
 - bytes per step of the recording.
@@ -67,10 +67,14 @@ def _process_cpu(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def bench_record(episodes: int = 4, repeats: int = 5, seed: int = 0, verbose: bool = True) -> dict[str, Any]:
+def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: bool = True) -> dict[str, Any]:
     """Recording overhead per step (writer in its own process, the default for files, and in
     this process), the writer's CPU, per-file cost, bytes per step.
 
+    Each round runs ``episodes`` episodes alone, then recorded into one file with the writer
+    process, then with the writer in this process; a recorded phase ends with ``flush()`` (all
+    its steps written), so a writer that falls behind is charged in full. Phases run one after
+    another, not interleaved: a writer process must not catch up during another mode's steps.
     Per mode the best of ``repeats`` rounds is kept (the least disturbed by other processes)."""
     env = ExplorationEnv(EnvConfig())
     modes = ("alone", "steady", "inline")
@@ -82,30 +86,29 @@ def bench_record(episodes: int = 4, repeats: int = 5, seed: int = 0, verbose: bo
         _episode(env, seed + 10_000, Recorder(Path(d) / "warm.rrd", background=False), close=True)  # JIT, caches
         bytes_per_step = 0.0
         for r in range(repeats):
-            recs = {"steady": Recorder(Path(d) / f"steady{r}.rrd"),
-                    "inline": Recorder(Path(d) / f"inline{r}.rrd", background=False)}
-            recs["steady"].flush()  # the writer process is up (its start is a per-file cost)
-            writer_pid = recs["steady"]._sink._proc.pid
-            c0 = _process_cpu(writer_pid)
-            tot = {m: [0, 0.0, 0.0] for m in modes}
-            for e in range(episodes):
-                for m in modes:
-                    n, w, c = _episode(env, seed + e, recs.get(m))
-                    tot[m][0] += n
-                    tot[m][1] += w
-                    tot[m][2] += c
-            t0 = time.perf_counter()
-            recs["steady"].flush()  # the tail of the last episode is written here: count it
-            tail = time.perf_counter() - t0
-            writer_cpu.append((_process_cpu(writer_pid) - c0) / tot["steady"][0])
-            recs["steady"].close()
-            tot["steady"][1] += tail
-            recs["inline"].close()
-            if r == 0:
-                bytes_per_step = (Path(d) / "steady0.rrd").stat().st_size / tot["steady"][0]
             for m in modes:
-                wall[m].append(tot[m][1] / tot[m][0])
-                cpu[m].append(tot[m][2] / tot[m][0])
+                rec = None if m == "alone" else Recorder(Path(d) / f"{m}{r}.rrd", background=(m == "steady"))
+                writer_pid = None
+                if rec is not None:
+                    rec.flush()  # the writer (process) is up: its start is a per-file cost
+                    if rec.background:
+                        writer_pid = rec._sink._proc.pid
+                c_writer = _process_cpu(writer_pid) if writer_pid else 0.0
+                n, w, c = 0, 0.0, 0.0
+                t0, c0 = time.perf_counter(), time.process_time()
+                for e in range(episodes):
+                    n += _episode(env, seed + e, rec)[0]
+                if rec is not None:
+                    rec.flush()  # every step written
+                w, c = time.perf_counter() - t0, time.process_time() - c0
+                if writer_pid:
+                    writer_cpu.append((_process_cpu(writer_pid) - c_writer) / n)
+                if rec is not None:
+                    rec.close()
+                wall[m].append(w / n)
+                cpu[m].append(c / n)
+                if r == 0 and m == "steady":
+                    bytes_per_step = (Path(d) / "steady0.rrd").stat().st_size / n
             t0 = time.perf_counter()  # per-file cost: open (writer process, blueprint), one reset, close
             obs, infos = env.reset(seed=seed)
             with Recorder(Path(d) / f"empty{r}.rrd") as empty:

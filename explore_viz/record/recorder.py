@@ -431,7 +431,7 @@ class _Writer:
         spec_rows = np.flatnonzero(changed[0::3].any(axis=0))
         jac = np.full(c, np.nan)
         if len(spec_rows):
-            specific = blk.maps[0::3].take(spec_rows, axis=1)  # [N, R, nn]
+            specific = blk.maps[0::3, :c].take(spec_rows, axis=1)  # [N, R, nn]; only the block's rows
             jac[spec_rows] = batched_mean_jaccard(specific.transpose(1, 0, 2))
         last = np.where(np.isnan(jac), -1, np.arange(c))
         np.maximum.accumulate(last, out=last)
