@@ -37,9 +37,10 @@ def _masked_random(obs: dict[str, dict[str, np.ndarray]], rng: np.random.Generat
     return out
 
 
-def _episode(env: ExplorationEnv, seed: int, rec: Recorder | None, close: bool = False) -> tuple[int, float, float]:
-    """One episode; returns (steps, wall seconds, CPU seconds of the whole process: rerun's
-    writer threads included)."""
+def _episode(env: ExplorationEnv, seed: int, rec: Recorder | None, close: bool = False,
+             policy: Any = None) -> tuple[int, float, float]:
+    """One episode (masked-random actions, or ``policy.act``); returns (steps, wall seconds, CPU
+    seconds of the whole process: rerun's writer threads included)."""
     rng = np.random.default_rng(seed)
     t0, c0 = time.perf_counter(), time.process_time()
     obs, infos = env.reset(seed=seed)
@@ -47,7 +48,7 @@ def _episode(env: ExplorationEnv, seed: int, rec: Recorder | None, close: bool =
         rec.log_reset(env, infos)
     steps = 0
     while env.agents:
-        actions = _masked_random(obs, rng)
+        actions = _masked_random(obs, rng) if policy is None else policy.act(obs)
         obs, rewards, terms, truncs, infos = env.step(actions)
         if rec is not None:
             rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs,
@@ -114,8 +115,28 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
             with Recorder(Path(d) / f"empty{r}.rrd") as empty:
                 empty.log_reset(env, infos)
             fixed.append(time.perf_counter() - t0)
+        # the same with the frontier baseline choosing the actions: a run as `explore-viz record` makes it
+        from explore_viz.learn.policy import load_policy
+
+        frontier = load_policy("frontier", env.config, seed=seed)
+        policy_wall: dict[str, list[float]] = {m: [] for m in modes}
+        for r in range(repeats):
+            for m in modes:
+                rec = None if m == "alone" else Recorder(Path(d) / f"p{m}{r}.rrd", background=(m == "steady"))
+                if rec is not None:
+                    rec.flush()
+                n = 0
+                t0 = time.perf_counter()
+                for e in range(max(2, episodes // 2)):
+                    n += _episode(env, seed + e, rec, policy=frontier)[0]
+                if rec is not None:
+                    rec.flush()
+                policy_wall[m].append((time.perf_counter() - t0) / n)
+                if rec is not None:
+                    rec.close()
     w = {m: min(v) for m, v in wall.items()}
     c = {m: min(v) for m, v in cpu.items()}
+    pw = {m: min(v) for m, v in policy_wall.items()}
     out = {
         "setting": "EnvConfig() paper defaults (50x50, 4 agents, case 4, 200-step episodes), masked-random actions",
         "step_alone_us": w["alone"] * 1e6,
@@ -130,6 +151,9 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
         "writer_cpu_us_per_step": min(writer_cpu) * 1e6,
         "file_open_close_ms": min(fixed) * 1e3,
         "bytes_per_step": bytes_per_step,
+        "frontier_step_alone_us": pw["alone"] * 1e6,
+        "frontier_overhead_pct": 100.0 * (pw["steady"] - pw["alone"]) / pw["alone"],
+        "frontier_inline_overhead_pct": 100.0 * (pw["inline"] - pw["alone"]) / pw["alone"],
         "target_overhead_pct": 25.0,
     }
     if verbose:
@@ -141,6 +165,8 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
               f" of this process   (target <= 25 %)")
         print(f"  writer in this process        {out['step_recorded_inline_us']:7.1f} µs wall   "
               f"({out['inline_overhead_pct']:.1f} % overhead)")
+        print(f"  with frontier actions         {out['frontier_step_alone_us']:7.1f} µs/step alone: "
+              f"+{out['frontier_overhead_pct']:.1f} % (writer process), +{out['frontier_inline_overhead_pct']:.1f} % (in this process)")
         print(f"  per file: open+reset+close    {out['file_open_close_ms']:7.1f} ms (writer process start included)")
         print(f"  size                          {out['bytes_per_step']:7.0f} B/step")
     return out
