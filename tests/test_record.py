@@ -529,3 +529,31 @@ def test_no_shared_memory_room_keeps_the_writer_in_process(tmp_path, monkeypatch
     assert rec.background is False
     rec.close()
     assert len(read_recording(tmp_path / "inline.rrd")["/metrics/team_coverage"].rows_with(SCALARS)) == 6
+
+
+def test_one_recording_switches_between_worlds(tmp_path):
+    """The app can switch worlds while recording: a grid episode, then a TurtleBot3 episode (other
+    buffer shapes: laser scans), then a grid episode again, all in one file with the writer process."""
+    robots = pytest.importorskip("explore_viz.robots")
+    path = tmp_path / "switch.rrd"
+    rec = Recorder(path, flush_steps=4)
+    assert rec.background
+    grid = ExplorationEnv(EnvConfig(max_steps=6))
+    tb = robots.TurtleBotEnv("paper", EnvConfig(max_steps=3), setup=1, seed=0)
+    team: list[float] = []
+    for env in (grid, tb, grid):
+        obs, infos = env.reset(seed=0)
+        rec.log_reset(env, infos)
+        team.append(env.team_coverage)
+        while env.agents:
+            a = {x: 2 for x in obs}
+            obs, r, te, tr, infos = env.step(a)
+            rec.log_step(env, a, r, infos, terminations=te, truncations=tr)
+            team.append(env.team_coverage)
+    rec.close()
+    data = read_recording(path)
+    rows = data["/metrics/team_coverage"].rows_with(SCALARS)
+    assert [s for s, _ in rows] == list(range(len(team)))  # 7 + 4 + 7 steps on one timeline
+    assert np.allclose([v[0] for _, v in rows], team)
+    scan_steps = sorted({s for s, _ in data["/arena/scans/agent_0"].rows_with("Points2D:positions")})
+    assert scan_steps == list(range(7, 11))  # laser hits only in the TurtleBot3 episode
