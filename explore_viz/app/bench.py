@@ -80,7 +80,8 @@ def _server_side(steps: int = 150) -> dict[str, float]:
             "server_max_steps_per_s": steps / (t_env + t_draw)}
 
 
-def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5) -> dict[str, float]:
+def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
+                  scene_hz: float | None = None) -> dict[str, float]:
     from playwright.sync_api import sync_playwright
 
     from explore_viz.app.server import App
@@ -90,6 +91,8 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5) -> 
         raise UserError(f"bench app needs Chromium at {CHROMIUM}")
     s = Session(policy="random", seed=0)
     app = App(s, port=0)
+    if scene_hz is not None:
+        app.scene_hz = scene_hz
     out: dict[str, float] = {}
     try:
         with sync_playwright() as pw:
@@ -152,6 +155,11 @@ def bench_app(browser: bool = True) -> dict[str, float]:
         fast = _browser_side(speed=240.0, clicks=0)
         res.update({f"{k}_unthrottled": v for k, v in fast.items()
                     if k in ("browser_steps_per_s", "server_steps_per_s_while_viewed", "slowest_map_updates_per_s")})
+        # Software WebGL spends ~100 ms per 3-D frame: what the maps and readouts get when the
+        # 3-D scene redraws once a second while playing (the "3-D updates/s" slider at 1)
+        slow3d = _browser_side(speed=30.0, clicks=0, scene_hz=1.0)
+        res.update({f"{k}_3d_at_1hz": v for k, v in slow3d.items()
+                    if k in ("browser_steps_per_s", "slowest_map_updates_per_s")})
     try:
         res["load_average_1min"] = float(os.getloadavg()[0])  # the figures depend on it (shared CPU)
     except OSError:
