@@ -64,6 +64,22 @@ def test_resume_equals_uninterrupted_run(tmp_path) -> None:
         run_train(bad)
 
 
+def test_snapshots_are_policy_folders_of_those_updates(tmp_path) -> None:
+    args = _small_args(tmp_path / "snap", 8)  # 4 updates
+    args.snapshot_every = 2
+    assert run_train(args) == 0
+    snaps = sorted(p.name for p in (tmp_path / "snap" / "snapshots").iterdir())
+    assert snaps == ["update_0002", "update_0004"]
+    meta = json.loads((tmp_path / "snap" / "snapshots" / "update_0002" / "policy.json").read_text())
+    assert meta["training"]["updates"] == 2
+    final = load_tensors(tmp_path / "snap" / "agent_0.safetensors")
+    last = load_tensors(tmp_path / "snap" / "snapshots" / "update_0004" / "agent_0.safetensors")
+    mid = load_tensors(tmp_path / "snap" / "snapshots" / "update_0002" / "agent_0.safetensors")
+    assert all(torch.equal(final[k], last[k]) for k in final)  # the last snapshot is the final policy
+    assert any(not torch.equal(final[k], mid[k]) for k in final)  # an earlier one is not
+    assert load_policy(tmp_path / "snap" / "snapshots" / "update_0002", EnvConfig(grid_size=12, n_agents=2)).n_agents == 2
+
+
 def test_frontier_corridor_exact_steps() -> None:
     # A 1-cell corridor y = 10, x = 0..19 in a 20x20 arena; one agent at its left end.
     # Detection padding 2: at x the agent knows x-2..x+2, so after k steps right it knows

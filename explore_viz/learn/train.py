@@ -66,6 +66,7 @@ class TrainArgs:
     imitate_frontier: int = 0  # warm start: behaviour-clone the frontier baseline on N samples first
     critic_warmup: int = 0  # updates that train only the critic after a warm start
     checkpoint_every: int = 5  # updates
+    snapshot_every: int = 0  # also keep the policy of every N-th update in OUT/snapshots/update_NNNN (0: none)
     eval_episodes: int = 20  # final evaluation (max_steps 1000) stored in policy.json; 0 skips
     threads: int = 1  # torch threads: 1 is ~10x faster than 2 when other processes share the 2 cores
     progress: bool = True
@@ -282,6 +283,10 @@ def run_train(args: TrainArgs) -> int:
                             succ=f"{stats['ep_success']:.2f}")
             if trainer.update_idx % args.checkpoint_every == 0 or trainer.update_idx == n_updates:
                 _checkpoint(run, trainer, env_config, args, rows, wall_before + time.perf_counter() - t_start, extra)
+            if args.snapshot_every > 0 and trainer.update_idx % args.snapshot_every == 0:
+                # policy folders along the way, to pick one by validation (explore-viz evaluate --seed 1)
+                _write_policy(run, trainer, env_config, args, wall_before + time.perf_counter() - t_start, extra,
+                              folder=out / "snapshots" / f"update_{trainer.update_idx:04d}")
     finally:
         bar.close()
         signal.signal(signal.SIGINT, previous)
@@ -299,11 +304,12 @@ def run_train(args: TrainArgs) -> int:
 
 
 def _write_policy(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainArgs, wall: float,
-                  extra: dict[str, Any], evaluation: dict[str, Any] | None = None) -> None:
+                  extra: dict[str, Any], evaluation: dict[str, Any] | None = None,
+                  folder: Path | None = None) -> None:
     training = {"command": command_line(args), "seed": args.seed, "updates": trainer.update_idx,
                 "agent_steps": trainer.agent_steps, "episodes": trainer.episodes, "wall_clock_s": round(wall, 1),
                 "algorithm": "HAPPO", "happo": trainer.cfg.to_dict(), **extra}
-    save_policy_folder(run.out, trainer.actors, trainer.cfg.arch, env_config, training, evaluation or {})
+    save_policy_folder(folder or run.out, trainer.actors, trainer.cfg.arch, env_config, training, evaluation or {})
 
 
 def _checkpoint(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainArgs, rows: list[dict[str, Any]],
