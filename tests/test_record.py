@@ -303,19 +303,26 @@ def test_run_record_headless(tmp_path, capsys):
     assert [s for s, _ in data["/metrics/team_coverage"].rows_with(SCALARS)] == list(range(16))
 
 
+def _record_episode(env, rec: Recorder, probe, action: int = 2) -> list:
+    """One seeded episode with every agent taking ``action``, recorded; ``probe(env)`` after the
+    reset and after every step."""
+    obs, infos = env.reset(seed=0)
+    rec.log_reset(env, infos)
+    out = [probe(env)]
+    while env.agents:
+        a = {x: action for x in obs}
+        obs, r, te, tr, infos = env.step(a)
+        rec.log_step(env, a, r, infos, terminations=te, truncations=tr)
+        out.append(probe(env))
+    return out
+
+
 def test_turtlebot_scans_and_sim_time(tmp_path):
     robots = pytest.importorskip("explore_viz.robots")
     env = robots.TurtleBotEnv("paper", EnvConfig(max_steps=3), setup=1, seed=0)
     path = tmp_path / "tb.rrd"
     rec = Recorder(path)
-    obs, infos = env.reset(seed=0)
-    rec.log_reset(env, infos)
-    sims = [env.sim_time]
-    while env.agents:
-        a = {x: 2 for x in obs}
-        obs, r, te, tr, infos = env.step(a)
-        rec.log_step(env, a, r, infos, terminations=te, truncations=tr)
-        sims.append(env.sim_time)
+    sims = _record_episode(env, rec, lambda e: e.sim_time)
     rec.close()
     data = read_recording(path)
     for a in env.possible_agents:
@@ -542,14 +549,7 @@ def test_one_recording_switches_between_worlds(tmp_path):
     tb = robots.TurtleBotEnv("paper", EnvConfig(max_steps=3), setup=1, seed=0)
     team: list[float] = []
     for env in (grid, tb, grid):
-        obs, infos = env.reset(seed=0)
-        rec.log_reset(env, infos)
-        team.append(env.team_coverage)
-        while env.agents:
-            a = {x: 2 for x in obs}
-            obs, r, te, tr, infos = env.step(a)
-            rec.log_step(env, a, r, infos, terminations=te, truncations=tr)
-            team.append(env.team_coverage)
+        team += _record_episode(env, rec, lambda e: e.team_coverage)
     rec.close()
     data = read_recording(path)
     rows = data["/metrics/team_coverage"].rows_with(SCALARS)
