@@ -78,6 +78,11 @@ def test_snapshots_are_policy_folders_of_those_updates(tmp_path) -> None:
     assert all(torch.equal(final[k], last[k]) for k in final)  # the last snapshot is the final policy
     assert any(not torch.equal(final[k], mid[k]) for k in final)  # an earlier one is not
     assert load_policy(tmp_path / "snap" / "snapshots" / "update_0002", EnvConfig(grid_size=12, n_agents=2)).n_agents == 2
+    bad = _small_args(tmp_path / "other", 8)
+    bad.snapshot_every = -1
+    with pytest.raises(UserError, match="--snapshot-every >= 0"):
+        run_train(bad)
+    assert not (tmp_path / "other").exists()  # refused before anything is created
 
 
 def test_frontier_corridor_exact_steps() -> None:

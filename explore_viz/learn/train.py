@@ -199,6 +199,9 @@ def _final_eval(out: Path, config: EnvConfig, episodes: int, seed: int) -> dict[
 def run_train(args: TrainArgs) -> int:
     if args.episodes <= 0:
         raise UserError(f"--episodes must be positive, got {args.episodes}")
+    if args.checkpoint_every < 1 or args.snapshot_every < 0:
+        raise UserError(f"--checkpoint-every must be >= 1 and --snapshot-every >= 0, got "
+                        f"{args.checkpoint_every} and {args.snapshot_every}")
     env_config = env_config_of(args)
     cfg = happo_config_of(args)
     run = Run(args)
