@@ -445,19 +445,26 @@ for t in range(24):
     rec.log_step(env, None, r, infos, terminations=te, truncations=tr)
 if sys.argv[2] == "kill":
     os.kill(os.getpid(), signal.SIGKILL)  # no close, no atexit
-# "exit": the script ends without rec.close()
+if sys.argv[2] == "drop":
+    import gc
+    del rec  # the last reference goes, no close()
+    gc.collect()
+# "exit" and "drop": the script ends without rec.close()
 """
 
 
-@pytest.mark.parametrize("how,expected", [("kill", 20), ("exit", 25)])
+@pytest.mark.parametrize("how,expected", [("kill", 20), ("exit", 25), ("drop", 25)])
 def test_crash_or_forgotten_close_keeps_the_recording(tmp_path, how, expected):
     """SIGKILL of the recording process loses only the steps not handed over (blocks of 10: the
     reset row + 19 steps reached the writer, 5 did not); a script that never calls close() gets
-    every step. Either way the writer finishes the file with its footer."""
+    every step, also when it dropped its last reference to the recorder. Either way the writer
+    finishes the file with its footer."""
     path = tmp_path / f"{how}.rrd"
     proc = subprocess.run([sys.executable, "-c", _CRASH_SCRIPT, str(path), how], capture_output=True, text=True,
                           timeout=120)
     assert proc.returncode == (-9 if how == "kill" else 0), proc.stderr[-500:]
+    if how != "kill":  # after SIGKILL Python's resource tracker unlinks the blocks (and says so)
+        assert "leaked shared_memory" not in proc.stderr
     import time
 
     deadline = time.monotonic() + 30  # after a kill, the writer finishes on its own

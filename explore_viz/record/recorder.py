@@ -783,7 +783,16 @@ def _shared_memory_room() -> int:
     return st.f_bavail * st.f_frsize
 
 
-_OPEN_RECORDERS: "weakref.WeakSet[Recorder]" = weakref.WeakSet()
+def _release_blocks(blocks: dict[Any, list[_Block]]) -> None:
+    for group in blocks.values():
+        for blk in group:
+            blk.release(unlink=True)
+    blocks.clear()
+
+
+# Strong references: a recorder the caller dropped without close() still gets every step and its
+# footer at interpreter exit (losing data to garbage collection would be worse than the memory).
+_OPEN_RECORDERS: "set[Recorder]" = set()
 
 
 @atexit.register
@@ -854,6 +863,7 @@ class Recorder:
         self._closed = False
         self.steps_logged = 0
         _OPEN_RECORDERS.add(self)
+        weakref.finalize(self, _release_blocks, self._blocks)  # shared memory never outlives it
 
     # ------------------------------------------------------------------------------ public API
 
@@ -949,10 +959,7 @@ class Recorder:
                 try:
                     self._sink.close()
                 finally:
-                    for blocks in self._blocks.values():
-                        for blk in blocks:
-                            blk.release(unlink=True)
-                    self._blocks.clear()
+                    _release_blocks(self._blocks)
                     self._block = None
 
     def drain_bytes(self) -> bytes:
