@@ -670,7 +670,6 @@ class _ProcessSink:
 
     def __init__(self, path: str, app_id: str, name: str | None, recording_id: str) -> None:
         import socket
-        import subprocess as sp
         import sys
         from multiprocessing.connection import Connection
 
@@ -679,8 +678,9 @@ class _ProcessSink:
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(Path(__file__).resolve().parents[2]),
                                                         env.get("PYTHONPATH")) if p)
         try:
-            self._proc = sp.Popen([sys.executable, "-m", "explore_viz.record.worker", str(theirs.fileno())],
-                                  pass_fds=(theirs.fileno(),), stdin=sp.DEVNULL, close_fds=True, env=env)
+            self._proc = subprocess.Popen([sys.executable, "-m", "explore_viz.record.worker", str(theirs.fileno())],
+                                          pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, close_fds=True,
+                                          env=env)
         finally:
             theirs.close()
         self._conn = Connection(ours.detach())
