@@ -170,7 +170,7 @@ class Run:
         fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
         for ax, key, label in zip(axes, ("ep_return", "ep_coverage", "ep_success"),
                                   ("episode return (mean over agents)", "team coverage at episode end",
-                                   f"share of episodes reaching the target")):
+                                   "share of episodes reaching the target")):
             y = np.array([float(r[key]) if r[key] not in ("", None) else np.nan for r in rows])
             ax.plot(x, y, lw=0.8, alpha=0.5)
             if len(y) >= 5:

@@ -919,7 +919,8 @@ class Recorder:
 
         ``terminations``/``truncations`` (as returned by ``env.step``) say when the episode
         ended; without them the end is inferred from coverage and ``max_steps``. ``observations``
-        is accepted for compatibility (the maps are read from the env).
+        (the step's) save the generic path reading the maps back; an env with a batched core is
+        read directly and needs neither.
         """
         with self._lock:
             self._check_open()
