@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from explore_viz.app.images import MAP_COLORS, TX_COLORS, agent_color, decode_png, map_image
+from explore_viz.app.images import MAP_COLORS, MAP_LABELS, TX_COLORS, agent_color, decode_png, map_image
 from explore_viz.app.scene import OVERLAY_SCALE, grid_heading
 from explore_viz.app.session import EditRefused, Session
 from explore_viz.errors import UserError
@@ -73,17 +73,37 @@ def test_ground_overlay_is_crisp_and_unflipped(app) -> None:
 
 
 def test_panel_maps_are_flipped_with_own_cell_marked(app) -> None:
-    spec = _png(app.panels.images[0][0])
-    assert spec.shape == (200, 200, 3)
+    spec = decode_png(app.panels.map_pngs[0][0])
+    assert spec.shape == (50, 50, 3)  # 1 px per cell: the browser scales it up, unsmoothed
     # Shown with +y up: cell (y, x) is at image row 49 - y. agent_0 stands on (1, 1).
-    assert tuple(spec[(49 - 1) * 4, 1 * 4]) == agent_color(0)
-    assert tuple(spec[(49 - 0) * 4, 1 * 4]) == tuple(MAP_COLORS[1])  # wall below it
+    assert tuple(spec[49 - 1, 1]) == agent_color(0)
+    assert tuple(spec[49 - 0, 1]) == tuple(MAP_COLORS[1])  # wall below it
     assert tuple(spec[0, 0]) == tuple(MAP_COLORS[2])  # top-left: unknown
-    tx = _png(app.panels.images[0][2])
-    assert tuple(tx[(49 - 1) * 4, 1 * 4]) == tuple(TX_COLORS[3])  # own cell
-    assert tuple(tx[(49 - 1) * 4, 3 * 4]) == tuple(TX_COLORS[2])  # agent_1: linked
-    assert tuple(tx[(49 - 11) * 4, 11 * 4]) == tuple(TX_COLORS[1])  # inside the comm square
-    assert tuple(tx[(49 - 12) * 4, 1 * 4]) == tuple(TX_COLORS[0])  # 11 cells up: outside
+    tx = decode_png(app.panels.map_pngs[0][2])
+    assert tuple(tx[49 - 1, 1]) == tuple(TX_COLORS[3])  # own cell
+    assert tuple(tx[49 - 1, 3]) == tuple(TX_COLORS[2])  # agent_1: linked
+    assert tuple(tx[49 - 11, 11]) == tuple(TX_COLORS[1])  # inside the comm square
+    assert tuple(tx[49 - 12, 1]) == tuple(TX_COLORS[0])  # 11 cells up: outside
+
+
+def test_panel_map_strip_carries_the_three_pngs(app) -> None:
+    """Each agent folder shows one HTML block: its three maps as labelled data-URI images, in
+    the order agent-specific, collaborative, transmission, exactly the PNGs in map_pngs."""
+    import base64
+    import re
+
+    content = app.panels.map_strips[1].content
+    found = re.findall(r'<img data-map="([^"]+)" alt="[^"]*" src="data:image/png;base64,([^"]+)"', content)
+    assert [k for k, _ in found] == [f"agent_1/{label}" for label in MAP_LABELS]
+    assert [base64.b64decode(b) for _, b in found] == app.panels.map_pngs[1]
+    assert "image-rendering:pixelated" in content
+    before = list(app.panels.map_pngs[1])
+    app.session.set_manual_action("agent_1", 0)  # up: (1, 3) -> (2, 3)
+    app.session.step()
+    app.refresh()
+    assert app.panels.map_pngs[1][2] != before[2]  # the transmission map follows every move
+    assert app.panels.map_pngs[1][0] != before[0]  # a new row seen
+    assert app.panels.map_strips[1].content != content
 
 
 def test_map_image_palette() -> None:

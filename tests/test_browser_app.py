@@ -116,6 +116,40 @@ def test_step_button_advances_readout(live: Live) -> None:
     assert live.session.snapshot().step == 2
 
 
+_MAPS_JS = """() => Array.from(document.querySelectorAll('img[data-map]')).map(i => [
+    i.dataset.map, i.getAttribute('src'), i.naturalWidth, i.naturalHeight, i.getBoundingClientRect().width,
+    getComputedStyle(i).imageRendering])"""
+
+
+def test_agent_maps_shown_crisp_and_live(live: Live) -> None:
+    """Every agent folder shows its three maps as 50x50 images scaled up unsmoothed; a step
+    changes the moving agent's images in the page to the server's new PNGs."""
+    import base64
+
+    from explore_viz.app.images import MAP_LABELS
+
+    _restart(live)
+    live.page.wait_for_function("() => document.querySelectorAll('img[data-map]').length === 12",
+                                timeout=TIMEOUT_MS)
+    maps = {k: rest for k, *rest in live.page.evaluate(_MAPS_JS)}
+    assert sorted(maps) == sorted(f"{a}/{label}" for a in live.session.agents for label in MAP_LABELS)
+    for key, (src, w, h, shown, rendering) in maps.items():
+        assert (w, h) == (50, 50), key
+        assert shown > 50 and rendering == "pixelated", key
+    k = MAP_LABELS.index("transmission")
+    before = maps[f"agent_1/{MAP_LABELS[k]}"][0]
+    assert base64.b64decode(before.split(",", 1)[1]) == live.app.panels.map_pngs[1][k]
+    live.session.set_manual_action("agent_1", 0)  # up: (1, 3) -> (2, 3)
+    _button(live.page, "Step").click()
+    _wait_text(live.page, r"Step\s+1\b")
+    live.page.wait_for_function(
+        "([key, old]) => document.querySelector(`img[data-map='${key}']`).getAttribute('src') !== old",
+        arg=[f"agent_1/{MAP_LABELS[k]}", before], timeout=TIMEOUT_MS)
+    after = {m[0]: m[1] for m in live.page.evaluate(_MAPS_JS)}[f"agent_1/{MAP_LABELS[k]}"]
+    assert base64.b64decode(after.split(",", 1)[1]) == live.app.panels.map_pngs[1][k]
+    live.session.set_manual_action("agent_1", 8)
+
+
 def test_play_moves_agents(live: Live) -> None:
     _restart(live, policy="random")
     _button(live.page, "Play").click()

@@ -4,7 +4,8 @@
    (every map re-encoded and sent), per displayed step.
 2. A connected headless Chromium (Playwright, /usr/bin/chromium): the app plays as fast as it
    can for a few seconds; a MutationObserver in the page counts the distinct step numbers the
-   readout showed and the updates of each of the 12 map images (their blob URLs change).
+   readout showed and the updates of each of the 12 map images (``img[data-map]`` whose PNG
+   data URL changed).
 3. Edit latency: a click on the arena canvas -> the toggled cell's edit counter changing in
    the page (same websocket window as the scene update), timed inside the page.
 """
@@ -25,7 +26,7 @@ CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networki
 
 _OBSERVER_JS = """
 () => {
-  const st = window.__bench = {steps: new Set(), imgs: new Map(), edits: [], clickT: null, lastEdits: null};
+  const st = window.__bench = {steps: new Set(), imgs: new Map(), src: new Map(), edits: [], clickT: null, lastEdits: null};
   const find = () => Array.from(document.querySelectorAll('p, div')).find(
       e => e.children.length < 12 && /Team coverage/.test(e.textContent) && /Step\\s+\\d+/.test(e.textContent));
   let el = find();
@@ -40,13 +41,14 @@ _OBSERVER_JS = """
     }
     if (e) st.lastEdits = +e[1];
   };
-  new MutationObserver(muts => {
-    for (const m of muts) if (m.type === 'attributes' && m.target.tagName === 'IMG') {
-      const k = m.target; st.imgs.set(k, (st.imgs.get(k) || 0) + 1);
+  const maps = () => {
+    for (const img of document.querySelectorAll('img[data-map]')) {
+      const k = img.dataset.map, src = img.getAttribute('src');
+      if (st.src.has(k) && st.src.get(k) !== src) st.imgs.set(k, (st.imgs.get(k) || 0) + 1);
+      st.src.set(k, src);
     }
-    read();
-  }).observe(document.body, {subtree: true, childList: true, characterData: true,
-                             attributes: true, attributeFilter: ['src']});
+  };
+  new MutationObserver(() => { maps(); read(); }).observe(document.body, {subtree: true, childList: true, characterData: true});
   window.addEventListener('pointerup', () => { st.clickT = performance.now(); }, true);
   read();
 }
@@ -102,7 +104,7 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
             page.get_by_text("Team coverage").first.wait_for(timeout=30_000)
             page.wait_for_timeout(2000)  # first software-WebGL frames
             page.evaluate(_OBSERVER_JS)
-            n_img = page.evaluate("() => document.querySelectorAll('img').length")
+            n_img = page.evaluate("() => document.querySelectorAll('img[data-map]').length")
             s.set_speed(speed)
             step0, scenes0 = s.snapshot().step, app.scenes_drawn
             page.evaluate("() => { window.__bench.steps.clear(); window.__bench.imgs.clear(); }")

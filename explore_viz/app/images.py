@@ -1,12 +1,20 @@
-"""Map images for the browser: palette PNGs, upscaled with np.repeat so cells stay crisp.
+"""Map images for the browser: palette PNGs that keep every cell crisp.
 
 viser encodes images through imageio (no OpenCV here), ~1.8 ms for a 200x200 RGB map; a
-palette PNG through Pillow at compress level 1 takes ~0.25 ms, which is what lets twelve
-maps update 30+ times a second. `set_png` hands the bytes to a viser image handle.
+palette PNG through Pillow at compress level 1 takes ~0.25 ms (200x200) or ~0.05 ms (50x50).
+- 3-D textures are filtered linearly by viser, so the ground overlay is upscaled with np.repeat
+  and handed to a viser image handle (`set_png`).
+- The GUI panel maps are 1 px per cell and scaled up by the browser with
+  ``image-rendering: pixelated`` (`map_strip_html`): an agent's three maps go out as one HTML
+  block. Measured in headless Chromium here: twelve viser image components cost ~1.5 ms of the
+  page's main thread per image update (blob URL, two decodes, two React renders), ~18 ms a
+  step; the four HTML blocks cost almost nothing next to that.
 """
 
 from __future__ import annotations
 
+import base64
+import html
 import io
 from typing import Any
 
@@ -63,6 +71,20 @@ def map_image(map_: np.ndarray, own: tuple[int, int] | None, color: tuple[int, i
         if own is not None:
             idx[own[0], own[1]] = 3
     return palette_png(np.flipud(idx), pal, scale)
+
+
+def map_strip_html(pngs: list[bytes], labels: tuple[str, ...], key: str) -> str:
+    """One agent's maps side by side, each a labelled 1-px-per-cell PNG the browser scales up
+    without smoothing. ``data-map="{key}/{label}"`` names each image (tests, the benchmark)."""
+    cells = []
+    for png, label in zip(pngs, labels):
+        name = html.escape(f"{key}/{label}", quote=True)
+        src = base64.b64encode(png).decode("ascii")
+        cells.append(f'<figure style="margin:0;flex:1 1 0;min-width:0">'
+                     f'<img data-map="{name}" alt="{html.escape(label)}" src="data:image/png;base64,{src}" '
+                     f'style="width:100%;display:block;image-rendering:pixelated">'
+                     f'<figcaption style="font-size:0.75em;text-align:center">{html.escape(label)}</figcaption></figure>')
+    return f'<div style="display:flex;gap:0.35em;padding:0 0.6em 0.4em">{"".join(cells)}</div>'
 
 
 def set_png(handle: Any, png: bytes, shape: tuple[int, int] | None = None) -> None:

@@ -9,14 +9,13 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from explore_viz.app.images import MAP_COLORS, MAP_LABELS, TX_COLORS, agent_color, map_image, set_png
+from explore_viz.app.images import MAP_COLORS, MAP_LABELS, TX_COLORS, agent_color, map_image, map_strip_html
 from explore_viz.app.scene import OVERLAYS
 from explore_viz.app.session import Snapshot, policy_choices
 
 if TYPE_CHECKING:
     from explore_viz.app.server import App
 
-GUI_MAP_SCALE = 4  # px per cell in the panel images (50 cells -> 200 px)
 PLOT_PERIOD_S = 0.1  # plots redraw at most 10x a second; readouts and maps every step
 
 
@@ -124,7 +123,8 @@ class Panels:
                                          legend=uplot.Legend(show=True), aspect=1.6)
 
         self.agent_readouts: list[Any] = []
-        self.images: list[list[Any]] = []
+        self.map_strips: list[Any] = []  # per agent: one HTML block with its three maps
+        self.map_pngs: list[list[bytes]] = []  # per agent: the PNGs shown (specific, collaborative, transmission)
         self.start_texts: list[Any] = []
         self.manual: list[Any] = []
         from explore_viz.env.grid import ACTION_NAMES
@@ -145,10 +145,8 @@ class Panels:
                 sb = gui.add_button(f"Set start {a}")
                 sb.on_click(self._start_cb(a, t))
                 self.start_texts.append(t)
-                imgs = []
-                for label in MAP_LABELS:
-                    imgs.append(gui.add_image(np.zeros((4, 4, 3), np.uint8), label=label, format="png"))
-                self.images.append(imgs)
+                self.map_strips.append(gui.add_html(""))
+                self.map_pngs.append([b""] * len(MAP_LABELS))
         self._wire()
 
     # ----- callbacks -----
@@ -243,9 +241,11 @@ class Panels:
                          f"coverage {_pct(snap.coverage[i])} · reward {snap.rewards[i]:+.3f} "
                          f"(Σ {snap.returns[i]:+.2f}) · last action <b>{snap.last_actions[i]}</b></div>")
             own = (int(y), int(x))
-            for k in range(3):
-                set_png(self.images[i][k], map_image(snap.maps[i, k], own, agent_color(i),
-                                                     transmission=k == 2, scale=GUI_MAP_SCALE))
+            pngs = [map_image(snap.maps[i, k], own, agent_color(i), transmission=k == 2, scale=1)
+                    for k in range(len(MAP_LABELS))]
+            if pngs != self.map_pngs[i]:
+                self.map_pngs[i] = pngs
+                self.map_strips[i].content = map_strip_html(pngs, MAP_LABELS, a)
         now = time.perf_counter()
         n_hist = len(snap.history["step"])
         if n_hist != self._plot_len and (now - self._last_plot >= PLOT_PERIOD_S or n_hist < self._plot_len
