@@ -368,6 +368,9 @@ def test_bench_record_smoke():
     out = bench_record(episodes=1, repeats=1, verbose=False)
     assert out["step_alone_us"] > 0 and out["step_recorded_us"] > 0
     assert 100 < out["bytes_per_step"] < 20_000  # compressed maps that changed + geometry
+    assert out["frontier_step_alone_us"] > out["step_alone_us"]  # BFS planning on top of the step
+    if (Path(__file__).resolve().parents[1] / "policies" / "case4" / "policy.json").is_file():
+        assert out["case4_step_alone_us"] > out["step_alone_us"]  # CNN inference on top
 
 
 @pytest.mark.parametrize("grid_size,n_agents", [(21, 3), (10, 1)])

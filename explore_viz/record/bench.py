@@ -11,8 +11,11 @@ Figures:
   episode's start and waiting for a writer that falls behind; not the file's open and close;
 - the writer process's own CPU per step (it runs on another core);
 - per-file cost: opening a recording (writer process start, blueprint), a reset and close;
-- bytes per step of the recording.
-Medians over ``repeats``; the machine may be busy, so interleaving keeps the ratio fair.
+- bytes per step of the recording;
+- the same overhead when a policy chooses the actions, as ``explore-viz record`` runs do: the
+  frontier baseline, and ``policies/case4`` when it is there (the CNN's inference is most of
+  such a step).
+Per mode the best of ``repeats`` rounds (the least disturbed by other processes).
 """
 
 from __future__ import annotations
@@ -115,28 +118,33 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
             with Recorder(Path(d) / f"empty{r}.rrd") as empty:
                 empty.log_reset(env, infos)
             fixed.append(time.perf_counter() - t0)
-        # the same with the frontier baseline choosing the actions: a run as `explore-viz record` makes it
+        # the same with other policies choosing the actions: runs as `explore-viz record` makes them
         from explore_viz.learn.policy import load_policy
+        from explore_viz.paths import policies_dirs
 
-        frontier = load_policy("frontier", env.config, seed=seed)
-        policy_wall: dict[str, list[float]] = {m: [] for m in modes}
+        drivers = {"frontier": load_policy("frontier", env.config, seed=seed)}
+        shipped = next((d / "case4" for d in policies_dirs() if (d / "case4" / "policy.json").is_file()), None)
+        if shipped is not None:
+            drivers["case4"] = load_policy(str(shipped), env.config, seed=seed)
+        policy_wall: dict[str, dict[str, list[float]]] = {k: {m: [] for m in modes} for k in drivers}
         for r in range(repeats):
-            for m in modes:
-                rec = None if m == "alone" else Recorder(Path(d) / f"p{m}{r}.rrd", background=(m == "steady"))
-                if rec is not None:
-                    rec.flush()
-                n = 0
-                t0 = time.perf_counter()
-                for e in range(max(2, episodes // 2)):
-                    n += _episode(env, seed + e, rec, policy=frontier)[0]
-                if rec is not None:
-                    rec.flush()
-                policy_wall[m].append((time.perf_counter() - t0) / n)
-                if rec is not None:
-                    rec.close()
+            for key, driver in drivers.items():
+                for m in modes:
+                    rec = None if m == "alone" else Recorder(Path(d) / f"{key}{m}{r}.rrd", background=(m == "steady"))
+                    if rec is not None:
+                        rec.flush()
+                    n = 0
+                    t0 = time.perf_counter()
+                    for e in range(max(2, episodes // 2)):
+                        n += _episode(env, seed + e, rec, policy=driver)[0]
+                    if rec is not None:
+                        rec.flush()
+                    policy_wall[key][m].append((time.perf_counter() - t0) / n)
+                    if rec is not None:
+                        rec.close()
     w = {m: min(v) for m, v in wall.items()}
     c = {m: min(v) for m, v in cpu.items()}
-    pw = {m: min(v) for m, v in policy_wall.items()}
+    pw = {k: {m: min(v) for m, v in per.items()} for k, per in policy_wall.items()}
     out = {
         "setting": "EnvConfig() paper defaults (50x50, 4 agents, case 4, 200-step episodes), masked-random actions",
         "step_alone_us": w["alone"] * 1e6,
@@ -151,9 +159,10 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
         "writer_cpu_us_per_step": min(writer_cpu) * 1e6,
         "file_open_close_ms": min(fixed) * 1e3,
         "bytes_per_step": bytes_per_step,
-        "frontier_step_alone_us": pw["alone"] * 1e6,
-        "frontier_overhead_pct": 100.0 * (pw["steady"] - pw["alone"]) / pw["alone"],
-        "frontier_inline_overhead_pct": 100.0 * (pw["inline"] - pw["alone"]) / pw["alone"],
+        **{f"{k}_{what}": v for k, p in pw.items() for what, v in (
+            ("step_alone_us", p["alone"] * 1e6),
+            ("overhead_pct", 100.0 * (p["steady"] - p["alone"]) / p["alone"]),
+            ("inline_overhead_pct", 100.0 * (p["inline"] - p["alone"]) / p["alone"]))},
         "target_overhead_pct": 25.0,
     }
     if verbose:
@@ -165,8 +174,11 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
               f" of this process   (target <= 25 %)")
         print(f"  writer in this process        {out['step_recorded_inline_us']:7.1f} µs wall   "
               f"({out['inline_overhead_pct']:.1f} % overhead)")
-        print(f"  with frontier actions         {out['frontier_step_alone_us']:7.1f} µs/step alone: "
-              f"+{out['frontier_overhead_pct']:.1f} % (writer process), +{out['frontier_inline_overhead_pct']:.1f} % (in this process)")
+        for k, label in (("frontier", "frontier actions"), ("case4", "policies/case4 actions")):
+            if f"{k}_step_alone_us" in out:
+                print(f"  with {label:<24} {out[f'{k}_step_alone_us']:7.1f} µs/step alone: "
+                      f"+{out[f'{k}_overhead_pct']:.1f} % (writer process), "
+                      f"+{out[f'{k}_inline_overhead_pct']:.1f} % (in this process)")
         print(f"  per file: open+reset+close    {out['file_open_close_ms']:7.1f} ms (writer process start included)")
         print(f"  size                          {out['bytes_per_step']:7.0f} B/step")
     return out
