@@ -5,7 +5,8 @@
 2. A connected headless Chromium (Playwright, /usr/bin/chromium): the app plays as fast as it
    can for a few seconds; a MutationObserver in the page counts the distinct step numbers the
    readout showed and the updates of each of the 12 map images (``img[data-map]`` whose PNG
-   data URL changed).
+   data URL changed), against the changes the server sent for each (``map_changes_shown_share``:
+   1.0 = the page showed every map change; a map that did not change in a step sends nothing).
 3. Edit latency: a click on the arena canvas -> the toggled cell's edit counter changing in
    the page (same websocket window as the scene update), timed inside the page.
 """
@@ -50,6 +51,7 @@ _OBSERVER_JS = """
   };
   new MutationObserver(() => { maps(); read(); }).observe(document.body, {subtree: true, childList: true, characterData: true});
   window.addEventListener('pointerup', () => { st.clickT = performance.now(); }, true);
+  maps();
   read();
 }
 """
@@ -108,6 +110,7 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
             s.set_speed(speed)
             step0, scenes0 = s.snapshot().step, app.scenes_drawn
             page.evaluate("() => { window.__bench.steps.clear(); window.__bench.imgs.clear(); }")
+            sent0 = dict(app.panels.map_changes)
             t0 = time.perf_counter()
             s.set_playing(True)
             app._wake.set()
@@ -115,13 +118,19 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
             s.set_playing(False)
             elapsed = time.perf_counter() - t0
             page.wait_for_timeout(300)
-            got = page.evaluate("() => [window.__bench.steps.size, Array.from(window.__bench.imgs.values())]")
+            got = page.evaluate("() => [window.__bench.steps.size, Object.fromEntries(window.__bench.imgs)]")
             stepped = s.snapshot().step - step0
-            upd = sorted(got[1])
+            upd = sorted(got[1].values())
+            # share of each map's changes the page showed (a skipped one was overwritten before display)
+            sent = {k: v - sent0.get(k, 0) for k, v in app.panels.map_changes.items()}
+            shown = [min(1.0, got[1].get(k, 0) / v) for k, v in sent.items() if v > 0]
             out.update({"browser_steps_per_s": got[0] / elapsed, "server_steps_per_s_while_viewed": stepped / elapsed,
                         "scene_updates_per_s": (app.scenes_drawn - scenes0) / elapsed,
                         "map_images": float(n_img), "images_updating": float(len(upd)),
-                        "slowest_map_updates_per_s": (upd[0] / elapsed) if len(upd) >= 12 else 0.0})
+                        "slowest_map_updates_per_s": (upd[0] / elapsed) if len(upd) >= 12 else 0.0,
+                        "map_changes_shown_min_share": min(shown) if shown else float("nan"),
+                        "map_changes_shown_share": (sum(min(got[1].get(k, 0), v) for k, v in sent.items())
+                                                    / max(1, sum(sent.values())))})
             # Edit latency: click the arena (toggles a cell), wait until the page shows the edit.
             s.reset()
             app.refresh(sync_inputs=True)
@@ -156,12 +165,13 @@ def bench_app(browser: bool = True) -> dict[str, float]:
         res.update(_browser_side(speed=30.0))
         fast = _browser_side(speed=240.0, clicks=0)
         res.update({f"{k}_unthrottled": v for k, v in fast.items()
-                    if k in ("browser_steps_per_s", "server_steps_per_s_while_viewed", "slowest_map_updates_per_s")})
+                    if k in ("browser_steps_per_s", "server_steps_per_s_while_viewed", "slowest_map_updates_per_s",
+                             "map_changes_shown_share")})
         # Software WebGL spends ~100 ms per 3-D frame: what the maps and readouts get when the
         # 3-D scene redraws once a second while playing (the "3-D updates/s" slider at 1)
         slow3d = _browser_side(speed=30.0, clicks=0, scene_hz=1.0)
         res.update({f"{k}_3d_at_1hz": v for k, v in slow3d.items()
-                    if k in ("browser_steps_per_s", "slowest_map_updates_per_s")})
+                    if k in ("browser_steps_per_s", "slowest_map_updates_per_s", "map_changes_shown_share")})
     try:
         res["load_average_1min"] = float(os.getloadavg()[0])  # the figures depend on it (shared CPU)
     except OSError:

@@ -125,6 +125,7 @@ class Panels:
         self.agent_readouts: list[Any] = []
         self.map_strips: list[Any] = []  # per agent: one HTML block with its three maps
         self.map_pngs: list[list[bytes]] = []  # per agent: the PNGs shown (specific, collaborative, transmission)
+        self.map_changes: dict[str, int] = {}  # "agent_k/label" -> times its image was sent changed
         self.start_texts: list[Any] = []
         self.manual: list[Any] = []
         from explore_viz.env.grid import ACTION_NAMES
@@ -244,6 +245,9 @@ class Panels:
             pngs = [map_image(snap.maps[i, k], own, agent_color(i), transmission=k == 2, scale=1)
                     for k in range(len(MAP_LABELS))]
             if pngs != self.map_pngs[i]:
+                for label, new, old in zip(MAP_LABELS, pngs, self.map_pngs[i]):
+                    if new != old:
+                        self.map_changes[f"{a}/{label}"] = self.map_changes.get(f"{a}/{label}", 0) + 1
                 self.map_pngs[i] = pngs
                 self.map_strips[i].content = map_strip_html(pngs, MAP_LABELS, a)
         now = time.perf_counter()
