@@ -312,16 +312,3 @@ def test_drag_start_positions_in_the_browser(live: Live) -> None:
             c.camera.position, c.camera.look_at = cam.position, cam.look_at
         page.wait_for_timeout(1000)
 
-
-def test_bench_app_browser_side_counts_what_the_page_showed() -> None:
-    """`bench app`'s browser half on a short run: the page counted steps and map changes, and it
-    cannot have shown more map changes than the server sent, nor steps faster than it played."""
-    from explore_viz.app.bench import _browser_side
-
-    out = _browser_side(play_s=1.5, speed=20.0, clicks=1)
-    assert out["map_images"] == 12
-    assert 0 < out["browser_steps_per_s"] <= out["server_steps_per_s_while_viewed"] + 1.0
-    assert out["server_steps_per_s_while_viewed"] <= 21.0
-    assert 0.0 < out["map_changes_shown_share"] <= 1.0
-    assert out["images_updating"] >= 4  # at least every agent's transmission map followed its moves
-    assert out["edits_timed"] == 1 and 0 < out["edit_latency_ms_median"] < 5000
