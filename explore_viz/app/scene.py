@@ -22,9 +22,9 @@ BLOCK_HEIGHT = 0.5  # m; one cell tall
 OVERLAY_SCALE = 8  # px per cell on the ground image
 KNOWN_BLOCK = (28, 31, 40)  # dark: lit top faces still read as dark
 UNKNOWN_BLOCK = (214, 219, 230)
-# Measured per frame in headless Chromium (software WebGL, 1280x800, 573 blocks): world-unit lines
-# draw a second antialiasing pass and cost ~15-25 ms a frame more than screen-unit ones; opaque
-# toon-shaded blocks ~10-15 ms less than PBR ones with see-through (opacity < 1) unknown blocks.
+# Headless Chromium, software WebGL, 1280x800, 573 blocks: a whole frame took 75-77 ms with
+# world-unit lines (they draw a second antialiasing pass) and PBR blocks with see-through unknown
+# ones; 62 ms with screen-unit lines and opaque toon-shaded blocks (an empty viser scene: 17 ms).
 BLOCK_MATERIAL = "toon3"
 LINE_PX = {"trajectory": 2.5, "detection": 3.0, "comm": 1.5, "link": 3.0, "merge": 7.0}
 SCAN_BEAMS = 360  # LDS-01: one beam per degree
