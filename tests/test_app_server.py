@@ -97,6 +97,12 @@ def test_panel_map_strip_carries_the_three_pngs(app) -> None:
     assert [k for k, _ in found] == [f"agent_1/{label}" for label in MAP_LABELS]
     assert [base64.b64decode(b) for _, b in found] == app.panels.map_pngs[1]
     assert "image-rendering:pixelated" in content
+    # agent_1 stands on (1, 3) of 50 x 50: a 5-cell ring (10 %) centred on cell column 3.5 (7 %) and,
+    # +y up, image row 48.5 (97 %)
+    ring = re.search(r'data-own="agent_1" style="position:absolute;left:([\d.]+)%;top:([\d.]+)%;'
+                     r'width:([\d.]+)%;height:([\d.]+)%;', content)
+    assert ring is not None and content.count('data-own="agent_1"') == 3
+    assert [float(v) for v in ring.groups()] == pytest.approx([2.0, 92.0, 10.0, 10.0])
     before = list(app.panels.map_pngs[1])
     app.session.set_manual_action("agent_1", 0)  # up: (1, 3) -> (2, 3)
     app.session.step()

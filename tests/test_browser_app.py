@@ -136,6 +136,14 @@ def test_agent_maps_shown_crisp_and_live(live: Live) -> None:
     for key, (src, w, h, shown, rendering) in maps.items():
         assert (w, h) == (50, 50), key
         assert shown > 50 and rendering == "pixelated", key
+    # agent_1's ring sits on its cell (1, 3) in each of its maps: centre at column 3.5 / 50 and,
+    # +y up, row 48.5 / 50 of the shown image
+    boxes = live.page.evaluate("""() => Array.from(document.querySelectorAll('span[data-own="agent_1"]')).map(s => {
+        const r = s.getBoundingClientRect(), i = s.parentElement.querySelector('img').getBoundingClientRect();
+        return [(r.left + r.width / 2 - i.left) / i.width, (r.top + r.height / 2 - i.top) / i.height]; })""")
+    assert len(boxes) == 3
+    for cx, cy in boxes:
+        assert cx == pytest.approx(3.5 / 50, abs=0.01) and cy == pytest.approx(48.5 / 50, abs=0.01)
     k = MAP_LABELS.index("transmission")
     before = maps[f"agent_1/{MAP_LABELS[k]}"][0]
     assert base64.b64decode(before.split(",", 1)[1]) == live.app.panels.map_pngs[1][k]

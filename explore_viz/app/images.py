@@ -73,16 +73,28 @@ def map_image(map_: np.ndarray, own: tuple[int, int] | None, color: tuple[int, i
     return palette_png(np.flipud(idx), pal, scale)
 
 
-def map_strip_html(pngs: list[bytes], labels: tuple[str, ...], key: str) -> str:
+def map_strip_html(pngs: list[bytes], labels: tuple[str, ...], key: str,
+                   own: tuple[int, int, int] | None = None, color: tuple[int, int, int] = (0, 0, 0)) -> str:
     """One agent's maps side by side, each a labelled 1-px-per-cell PNG the browser scales up
-    without smoothing. ``data-map="{key}/{label}"`` names each image (tests, the benchmark)."""
+    without smoothing. ``data-map="{key}/{label}"`` names each image (tests, the benchmark).
+    ``own`` = (y, x, n): a ring in ``color`` around that cell of the n x n maps (+y up), drawn by
+    CSS on top of the image, so a one-cell agent stays easy to find without hiding any cell."""
+    ring = ""
+    if own is not None:
+        y, x, n = own
+        r, g, b = (int(c) for c in color)
+        size = 100.0 * 5 / n  # five cells wide, centred on the agent's cell
+        left, top = 100.0 * (x + 0.5) / n - size / 2, 100.0 * (n - 1 - y + 0.5) / n - size / 2
+        ring = (f'<span data-own="{html.escape(key, quote=True)}" style="position:absolute;left:{left:.3f}%;top:{top:.3f}%;'
+                f'width:{size:.3f}%;height:{size:.3f}%;box-sizing:border-box;border:2px solid rgb({r},{g},{b});'
+                f'border-radius:50%;pointer-events:none"></span>')
     cells = []
     for png, label in zip(pngs, labels):
         name = html.escape(f"{key}/{label}", quote=True)
         src = base64.b64encode(png).decode("ascii")
-        cells.append(f'<figure style="margin:0;flex:1 1 0;min-width:0">'
+        cells.append(f'<figure style="margin:0;flex:1 1 0;min-width:0"><div style="position:relative;overflow:hidden">'
                      f'<img data-map="{name}" alt="{html.escape(label)}" src="data:image/png;base64,{src}" '
-                     f'style="width:100%;display:block;image-rendering:pixelated">'
+                     f'style="width:100%;display:block;image-rendering:pixelated">{ring}</div>'
                      f'<figcaption style="font-size:0.75em;text-align:center">{html.escape(label)}</figcaption></figure>')
     return f'<div style="display:flex;gap:0.35em;padding:0 0.6em 0.4em">{"".join(cells)}</div>'
 

@@ -249,7 +249,8 @@ class Panels:
                     if new != old:
                         self.map_changes[f"{a}/{label}"] = self.map_changes.get(f"{a}/{label}", 0) + 1
                 self.map_pngs[i] = pngs
-                self.map_strips[i].content = map_strip_html(pngs, MAP_LABELS, a)
+                self.map_strips[i].content = map_strip_html(pngs, MAP_LABELS, a, own=(*own, snap.n),
+                                                            color=agent_color(i))
         now = time.perf_counter()
         n_hist = len(snap.history["step"])
         if n_hist != self._plot_len and (now - self._last_plot >= PLOT_PERIOD_S or n_hist < self._plot_len
