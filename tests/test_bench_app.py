@@ -25,7 +25,7 @@ def test_bench_app_browser_side_counts_what_the_page_showed() -> None:
     out = _browser_side(play_s=1.5, speed=20.0, clicks=1)
     assert out["map_images"] == 12
     assert 0 < out["browser_steps_per_s"] <= out["server_steps_per_s_while_viewed"] + 1.0
-    assert out["server_steps_per_s_while_viewed"] <= 21.0
+    assert out["server_steps_per_s_while_viewed"] <= 22.0  # 20 steps/s, plus the first one at once
     assert 0.0 < out["map_changes_shown_share"] <= 1.0
     assert out["images_updating"] >= 4  # at least every agent's transmission map followed its moves
     assert out["edits_timed"] == 1 and 0 < out["edit_latency_ms_median"] < 5000
