@@ -99,8 +99,8 @@ def map_strip_html(pngs: list[bytes], labels: tuple[str, ...], key: str,
     return f'<div style="display:flex;gap:0.35em;padding:0 0.6em 0.4em">{"".join(cells)}</div>'
 
 
-def set_png(handle: Any, png: bytes, shape: tuple[int, int] | None = None) -> None:
-    """Give a viser GUI/scene image handle pre-encoded PNG bytes (skips its RGB re-encode).
+def set_png(handle: Any, png: bytes) -> None:
+    """Give a viser image handle (the ground overlay) pre-encoded PNG bytes (skips its RGB re-encode).
 
     Falls back to the public `.image` setter if the handle's layout ever changes.
     """

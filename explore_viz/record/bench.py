@@ -71,6 +71,31 @@ def _process_cpu(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def _phase(env: ExplorationEnv, path: Path, mode: str, episodes: int, seed: int,
+           policy: Any = None) -> tuple[int, float, float, float]:
+    """One phase: ``episodes`` episodes not recorded (``mode`` "alone"), or recorded into
+    ``path`` with the writer process ("steady") or in this process ("inline"), ending when every
+    step is written. Returns (steps, wall s, CPU s of this process, CPU s of the writer process)."""
+    rec = None if mode == "alone" else Recorder(path, background=(mode == "steady"))
+    writer_pid = None
+    if rec is not None:
+        rec.flush()  # the writer (process) is up: its start is a per-file cost
+        if rec.background:
+            writer_pid = rec._sink._proc.pid
+    c_writer = _process_cpu(writer_pid) if writer_pid else 0.0
+    n = 0
+    t0, c0 = time.perf_counter(), time.process_time()
+    for e in range(episodes):
+        n += _episode(env, seed + e, rec, policy=policy)[0]
+    if rec is not None:
+        rec.flush()  # every step written
+    w, c = time.perf_counter() - t0, time.process_time() - c0
+    writer = _process_cpu(writer_pid) - c_writer if writer_pid else 0.0
+    if rec is not None:
+        rec.close()
+    return n, w, c, writer
+
+
 def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: bool = True) -> dict[str, Any]:
     """Recording overhead per step (writer in its own process, the default for files, and in
     this process), the writer's CPU, per-file cost, bytes per step.
@@ -91,28 +116,14 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
         bytes_per_step = 0.0
         for r in range(repeats):
             for m in modes:
-                rec = None if m == "alone" else Recorder(Path(d) / f"{m}{r}.rrd", background=(m == "steady"))
-                writer_pid = None
-                if rec is not None:
-                    rec.flush()  # the writer (process) is up: its start is a per-file cost
-                    if rec.background:
-                        writer_pid = rec._sink._proc.pid
-                c_writer = _process_cpu(writer_pid) if writer_pid else 0.0
-                n, w, c = 0, 0.0, 0.0
-                t0, c0 = time.perf_counter(), time.process_time()
-                for e in range(episodes):
-                    n += _episode(env, seed + e, rec)[0]
-                if rec is not None:
-                    rec.flush()  # every step written
-                w, c = time.perf_counter() - t0, time.process_time() - c0
-                if writer_pid:
-                    writer_cpu.append((_process_cpu(writer_pid) - c_writer) / n)
-                if rec is not None:
-                    rec.close()
+                path = Path(d) / f"{m}{r}.rrd"
+                n, w, c, wc = _phase(env, path, m, episodes, seed)
                 wall[m].append(w / n)
                 cpu[m].append(c / n)
-                if r == 0 and m == "steady":
-                    bytes_per_step = (Path(d) / "steady0.rrd").stat().st_size / n
+                if m == "steady":
+                    writer_cpu.append(wc / n)
+                    if r == 0:
+                        bytes_per_step = path.stat().st_size / n
             t0 = time.perf_counter()  # per-file cost: open (writer process, blueprint), one reset, close
             obs, infos = env.reset(seed=seed)
             with Recorder(Path(d) / f"empty{r}.rrd") as empty:
@@ -130,18 +141,8 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
         for r in range(repeats):
             for key, driver in drivers.items():
                 for m in modes:
-                    rec = None if m == "alone" else Recorder(Path(d) / f"{key}{m}{r}.rrd", background=(m == "steady"))
-                    if rec is not None:
-                        rec.flush()
-                    n = 0
-                    t0 = time.perf_counter()
-                    for e in range(max(2, episodes // 2)):
-                        n += _episode(env, seed + e, rec, policy=driver)[0]
-                    if rec is not None:
-                        rec.flush()
-                    policy_wall[key][m].append((time.perf_counter() - t0) / n)
-                    if rec is not None:
-                        rec.close()
+                    n, w, _, _ = _phase(env, Path(d) / f"{key}{m}{r}.rrd", m, max(2, episodes // 2), seed, driver)
+                    policy_wall[key][m].append(w / n)
     w = {m: min(v) for m, v in wall.items()}
     c = {m: min(v) for m, v in cpu.items()}
     pw = {k: {m: min(v) for m, v in per.items()} for k, per in policy_wall.items()}
