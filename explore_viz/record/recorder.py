@@ -151,7 +151,12 @@ def batched_mean_jaccard(specific_maps: np.ndarray) -> np.ndarray:
     r, n_agents = specific_maps.shape[:2]
     if n_agents < 2:
         return np.zeros(r)
-    bits = np.packbits(specific_maps.reshape(r, n_agents, -1) != UNKNOWN, axis=-1)
+    return _mean_jaccard_bits(np.packbits(specific_maps.reshape(r, n_agents, -1) != UNKNOWN, axis=-1))
+
+
+def _mean_jaccard_bits(bits: np.ndarray) -> np.ndarray:
+    """``batched_mean_jaccard`` from the known cells as packed bits ``uint8[R, N, B]``."""
+    n_agents = bits.shape[1]
     sizes = np.bitwise_count(bits).sum(axis=-1, dtype=np.int64)
     iu0, iu1 = np.triu_indices(n_agents, k=1)
     inter = np.bitwise_count(bits[:, iu0] & bits[:, iu1]).sum(axis=-1, dtype=np.int64)  # [R, P]
@@ -431,8 +436,10 @@ class _Writer:
         spec_rows = np.flatnonzero(changed[0::3].any(axis=0))
         jac = np.full(c, np.nan)
         if len(spec_rows):
-            specific = blk.maps[0::3, :c].take(spec_rows, axis=1)  # [N, R, nn]; only the block's rows
-            jac[spec_rows] = batched_mean_jaccard(specific.transpose(1, 0, 2))
+            # per agent: its rows are contiguous in the block (a strided take of all four is ~5x slower)
+            bits = np.stack([np.packbits(blk.maps[3 * k, spec_rows] != UNKNOWN, axis=-1)
+                             for k in range(n_agents)], axis=1)
+            jac[spec_rows] = _mean_jaccard_bits(bits) if n_agents > 1 else 0.0
         last = np.where(np.isnan(jac), -1, np.arange(c))
         np.maximum.accumulate(last, out=last)
         jac = np.where(last >= 0, jac[np.maximum(last, 0)], ep.jaccard)
@@ -535,16 +542,23 @@ class _Writer:
             new = pos[add[:, k], k]
             ep.trail[k, ep.trail_len[k]: ep.trail_len[k] + len(new)] = new
         lens = ep.trail_len[None, :] + np.cumsum(add, axis=0)  # [c, N] after each row
-        # freezing is sequential (it resets the recent part), but cheap on plain ints
-        frozen = ep.frozen.tolist()
+        # freezing is sequential (it resets the recent part): jump from one freeze to the next
+        frozen = ep.frozen.copy()
         starts = np.empty((c, n_agents), np.int64)
+        starts[:first] = frozen
         fro_rows: list[int] = []
-        for i, li in enumerate(lens.tolist()):
-            if i >= first and max(a - 1 - f for a, f in zip(li, frozen)) >= TRAJECTORY_BLOCK:
-                frozen = [a - 1 for a in li]
-                fro_rows.append(i)
-            starts[i] = frozen
-        ep.trail_len, ep.frozen = lens[-1].copy(), np.array(frozen, np.int64)
+        i = first
+        while i < c:
+            over = ((lens[i:] - 1 - frozen).max(axis=1) >= TRAJECTORY_BLOCK).nonzero()[0]
+            j = c if not len(over) else i + int(over[0])
+            starts[i:j] = frozen
+            if j == c:
+                break
+            frozen = lens[j] - 1
+            starts[j] = frozen
+            fro_rows.append(j)
+            i = j + 1
+        ep.trail_len, ep.frozen = lens[-1].copy(), frozen.copy()
         width = ep.trail.shape[1]
         flat_trail = ep.trail.reshape(-1, 2)
         base = (np.arange(n_agents) * width)[None, :]
