@@ -268,3 +268,23 @@ def test_policy_choices_and_default(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     assert policy_choices()[0] == "policies/case4"
     with pytest.raises(UserError, match="nothing"):
         Session(policy="policies/nothing")
+
+
+def test_a_trained_policy_brings_its_study_case() -> None:
+    shipped = Path(__file__).resolve().parents[1] / "policies"
+    s = Session(policy=str(shipped / "case2"), seed=0)
+    assert s.snapshot().study_case == 2 and s.env.config.study_case == 2
+    for _ in range(5):
+        s.step()
+    starts, arena = list(s.starts), s.env.arena.copy()
+    s.set_policy(str(shipped / "case3"))  # other rewards: the episode restarts on the same layout
+    snap = s.snapshot()
+    assert (snap.study_case, snap.step, s.env.config.study_case) == (3, 0, 3)
+    assert s.starts == starts and np.array_equal(s.env.arena, arena)
+    for _ in range(3):
+        s.step()
+    s.set_policy("frontier")  # a baseline has no case of its own: case and episode go on
+    assert (s.snapshot().study_case, s.snapshot().step) == (3, 3)
+    s.set_study_case(1)  # the user's choice afterwards stands
+    assert s.snapshot().study_case == 1 and s.policy_spec == "frontier"
+    assert Session(policy=str(shipped / "case2"), study_case=4).config.study_case == 4  # as asked

@@ -42,8 +42,8 @@ class ServeArgs:
     """Stream the session to this .rrd file from the start."""
     seed: int = 0
     """Seed of the first random arena and of the policy."""
-    study_case: int = 4
-    """Reward study case 1-4."""
+    study_case: int | None = None
+    """Reward study case 1-4 (default: the policy's own, else 4)."""
 
 
 def available_worlds() -> list[str]:
@@ -236,7 +236,7 @@ def run_serve(args: ServeArgs) -> int:
     """Start the app, print its URL, serve until Ctrl-C. Returns the exit code."""
     if not 0 <= args.port <= 65535:
         raise UserError(f"port {args.port} is not in 0..65535")
-    if args.study_case not in (1, 2, 3, 4):
+    if args.study_case is not None and args.study_case not in (1, 2, 3, 4):
         raise UserError(f"unknown study case {args.study_case}: use 1, 2, 3 or 4")
     if args.record is not None:
         from explore_viz.record import check_writable
@@ -244,7 +244,8 @@ def run_serve(args: ServeArgs) -> int:
         check_writable(args.record)  # UserError naming the problem, before anything starts
     session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case)
     app = App(session, host=args.host, port=args.port, record=args.record)
-    print(f"explore-viz: open {app.url}  (policy {session.policy_spec}; Ctrl-C stops)", flush=True)
+    print(f"explore-viz: open {app.url}  (policy {session.policy_spec}, study case {session.config.study_case}; "
+          "Ctrl-C stops)", flush=True)
     try:
         while True:
             time.sleep(1.0)

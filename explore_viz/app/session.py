@@ -88,6 +88,12 @@ def make_policy(spec: str, config: Any, seed: int) -> Any:
         raise UserError(msg if spec in msg else f"cannot load policy {spec}: {msg}") from err
 
 
+def policy_study_case(policy: Any) -> int | None:
+    """The study case a trained policy was trained under (its policy.json), None for baselines."""
+    case = (getattr(policy, "meta", None) or {}).get("study_case")
+    return int(case) if case in (1, 2, 3, 4) else None
+
+
 def free_components(arena: np.ndarray) -> int:
     """Number of 4-connected components of free cells."""
     return int(_free_labels(np.asarray(arena))[1])
@@ -163,14 +169,14 @@ class Session:
         self,
         policy: str | None = None,
         seed: int = 0,
-        study_case: int = 4,
+        study_case: int | None = None,
         n_agents: int = 4,
         grid_size: int = 50,
         world: str = WORLD_GRID,
     ) -> None:
         self.lock = threading.RLock()
         self.config = EnvConfig(
-            grid_size=grid_size, n_agents=n_agents, study_case=study_case, max_steps=APP_MAX_STEPS
+            grid_size=grid_size, n_agents=n_agents, study_case=study_case or 4, max_steps=APP_MAX_STEPS
         )
         self.agents = [f"agent_{i}" for i in range(n_agents)]
         self.world = world
@@ -188,6 +194,8 @@ class Session:
         self.last_recorder: Any = None
         self.policy_spec = policy or default_policy()
         self.policy = make_policy(self.policy_spec, self.config, self.seed)
+        if study_case is None and policy_study_case(self.policy) is not None:  # the policy's own rewards
+            self.config = dataclasses.replace(self.config, study_case=policy_study_case(self.policy))
         self.world_data: Any = None  # TurtleBot3 world (boxes) in turtlebot mode
         if world == WORLD_TURTLEBOT:
             from explore_viz.robots import load_world
@@ -343,10 +351,15 @@ class Session:
             self.starts = [tuple(map(int, self.env.positions[a])) for a in self.agents]
 
     def set_policy(self, spec: str) -> None:
+        """Switch policy mid-episode; a trained policy brings its study case (the episode then
+        restarts on the same layout, since the rewards change)."""
         with self.lock:
             policy = make_policy(spec, self.config, self.seed)
             self.policy, self.policy_spec = policy, spec
-            if policy is not None:
+            case = policy_study_case(policy)
+            if case is not None and case != self.config.study_case:
+                self.set_study_case(case)
+            elif policy is not None:
                 policy.reset()
 
     def set_study_case(self, case: int) -> None:
