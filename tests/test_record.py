@@ -301,6 +301,18 @@ def test_run_record_headless(tmp_path, capsys):
     assert "wrote" in capsys.readouterr().out
     data = read_recording(out)
     assert [s for s, _ in data["/metrics/team_coverage"].rows_with(SCALARS)] == list(range(16))
+    assert "study case 4" in data["/events"].rows_with(TEXT)[0][1][0]  # a baseline: the default case
+
+
+def test_run_record_uses_the_policys_study_case_unless_told(tmp_path):
+    from explore_viz.record import RecordArgs, run_record
+
+    case2 = str(Path(__file__).resolve().parents[1] / "policies" / "case2")
+    for case, expected in ((None, 2), (3, 3)):
+        out = tmp_path / f"run{case}.rrd"
+        assert run_record(RecordArgs(policy=case2, out=out, seed=1, steps=3, case=case, progress=False)) == 0
+        first = read_recording(out)["/events"].rows_with(TEXT)[0][1][0]
+        assert f"study case {expected}" in first, first
 
 
 def _record_episode(env, rec: Recorder, probe, action: int = 2) -> list:

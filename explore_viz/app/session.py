@@ -88,12 +88,6 @@ def make_policy(spec: str, config: Any, seed: int) -> Any:
         raise UserError(msg if spec in msg else f"cannot load policy {spec}: {msg}") from err
 
 
-def policy_study_case(policy: Any) -> int | None:
-    """The study case a trained policy was trained under (its policy.json), None for baselines."""
-    case = (getattr(policy, "meta", None) or {}).get("study_case")
-    return int(case) if case in (1, 2, 3, 4) else None
-
-
 def free_components(arena: np.ndarray) -> int:
     """Number of 4-connected components of free cells."""
     return int(_free_labels(np.asarray(arena))[1])
@@ -194,8 +188,9 @@ class Session:
         self.last_recorder: Any = None
         self.policy_spec = policy or default_policy()
         self.policy = make_policy(self.policy_spec, self.config, self.seed)
-        if study_case is None and policy_study_case(self.policy) is not None:  # the policy's own rewards
-            self.config = dataclasses.replace(self.config, study_case=policy_study_case(self.policy))
+        trained_case = getattr(self.policy, "study_case", None)
+        if study_case is None and trained_case is not None:  # the policy's own rewards
+            self.config = dataclasses.replace(self.config, study_case=trained_case)
         self.world_data: Any = None  # TurtleBot3 world (boxes) in turtlebot mode
         if world == WORLD_TURTLEBOT:
             from explore_viz.robots import load_world
@@ -356,7 +351,7 @@ class Session:
         with self.lock:
             policy = make_policy(spec, self.config, self.seed)
             self.policy, self.policy_spec = policy, spec
-            case = policy_study_case(policy)
+            case = getattr(policy, "study_case", None)
             if case is not None and case != self.config.study_case:
                 self.set_study_case(case)
             elif policy is not None:

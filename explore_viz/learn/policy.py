@@ -61,6 +61,7 @@ def _stack_observations(observations: dict[str, dict[str, np.ndarray]], n_agents
 class _BasePolicy:
     name = "policy"
     n_agents = 0
+    study_case: int | None = None  # the reward case a trained policy was trained under
 
     def act(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
         agents, obs, masks = _stack_observations(observations, self.n_agents)
@@ -118,6 +119,8 @@ class NetworkPolicy(_BasePolicy):
         self.deterministic = deterministic
         self.gen = torch.Generator().manual_seed(seed)
         self.meta = meta or {}
+        case = self.meta.get("study_case")
+        self.study_case = int(case) if case in (1, 2, 3, 4) else None
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:

@@ -24,8 +24,8 @@ class RecordArgs:
     """Seed of the arena, the start positions and the policy."""
     steps: int | None = None
     """Episode length cap (EnvConfig.max_steps; default 200, the paper's evaluation uses 1000)."""
-    case: int = 4
-    """Study case 1-4 (reward / communication variant)."""
+    case: int | None = None
+    """Study case 1-4 (reward / communication variant; default: the policy's own, else 4)."""
     arena: Path | None = None
     """Arena JSON file to explore instead of a generated one."""
     progress: bool = True
@@ -69,12 +69,12 @@ def run_record(args: RecordArgs) -> int:
     from explore_viz.env import EnvConfig, ExplorationEnv, load_arena
     from explore_viz.record.recorder import Recorder, check_writable
 
-    if args.case not in (1, 2, 3, 4):
+    if args.case is not None and args.case not in (1, 2, 3, 4):
         raise UserError(f"--case must be 1, 2, 3 or 4, got {args.case}")
     if args.steps is not None and args.steps < 1:
         raise UserError(f"--steps must be a positive number of steps, got {args.steps}")
     out = check_writable(args.out)  # before anything runs
-    config = EnvConfig(study_case=args.case)
+    config = EnvConfig(study_case=args.case or 4)
     if args.steps is not None:
         config = config.replace(max_steps=args.steps)
     options: dict[str, Any] = {}
@@ -92,12 +92,14 @@ def run_record(args: RecordArgs) -> int:
             options["starts"] = arena.starts
         arena_name = arena.name
     policy = _load_policy(args.policy, config, args.seed)
+    if args.case is None and getattr(policy, "study_case", None) is not None:
+        config = config.replace(study_case=policy.study_case)  # the rewards it was trained for
     env = ExplorationEnv(config)
     try:
         obs, infos = env.reset(seed=args.seed, options=options)
     except ValueError as e:
         raise UserError(f"cannot start the episode: {e}") from None
-    name = f"{getattr(policy, 'name', args.policy)} · case {args.case} · seed {args.seed} · {arena_name}"
+    name = f"{getattr(policy, 'name', args.policy)} · case {config.study_case} · seed {args.seed} · {arena_name}"
     steps = 0
     with Recorder(out, name=name) as rec:
         policy.reset()
