@@ -277,3 +277,14 @@ def test_path_segments_merge_runs_and_repeats() -> None:
                    ((3, 3), (3, 4))}  # the last move left, stored in canonical direction
     assert path_segments(np.array([[5, 5], [5, 5]])).tolist() == [[[5, 5], [5, 5]]]  # only stays
     assert path_segments(np.zeros((0, 2))).shape == (0, 2, 2)
+
+
+def test_choosing_a_trained_policy_says_its_study_case_changed(app, monkeypatch) -> None:
+    shipped = str(Path(__file__).resolve().parents[1] / "policies" / "case2")
+    said: list[tuple[str, str]] = []
+    monkeypatch.setattr(app, "notify", lambda client, title, body, color="red": said.append((title, body)))
+    app.choose_policy(None, shipped)
+    assert app.session.config.study_case == 2 and app.panels.case.value == "2"
+    assert said and said[0][0] == "Study case 2" and shipped in said[0][1]
+    app.choose_policy(None, "frontier")  # no case of its own: nothing to say
+    assert len(said) == 1 and app.session.config.study_case == 2

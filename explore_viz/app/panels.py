@@ -174,7 +174,7 @@ class Panels:
 
         self.speed.on_update(user(lambda e: app.act(e.client, s.set_speed, float(self.speed.value))))
         self.scene_hz.on_update(user(lambda e: setattr(app, "scene_hz", float(self.scene_hz.value))))
-        self.policy.on_update(user(lambda e: app.act(e.client, s.set_policy, self.policy.value)))
+        self.policy.on_update(user(lambda e: app.choose_policy(e.client, self.policy.value)))
         self.world.on_update(user(lambda e: app.act(e.client, s.set_world, self.world.value)))
         self.case.on_update(user(lambda e: app.act(e.client, s.set_study_case, int(self.case.value))))
         self.seed.on_update(user(lambda e: app.act(e.client, s.new_random_arena, int(self.seed.value))))

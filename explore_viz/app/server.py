@@ -168,6 +168,16 @@ class App:
         else:
             self.session.stop_recording()
 
+    def choose_policy(self, client: Any, spec: str) -> None:
+        """The policy dropdown: say so when the policy brings its own study case (the episode restarts)."""
+        before = self.session.config.study_case
+        self.act(client, self.session.set_policy, spec)
+        after = self.session.config.study_case
+        if after != before:
+            self.notify(client, f"Study case {after}",
+                        f"{spec} was trained under study case {after}: its rewards are shown and the "
+                        "episode restarted. Pick another case to compare.", color="blue")
+
     def export_recording(self) -> None:
         data = self.session.recording_bytes()
         self.server.send_file_download("explore-viz.rrd", data, save_immediately=True)
