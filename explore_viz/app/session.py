@@ -362,8 +362,7 @@ class Session:
             raise UserError(f"unknown study case {case}: use 1, 2, 3 or 4")
         with self.lock:
             self.config = dataclasses.replace(self.config, study_case=int(case))
-            self.policy = make_policy(self.policy_spec, self.config, self.seed)
-            self.reset()
+            self.reset()  # rebuilds the policy for the new config
 
     def set_world(self, world: str) -> None:
         if world not in (WORLD_GRID, WORLD_TURTLEBOT):
