@@ -78,6 +78,11 @@ def test_snapshots_are_policy_folders_of_those_updates(tmp_path) -> None:
     assert all(torch.equal(final[k], last[k]) for k in final)  # the last snapshot is the final policy
     assert any(not torch.equal(final[k], mid[k]) for k in final)  # an earlier one is not
     assert load_policy(tmp_path / "snap" / "snapshots" / "update_0002", EnvConfig(grid_size=12, n_agents=2)).n_agents == 2
+    # The budget only bounds the loop: a run stopped at 2 updates is that snapshot (how the
+    # shipped cases 1-3 state their commands).
+    assert run_train(_small_args(tmp_path / "short", 4)) == 0
+    short = load_tensors(tmp_path / "short" / "agent_0.safetensors")
+    assert short.keys() == mid.keys() and all(torch.equal(short[k], mid[k]) for k in mid)
     bad = _small_args(tmp_path / "other", 8)
     bad.snapshot_every = -1
     with pytest.raises(UserError, match="--snapshot-every >= 0"):
