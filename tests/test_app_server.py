@@ -202,6 +202,31 @@ def test_serve_args_refused() -> None:
         run_serve(ServeArgs(port=0, record="out.txt"))
     with pytest.raises(UserError, match="study case"):
         run_serve(ServeArgs(port=0, study_case=7))
+    assert args.scene_hz == 10.0
+    for bad in (0.0, 61.0):
+        with pytest.raises(UserError, match="--scene-hz"):
+            run_serve(ServeArgs(port=0, scene_hz=bad))
+
+
+def test_scene_redraws_at_most_scene_hz_while_playing_maps_every_step() -> None:
+    """`serve --scene-hz 2`: while playing at 40 steps/s the 3-D scene is sent ~2 times a second,
+    readouts and maps with every drawn step; the slider shows the rate."""
+    from explore_viz.app.server import App
+
+    a = App(Session(policy="random", seed=0), port=0, scene_hz=2.0)
+    try:
+        assert a.panels.scene_hz.value == 2
+        a.session.set_speed(40.0)
+        steps0, scenes0, t0 = a.steps_drawn, a.scenes_drawn, time.perf_counter()
+        a.session.set_playing(True)
+        a._wake.set()
+        time.sleep(1.5)
+        steps, scenes, elapsed = a.steps_drawn - steps0, a.scenes_drawn - scenes0, time.perf_counter() - t0
+        a.session.set_playing(False)
+    finally:
+        a.stop()
+    assert steps >= 20  # ~60 on a quiet machine
+    assert 1 <= scenes <= 2.0 * elapsed + 2
 
 
 def test_run_serve_prints_url_and_stops_on_ctrl_c(tmp_path: Path) -> None:

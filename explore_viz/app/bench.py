@@ -94,9 +94,7 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
     if shutil.which(CHROMIUM) is None:
         raise UserError(f"bench app needs Chromium at {CHROMIUM}")
     s = Session(policy="random", seed=0)
-    app = App(s, port=0)
-    if scene_hz is not None:
-        app.scene_hz = scene_hz
+    app = App(s, port=0) if scene_hz is None else App(s, port=0, scene_hz=scene_hz)
     out: dict[str, float] = {}
     try:
         with sync_playwright() as pw:

@@ -17,6 +17,7 @@ if TYPE_CHECKING:
     from explore_viz.app.server import App
 
 PLOT_PERIOD_S = 0.1  # plots redraw at most 10x a second; readouts and maps every step
+SCENE_HZ_RANGE = (1.0, 60.0)  # the "3-D updates/s" slider and `serve --scene-hz`
 
 
 def _swatch(rgb: Any) -> str:
@@ -79,7 +80,8 @@ class Panels:
             self.overlay = gui.add_dropdown("Ground overlay", OVERLAYS, initial_value=OVERLAYS[0])
             self.overlay_agent = gui.add_dropdown("Overlay agent", snap.agents, initial_value=snap.agents[0])
             self.squares = gui.add_checkbox("Show squares", initial_value=True)
-            self.scene_hz = gui.add_slider("3-D updates/s", min=1, max=60, step=1, initial_value=int(app.scene_hz),
+            self.scene_hz = gui.add_slider("3-D updates/s", min=SCENE_HZ_RANGE[0], max=SCENE_HZ_RANGE[1], step=1,
+                                           initial_value=round(app.scene_hz),
                                            hint="while playing; readouts and maps update every step")
             gui.add_markdown(legend_markdown())
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import viser
 
-from explore_viz.app.panels import Panels
+from explore_viz.app.panels import SCENE_HZ_RANGE, Panels
 from explore_viz.app.scene import SceneView
 from explore_viz.app.session import WORLD_GRID, WORLD_TURTLEBOT, EditRefused, Session
 from explore_viz.errors import UserError
@@ -44,6 +44,15 @@ class ServeArgs:
     """Seed of the first random arena and of the policy."""
     study_case: int | None = None
     """Reward study case 1-4 (default: the policy's own, else 4)."""
+    scene_hz: float = DEFAULT_SCENE_HZ
+    """3-D scene redraws per second while playing (1-60; readouts and maps update every step).
+    1-2 keeps a browser without a GPU (software WebGL) showing every step."""
+
+
+def check_scene_hz(hz: float) -> None:
+    lo, hi = SCENE_HZ_RANGE
+    if not lo <= hz <= hi:
+        raise UserError(f"--scene-hz {hz:g} is not in {lo:g}..{hi:g} (3-D redraws per second while playing)")
 
 
 def available_worlds() -> list[str]:
@@ -58,7 +67,8 @@ class App:
     """The viser server, scene, panels and simulation thread around one `Session`."""
 
     def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 8080,
-                 record: str | None = None) -> None:
+                 record: str | None = None, scene_hz: float = DEFAULT_SCENE_HZ) -> None:
+        check_scene_hz(scene_hz)
         self.session = session
         self.server = viser.ViserServer(host=host, port=port, label="explore-viz", verbose=False)
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_share_button=False)
@@ -67,7 +77,7 @@ class App:
         self._wake = threading.Event()
         self.steps_drawn = 0
         self.scenes_drawn = 0
-        self.scene_hz = DEFAULT_SCENE_HZ
+        self.scene_hz = float(scene_hz)
         self._last_scene = 0.0
         if record is not None:
             session.start_recording(record)
@@ -248,12 +258,13 @@ def run_serve(args: ServeArgs) -> int:
         raise UserError(f"port {args.port} is not in 0..65535")
     if args.study_case is not None and args.study_case not in (1, 2, 3, 4):
         raise UserError(f"unknown study case {args.study_case}: use 1, 2, 3 or 4")
+    check_scene_hz(args.scene_hz)
     if args.record is not None:
         from explore_viz.record import check_writable
 
         check_writable(args.record)  # UserError naming the problem, before anything starts
     session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case)
-    app = App(session, host=args.host, port=args.port, record=args.record)
+    app = App(session, host=args.host, port=args.port, record=args.record, scene_hz=args.scene_hz)
     print(f"explore-viz: open {app.url}  (policy {session.policy_spec}, study case {session.config.study_case}; "
           "Ctrl-C stops)", flush=True)
     try:
