@@ -82,7 +82,8 @@ class Panels:
             self.squares = gui.add_checkbox("Show squares", initial_value=True)
             self.scene_hz = gui.add_slider("3-D updates/s", min=SCENE_HZ_RANGE[0], max=SCENE_HZ_RANGE[1], step=1,
                                            initial_value=round(app.scene_hz),
-                                           hint="while playing; readouts and maps update every step")
+                                           hint="while playing; readouts and maps update every step. "
+                                                "1-2 if the page lags (a browser without GPU)")
             gui.add_markdown(legend_markdown())
 
         with gui.add_folder("Edit", expand_by_default=False):
