@@ -288,3 +288,18 @@ def test_a_trained_policy_brings_its_study_case() -> None:
     s.set_study_case(1)  # the user's choice afterwards stands
     assert s.snapshot().study_case == 1 and s.policy_spec == "frontier"
     assert Session(policy=str(shipped / "case2"), study_case=4).config.study_case == 4  # as asked
+
+
+def test_switching_to_a_policy_of_another_case_loads_its_weights_once(monkeypatch) -> None:
+    import explore_viz.learn.policy as learn_policy
+
+    shipped = Path(__file__).resolve().parents[1] / "policies"
+    s = Session(policy=str(shipped / "case2"), seed=0)
+    loads = []
+    real = learn_policy.load_policy
+    monkeypatch.setattr(learn_policy, "load_policy", lambda *a, **k: loads.append(a[0]) or real(*a, **k))
+    s.set_policy(str(shipped / "case3"))
+    assert loads == [str(shipped / "case3")] and s.config.study_case == 3 and s.snapshot().step == 0
+    first = [s.policy.act(s.obs) for _ in range(3)]  # the switch's policy is fresh: its RNG at the start
+    s.reset()  # a replay loads afresh
+    assert len(loads) == 2 and [s.policy.act(s.obs) for _ in range(3)] == first

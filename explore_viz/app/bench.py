@@ -88,13 +88,13 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
                   scene_hz: float | None = None) -> dict[str, float]:
     from playwright.sync_api import sync_playwright
 
-    from explore_viz.app.server import App
+    from explore_viz.app.server import DEFAULT_SCENE_HZ, App
     from explore_viz.app.session import Session
 
     if shutil.which(CHROMIUM) is None:
         raise UserError(f"bench app needs Chromium at {CHROMIUM}")
     s = Session(policy="random", seed=0)
-    app = App(s, port=0) if scene_hz is None else App(s, port=0, scene_hz=scene_hz)
+    app = App(s, port=0, scene_hz=DEFAULT_SCENE_HZ if scene_hz is None else scene_hz)
     out: dict[str, float] = {}
     try:
         with sync_playwright() as pw:

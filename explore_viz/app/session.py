@@ -188,9 +188,9 @@ class Session:
         self.last_recorder: Any = None
         self.policy_spec = policy or default_policy()
         self.policy = make_policy(self.policy_spec, self.config, self.seed)
-        trained_case = getattr(self.policy, "study_case", None)
-        if study_case is None and trained_case is not None:  # the policy's own rewards
-            self.config = dataclasses.replace(self.config, study_case=trained_case)
+        from explore_viz.learn.policy import run_study_case
+
+        self.config = dataclasses.replace(self.config, study_case=run_study_case(study_case, self.policy))
         self.world_data: Any = None  # TurtleBot3 world (boxes) in turtlebot mode
         if world == WORLD_TURTLEBOT:
             from explore_viz.robots import load_world
@@ -323,10 +323,15 @@ class Session:
     def reset(self) -> None:
         """Replay: same arena, same starts, policy reseeded."""
         with self.lock:
+            # A fresh policy object: its RNG restarts, so the episode replays exactly.
+            self._replay(make_policy(self.policy_spec, self.config, self.seed))
+
+    def _replay(self, policy: Any) -> None:
+        """Restart the episode on the same arena and starts with a freshly loaded `policy`."""
+        with self.lock:
             self.forced.clear()
             self.playing = False
-            # A fresh policy object: its RNG restarts, so the episode replays exactly.
-            self.policy = make_policy(self.policy_spec, self.config, self.seed)
+            self.policy = policy
             env = self._make_env()
             opts: dict[str, Any] = {"starts": list(self.starts)}
             if self.world == WORLD_GRID:
@@ -353,7 +358,8 @@ class Session:
             self.policy, self.policy_spec = policy, spec
             case = getattr(policy, "study_case", None)
             if case is not None and case != self.config.study_case:
-                self.set_study_case(case)
+                self.config = dataclasses.replace(self.config, study_case=int(case))
+                self._replay(policy)  # just loaded, its RNG at the start: no second load
             elif policy is not None:
                 policy.reset()
 

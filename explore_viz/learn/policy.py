@@ -211,6 +211,14 @@ def load_policy(spec: str | os.PathLike, config: EnvConfig | None = None, seed: 
     return NetworkPolicy(actors, meta["arch"], name=name, deterministic=deterministic, seed=seed, meta=meta)
 
 
+def run_study_case(requested: int | None, policy: Any) -> int:
+    """The study case to run ``policy`` under: the one asked for, else the one it was trained
+    under (``policy.json``), else 4 (baselines, manual control)."""
+    if requested is not None:
+        return int(requested)
+    return getattr(policy, "study_case", None) or 4
+
+
 def available_policies(policies_dir: str | os.PathLike | None = "policies") -> list[str]:
     """Policy folders under ``policies_dir`` (those holding a policy.json) + the baselines."""
     found = []

@@ -67,6 +67,7 @@ def run_record(args: RecordArgs) -> int:
     from tqdm import tqdm
 
     from explore_viz.env import EnvConfig, ExplorationEnv, load_arena
+    from explore_viz.learn.policy import run_study_case
     from explore_viz.record.recorder import Recorder, check_writable
 
     if args.case is not None and args.case not in (1, 2, 3, 4):
@@ -92,8 +93,7 @@ def run_record(args: RecordArgs) -> int:
             options["starts"] = arena.starts
         arena_name = arena.name
     policy = _load_policy(args.policy, config, args.seed)
-    if args.case is None and getattr(policy, "study_case", None) is not None:
-        config = config.replace(study_case=policy.study_case)  # the rewards it was trained for
+    config = config.replace(study_case=run_study_case(args.case, policy))  # default: the rewards it was trained for
     env = ExplorationEnv(config)
     try:
         obs, infos = env.reset(seed=args.seed, options=options)
