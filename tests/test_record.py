@@ -435,6 +435,7 @@ def test_background_writer_writes_what_the_inline_writer_writes(tmp_path):
         assert rec.background is background
         for seed in (1, 2):
             _run(path, 30, forced=seed == 1, seed=seed, rec=rec)
+            assert rec._replaying is background  # the writer process replays maps, positions, links
         rec.close()
         files[background] = _rows_by_entity(read_recording(path))
     assert files[True].keys() == files[False].keys()
@@ -548,6 +549,49 @@ def test_fast_capture_equals_the_generic_capture(tmp_path):
     for path in files[True]:
         if path != "/__properties":
             assert files[True][path] == files[False][path], path
+
+
+def test_a_step_not_logged_ends_the_replay_and_maps_stay_right(tmp_path):
+    """The writer process replays logged actions; after a step the recorder did not see, it can't,
+    so the recording process copies maps again for the rest of the episode."""
+    path = tmp_path / "skip.rrd"
+    env = ExplorationEnv(EnvConfig(max_steps=20))
+    rec = Recorder(path, flush_steps=6)
+    obs, infos = env.reset(seed=4)
+    rec.log_reset(env, infos)
+    truth = {0: env.collaborative_map("agent_0").copy()}
+    rng = np.random.default_rng(4)
+    for t in range(1, 21):
+        actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        if t == 9:
+            assert rec._replaying
+            continue  # not logged
+        rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
+        truth[t] = env.collaborative_map("agent_0").copy()
+    assert not rec._replaying
+    rec.close()
+    ent = read_recording(path)["/agents/agent_0/collaborative"]
+    for t, m in truth.items():
+        np.testing.assert_array_equal(decode_map(ent.latest_at(t, BUF)[0], 50), m, err_msg=f"step {t}")
+
+
+def test_env_changed_between_steps_is_a_clear_error(tmp_path):
+    """A replay that disagrees with what the env reported (its state changed outside env.step and
+    no log_reset said so) stops the recording with a one-line error, not a wrong file."""
+    env = ExplorationEnv(EnvConfig(max_steps=50))
+    rec = Recorder(tmp_path / "changed.rrd", flush_steps=4)
+    obs, infos = env.reset(seed=0)
+    rec.log_reset(env, infos)
+    with pytest.raises(RuntimeError, match="replaying step 3 gave another state than the env's"):
+        for t in range(1, 12):
+            if t == 3:
+                env.core.known_free[0, 0] += 7  # an edit the recorder is not told about
+            obs, r, te, tr, infos = env.step({a: 8 for a in env.agents})
+            rec.log_step(env, None, r, infos, terminations=te, truncations=tr)
+        rec.flush()
+    with pytest.raises(RuntimeError, match="recording failed"):
+        rec.close()
 
 
 def test_no_shared_memory_room_keeps_the_writer_in_process(tmp_path, monkeypatch):

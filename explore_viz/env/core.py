@@ -30,6 +30,16 @@ REWARD_TERMS = ("r_exp", "r_com", "p", "r_rep", "r_bou", "r_ndi", "r_col")
 STATE_CHANNELS = 3
 
 
+def team_coverage_of(coverage: np.ndarray) -> np.ndarray:
+    """Team coverage from per-agent coverage ``[..., N]``: the best collaborative map's."""
+    return coverage.max(axis=-1)
+
+
+def network_of(reach: np.ndarray) -> np.ndarray:
+    """Each agent's network id from the reachability ``[..., N, N]``: its lowest-index member."""
+    return reach.argmax(axis=-1)
+
+
 class BatchedExplorationEnv:
     """B independent copies of the exploration task, stepped in lock-step.
 
@@ -153,7 +163,7 @@ class BatchedExplorationEnv:
             collided, discovered, discovered_free, comm_gain, n_unknown, exchange, rewards, terms)
         self.step_count += 1
         coverage = self.known_free / self.free_total[:, None]
-        team_coverage = coverage.max(axis=1)
+        team_coverage = team_coverage_of(coverage)
         # Checked after each step: a first detection that already reaches the target ends the
         # episode after step 1.
         terminated = team_coverage >= c.coverage_target - 1e-12
@@ -164,7 +174,7 @@ class BatchedExplorationEnv:
             "discovered": discovered,
             "discovered_free": discovered_free,
             "comm_gain": comm_gain,
-            "network": self.reach.argmax(axis=-1),
+            "network": network_of(self.reach),
             "collided": collided,
             "exchange": exchange,
             "actions": actions,

@@ -294,3 +294,53 @@ def reset_env_maps(arena, maps, pos, det_pad, comm_pad, use_mask, links, reach, 
     link_networks(pos, comm_pad, links, reach)
     write_transmission(maps, pos, pos, links, comm_pad, True)
     action_masks(maps, pos, use_mask, masks)
+
+
+@njit(cache=True)
+def replay_steps(arena, maps, positions, actions_seq, known, known_free, prev_discovered, d_since,
+                 d_shared, links, reach, masks, det_pad, comm_pad, case, e_max, r_rep, r_bou, r_col,
+                 r_ndi, r_exp_min, use_mask, n_terms, out_maps, out_positions, out_links,
+                 out_reach, out_known_free, out_d_shared, out_collided, out_exchange, out_gain):
+    """Step one env (the B = 1 arrays of ``step_envs``, updated in place) through the joint
+    actions ``actions_seq[s]``, s = 0..S-1, and write each step's state: maps
+    ``out_maps[k*3 + channel, s, :]`` (flat cells), positions ``out_positions[s, k, :2]``, links,
+    networks (reach), known free cells, D_shared, collisions, exchanges and cells gained.
+    A recording's writer replays the captured actions with it instead of copying maps per step."""
+    S, N = actions_seq.shape
+    n = arena.shape[1]
+    collided = np.zeros((1, N), dtype=np.bool_)
+    discovered = np.zeros((1, N), dtype=np.int64)
+    discovered_free = np.zeros((1, N), dtype=np.int64)
+    gain = np.zeros((1, N), dtype=np.int64)
+    n_unknown = np.zeros((1, N), dtype=np.int64)
+    exchange = np.zeros((1, N, N), dtype=np.bool_)
+    rewards = np.zeros((1, N), dtype=np.float32)
+    terms = np.zeros((n_terms, 1, N), dtype=np.float64)
+    for s in range(S):
+        collided[:, :] = False
+        discovered[:, :] = 0
+        discovered_free[:, :] = 0
+        gain[:, :] = 0
+        n_unknown[:, :] = 0
+        exchange[:, :, :] = False
+        rewards[:, :] = 0.0
+        terms[:, :, :] = 0.0
+        step_envs(arena, maps, positions, actions_seq[s:s + 1], known, known_free, prev_discovered,
+                  d_since, d_shared, links, reach, masks, det_pad, comm_pad, case, e_max, r_rep,
+                  r_bou, r_col, r_ndi, r_exp_min, use_mask, collided, discovered, discovered_free,
+                  gain, n_unknown, exchange, rewards, terms)
+        for k in range(N):
+            for ch in range(3):
+                for yy in range(n):
+                    for xx in range(n):
+                        out_maps[k * 3 + ch, s, yy * n + xx] = maps[0, k, ch, yy, xx]
+            out_positions[s, k, 0] = positions[0, k, 0]
+            out_positions[s, k, 1] = positions[0, k, 1]
+            out_known_free[s, k] = known_free[0, k]
+            out_collided[s, k] = collided[0, k]
+            out_gain[s, k] = gain[0, k]
+            for j in range(N):
+                out_links[s, k, j] = links[0, k, j]
+                out_reach[s, k, j] = reach[0, k, j]
+                out_exchange[s, k, j] = exchange[0, k, j]
+        out_d_shared[s] = d_shared[0]

@@ -10,7 +10,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from explore_viz.env.config import EnvConfig
-from explore_viz.env.core import COLLABORATIVE, SPECIFIC, TRANSMISSION, BatchedExplorationEnv
+from explore_viz.env.core import COLLABORATIVE, SPECIFIC, TRANSMISSION, BatchedExplorationEnv, network_of
 from explore_viz.env.grid import N_ACTIONS
 
 AgentID = str
@@ -67,7 +67,7 @@ class ExplorationEnv(ParallelEnv):
         self._done = False
         self.trajectories = {a: [self.positions[a]] for a in self.agents}
         coverage = self.core.coverage[0].tolist()
-        network = self.core.reach[0].argmax(axis=-1).tolist()
+        network = network_of(self.core.reach[0]).tolist()
         infos = {a: {"coverage": coverage[k], "discovered": 0, "comm_gain": 0, "network": network[k],
                      "collided": False, "action": None, "merged_with": [], "reward_terms": {}}
                  for k, a in enumerate(self.agents)}
@@ -147,7 +147,7 @@ class ExplorationEnv(ParallelEnv):
 
     @property
     def networks(self) -> dict[AgentID, int]:
-        ids = self.core.reach[0].argmax(axis=-1).tolist()
+        ids = network_of(self.core.reach[0]).tolist()
         return {a: ids[k] for k, a in enumerate(self.possible_agents)}
 
     @property

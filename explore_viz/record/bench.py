@@ -8,7 +8,8 @@ Figures:
 - per-step overhead: a run of episodes not recorded, then recorded into one file (writer
   process, the default for files), then with the writer in this process, each recorded run
   ending when every step is written; the cost per step includes capturing, hand-offs, each
-  episode's start and waiting for a writer that falls behind; not the file's open and close;
+  episode's start and waiting for a writer that falls behind; not what a file costs once (its
+  open, first episode and close: one untimed episode precedes each timed run);
 - the writer process's own CPU per step (it runs on another core);
 - per-file cost: opening a recording (writer process start, blueprint), a reset and close;
 - bytes per step of the recording;
@@ -72,14 +73,19 @@ def _process_cpu(pid: int) -> float:
 
 
 def _phase(env: ExplorationEnv, path: Path, mode: str, episodes: int, seed: int,
-           policy: Any = None) -> tuple[int, float, float, float]:
+           policy: Any = None) -> tuple[int, float, float, float, int]:
     """One phase: ``episodes`` episodes not recorded (``mode`` "alone"), or recorded into
     ``path`` with the writer process ("steady") or in this process ("inline"), ending when every
-    step is written. Returns (steps, wall s, CPU s of this process, CPU s of the writer process)."""
+    step is written. Returns (steps, wall s, CPU s of this process, CPU s of the writer process,
+    steps in the file: the untimed first episode's too)."""
     rec = None if mode == "alone" else Recorder(path, background=(mode == "steady"))
     writer_pid = None
+    # one untimed episode first (every mode alike): what a file costs once -- the writer
+    # process's start, the rerun sink and blueprint at the first reset, first touches of the
+    # buffers -- is the per-file figure, not a per-step one
+    warm_steps = _episode(env, seed + 5_000, rec, policy=policy)[0]
     if rec is not None:
-        rec.flush()  # the writer (process) is up: its start is a per-file cost
+        rec.flush()
         if rec.background:
             writer_pid = rec._sink._proc.pid
     c_writer = _process_cpu(writer_pid) if writer_pid else 0.0
@@ -93,7 +99,7 @@ def _phase(env: ExplorationEnv, path: Path, mode: str, episodes: int, seed: int,
     writer = _process_cpu(writer_pid) - c_writer if writer_pid else 0.0
     if rec is not None:
         rec.close()
-    return n, w, c, writer
+    return n, w, c, writer, n + warm_steps
 
 
 def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: bool = True) -> dict[str, Any]:
@@ -117,13 +123,13 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
         for r in range(repeats):
             for m in modes:
                 path = Path(d) / f"{m}{r}.rrd"
-                n, w, c, wc = _phase(env, path, m, episodes, seed)
+                n, w, c, wc, in_file = _phase(env, path, m, episodes, seed)
                 wall[m].append(w / n)
                 cpu[m].append(c / n)
                 if m == "steady":
                     writer_cpu.append(wc / n)
                     if r == 0:
-                        bytes_per_step = path.stat().st_size / n
+                        bytes_per_step = path.stat().st_size / in_file
             t0 = time.perf_counter()  # per-file cost: open (writer process, blueprint), one reset, close
             obs, infos = env.reset(seed=seed)
             with Recorder(Path(d) / f"empty{r}.rrd") as empty:
@@ -141,7 +147,7 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
         for r in range(repeats):
             for key, driver in drivers.items():
                 for m in modes:
-                    n, w, _, _ = _phase(env, Path(d) / f"{key}{m}{r}.rrd", m, max(2, episodes // 2), seed, driver)
+                    n, w, _, _, _ = _phase(env, Path(d) / f"{key}{m}{r}.rrd", m, max(2, episodes // 2), seed, driver)
                     policy_wall[key][m].append(w / n)
     w = {m: min(v) for m, v in wall.items()}
     c = {m: min(v) for m, v in cpu.items()}

@@ -2,18 +2,26 @@
 
 See the package docstring (explore_viz/record/__init__.py) for entity paths and timelines.
 
-Why it is built this way (profiled at paper defaults, where an env step costs ~55-75 µs):
+Why it is built this way (profiled at paper defaults, where an env step costs ~50 µs):
 - ``rr.log`` costs 25-150 µs per entity and ``rr.send_columns`` 150-300 µs per call, mostly in
   the SDK's Python conversion layer; ~25 entities per step that way cost ~10x the env step.
-- So ``log_step`` only copies the step's state into a preallocated block (~6 µs: a handful of
-  array copies straight from the env's batched core). At a flush (every ``flush_steps`` steps
-  or ``flush_seconds`` s, and at ``close``/``drain_bytes``/the next ``log_reset``) the block
-  goes to the writer (``_Writer``), which turns the buffered steps into rows vectorized and
-  sends each entity as one arrow chunk straight to the rerun binding, with the component
-  descriptors and arrow types the SDK itself produces (looked up once).
-- That flush still costs ~40 µs per step, plus rerun's encoding; for file recordings the writer
-  runs in a process of its own (``explore_viz.record.worker``) on the other core, reading the
-  blocks from shared memory (two blocks: one filling while the other is written).
+- So ``log_step`` only keeps the step's state: the env's info arrays and rewards by reference
+  (fresh objects every step), written into a preallocated block all at once at the hand-off
+  (``_settle``). At a flush (every ``flush_steps`` steps or ``flush_seconds`` s, and at
+  ``close``/``drain_bytes``/the next ``log_reset``) the block goes to the writer (``_Writer``),
+  which turns the buffered steps into rows vectorized and sends each entity as one arrow chunk
+  straight to the rerun binding, with the component descriptors and arrow types the SDK itself
+  produces (looked up once).
+- For file recordings the writer runs in a process of its own (``explore_viz.record.worker``),
+  kept to one CPU, reading the blocks from shared memory (two blocks: one filling while the
+  other is written). For the grid env it also *replays* the logged actions on a copy of the
+  env's state (``_Replica``: the env's own compiled step rules) to get maps, positions and links,
+  so the recording process copies no maps: copying ~30 KB per step between env steps cost ~4 µs,
+  the replay ~5 µs of the writer's time. Every replayed step is checked against the coverage and
+  D_shared the env reported; a step the recorder did not see ends the replay for that episode
+  (maps are copied again), a state changed behind its back is a one-line error.
+- The writer holds the arrays it handed to rerun until the next block: released by rerun's file
+  thread, numpy-backed memory would take the GIL from the thread building rows, many times a block.
 - Only what changed becomes a row: a map when one of its cells changed (whole-word compare),
   positions / squares / trajectories when an agent moved, network lines when a link or a
   position changed, merge lines when merges start or stop; per-episode constants (colours,
@@ -111,7 +119,7 @@ def _rows(values: pa.Array, lengths: np.ndarray | None, n_rows: int) -> pa.Array
     return pa.ListArray.from_arrays(offs, values)
 
 
-# pa.array(numpy) shares the numpy memory, and rerun may encode a chunk later on its own thread:
+# pa.array(numpy) shares the numpy memory, and rerun encodes a chunk later on its own thread:
 # every array handed over must be a fresh copy, never a view into a buffer we reuse (the block).
 
 
@@ -193,6 +201,7 @@ def _block_layout(cap: int, n_agents: int, n: int, beams: int) -> list[tuple[str
         ("env_step", (cap,), np.int64),
         ("sim", (cap,), np.float64),
         ("force", (cap,), np.bool_),  # an episode's first row: log everything
+        ("replay", (cap,), np.bool_),  # maps, positions, links: the writer replays the action (see _Replica)
     ]
 
 
@@ -228,6 +237,16 @@ class _Block:
         self.word = next(w for w in (np.uint64, np.uint32, np.uint16, np.uint8) if nn % np.dtype(w).itemsize == 0)
         self.end: list[str | None] = [None] * cap
         self.notes: list[list[tuple[str, str]]] = [[] for _ in range(cap)]
+        # (row, step, env step, core info, rewards, replay) of rows captured by reference, not yet in
+        # the arrays (Recorder._capture_fast / _settle)
+        self.pending: list[tuple[int, int, int, dict[str, Any], list[float] | None, bool]] = []
+        self._row_views: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+
+    def row_views(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Row i's maps ``[N*3, n*n]``, positions ``[N, 2]`` and links ``[N, N]`` (views, made once)."""
+        if self._row_views is None:
+            self._row_views = [(self.maps[:, r], self.raw[r, :, :2], self.links[r]) for r in range(self.cap)]
+        return self._row_views[i]
 
     @property
     def name(self) -> str:
@@ -236,6 +255,7 @@ class _Block:
     def release(self, unlink: bool) -> None:
         if self.shm is None:
             return
+        self._row_views = None
         for name, _, _ in _block_layout(*self.key):
             setattr(self, name, None)  # drop the views before the segment closes
         self.shm.close()
@@ -260,6 +280,78 @@ class _EpisodeMeta:
     detection_pad: int
     comm_pad: int
     seed_trail: list[np.ndarray] | None  # path before the recording started (scene points)
+    replica: "_Replica | None" = None  # the grid env's state at log_reset, when the writer replays
+
+
+@dataclass
+class _Replica:
+    """A copy of a grid env's whole state (batched core, B = 1) and its step parameters, so the
+    writer process can step it through the captured actions (``kernels.replay_steps``: the same
+    compiled rules as the env) and read maps, positions and links off it, instead of the
+    recording process copying ~30 KB of maps per step. Every replayed step is checked against
+    what the env itself reported (coverage, D_shared, collisions, exchanges)."""
+
+    state: dict[str, np.ndarray]  # arena, maps, positions, known, ... : the kernel's arrays, [1, ...]
+    params: tuple[Any, ...]  # det_pad, comm_pad, case, e_max, r_rep, r_bou, r_col, r_ndi, r_exp, use_mask
+    free_total: int
+    n_terms: int
+
+    _ARRAYS = ("arena", "maps", "positions", "known", "known_free", "prev_discovered", "d_since",
+               "d_shared", "links", "reach", "action_masks")
+
+    @classmethod
+    def of(cls, core: Any) -> "_Replica":
+        from explore_viz.env.core import REWARD_TERMS
+
+        c = core.config
+        return cls(state={k: np.array(getattr(core, k)[:1]) for k in cls._ARRAYS},
+                   params=(c.detection_pad, c.comm_pad, c.study_case, float(c.e_max), c.r_rep, c.r_bou,
+                           c.r_col, c.r_ndi, c.r_exp, c.use_action_mask),
+                   free_total=int(core.free_total[0]), n_terms=len(REWARD_TERMS))
+
+    @staticmethod
+    def warm_up() -> None:
+        """Load the compiled replay (numba's disk cache; ~0.5 s with its import) before the
+        first block needs it, by replaying one step of a default env."""
+        from explore_viz.env.config import EnvConfig
+        from explore_viz.env.core import BatchedExplorationEnv
+
+        core = BatchedExplorationEnv(EnvConfig(), num_envs=1)
+        core.reset(seed=0)
+        blk = _Block(2, core.n_agents, core.n, 0)
+        blk.action[:1] = 8  # stay
+        replica = _Replica.of(core)
+        replica.free_total = -1  # the check fails harmlessly: only the compiled code matters here
+        try:
+            replica.replay(blk, slice(0, 1))
+        except RuntimeError:
+            pass
+
+    def replay(self, blk: "_Block", rows: slice) -> None:
+        """Step through ``blk.action[rows]``, writing into those rows what the recording process
+        did not capture (maps, positions, links, networks, collisions, exchanges, gains, team
+        coverage); raise if a replayed step's coverage or D_shared differs from the env's."""
+        from explore_viz.env.core import network_of, team_coverage_of
+        from explore_viz.env.kernels import replay_steps
+
+        s = self.state
+        count = rows.stop - rows.start
+        n_agents = s["positions"].shape[1]
+        known_free = np.empty((count, n_agents), np.int64)
+        d_shared = np.empty(count, np.int64)
+        reach = np.empty((count, n_agents, n_agents), np.bool_)
+        replay_steps(s["arena"], s["maps"], s["positions"], np.ascontiguousarray(blk.action[rows]), s["known"],
+                     s["known_free"], s["prev_discovered"], s["d_since"], s["d_shared"], s["links"], s["reach"],
+                     s["action_masks"], *self.params, self.n_terms, blk.maps[:, rows], blk.raw[rows],
+                     blk.links[rows], reach, known_free, d_shared, blk.collided[rows], blk.merged[rows],
+                     blk.gain[rows])
+        ok = (known_free / self.free_total == blk.cov[rows]).all(axis=1) & (d_shared == blk.dsh[rows])
+        if not ok.all():
+            bad = int(blk.env_step[rows][np.argmin(ok)])
+            raise RuntimeError(f"replaying step {bad} gave another state than the env's (was the env changed "
+                               "between steps without log_reset?)")
+        blk.net[rows] = network_of(reach)
+        blk.team[rows] = team_coverage_of(blk.cov[rows])
 
 
 @dataclass
@@ -303,6 +395,7 @@ class _Writer:
         self._constants_key: tuple[Any, ...] | None = None
         self._ep: _Episode | None = None
         self._episodes = 0
+        self._sent: list[Any] = []  # arrays handed to rerun since the last block (see _send)
 
     # --- sinks
 
@@ -335,6 +428,7 @@ class _Writer:
         """Wait until rerun has written everything sent so far to its sink."""
         if self._attached:
             self._rec.flush()
+        self._sent.clear()
 
     def close(self) -> None:
         self.sync()
@@ -389,6 +483,10 @@ class _Writer:
         rerun_bindings.send_arrow_chunk(path, timelines=timelines,
                                         components={_spec(c)[0]: arr for c, arr in comps.items()},
                                         recording=self._native)
+        # Held until the next block: releasing numpy-backed arrow memory takes the GIL, and if
+        # rerun's file thread dropped the last reference it would wait for the GIL of the thread
+        # building rows, many times a block (profiled: ~20 % of the writer's CPU in hand-overs).
+        self._sent.append((timelines, comps))
 
     def rows(self, blk: _Block) -> None:
         """Send the block's ``blk.count`` captured steps as rows: one arrow chunk per entity.
@@ -400,6 +498,11 @@ class _Writer:
         if ep is None or c == 0:
             return
         m = ep.meta
+        if m.replica is not None:
+            replayed = np.flatnonzero(blk.replay[:c])
+            if len(replayed):  # one run of rows, the episode's steps in order (Recorder.log_step)
+                m.replica.replay(blk, slice(int(replayed[0]), int(replayed[-1]) + 1))
+        self._sent.clear()  # the previous block's arrays: encoded by now (the GIL is ours anyway)
         steps = blk.step[:c].copy()
         sims = blk.sim[:c].copy() if m.has_sim_time else None
         force = blk.force[:c]
@@ -648,6 +751,7 @@ class _InlineSink:
 
     blocks_per_shape = 1
     shared = False
+    replays = False  # replaying costs this process what copying would
 
     def __init__(self, writer: _Writer) -> None:
         self.writer = writer
@@ -681,6 +785,7 @@ class _ProcessSink:
 
     blocks_per_shape = 2
     shared = True
+    replays = True  # the writer process replays grid steps (_Replica): this process copies no maps
 
     def __init__(self, path: str, app_id: str, name: str | None, recording_id: str) -> None:
         import socket
@@ -869,6 +974,10 @@ class Recorder:
         self._agents: list[str] = []
         self._index: dict[str, int] = {}
         self._fast = False  # the env has a batched core with B = 1: capture straight from its arrays
+        self._fast_core: Any = None
+        self._replaying = False  # this episode's steps are replayed by the writer process
+        self._replayed = 0  # the env step the writer's replica is at
+        self._fast_views: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._done = False
         self._has_poses = self._has_scans = self._has_sim_time = False
         self._offset = 0
@@ -899,6 +1008,10 @@ class Recorder:
             self._fast = (not self._has_poses and not self._has_scans and getattr(core, "num_envs", 0) == 1
                           and hasattr(core, "last_info") and getattr(core, "maps", None) is not None
                           and core.maps.shape[1:] == (len(agents), 3, n, n))
+            # the core updates these arrays in place (never rebinds them): views made once per episode
+            self._fast_core = core if self._fast else None
+            self._fast_views = ((core.maps[0].reshape(len(agents) * 3, n * n), core.positions[0], core.links[0])
+                                if self._fast else None)
             self._use_block((self.flush_steps, len(agents), n, beams))
             # step == env.step_count where the timeline allows it (a recording started mid-episode
             # begins at that step); a later episode continues after the last logged step
@@ -910,11 +1023,14 @@ class Recorder:
                               for a in agents]  # a recording started mid-episode keeps the path so far
             self._episodes += 1
             self._done = False
+            self._replaying = self._fast and self._sink.replays
+            self._replayed = int(env.step_count)
             self._sink.reset(_EpisodeMeta(
                 agents=agents, n=n, cell_size=float(cfg.cell_size), t0=t_start, has_sim_time=self._has_sim_time,
                 has_scans=self._has_scans, has_poses=self._has_poses, arena=np.array(env.arena, np.uint8),
                 sim_time=float(env.sim_time) if self._has_sim_time else 0.0,
-                detection_pad=int(cfg.detection_pad), comm_pad=int(cfg.comm_pad), seed_trail=seed_trail))
+                detection_pad=int(cfg.detection_pad), comm_pad=int(cfg.comm_pad), seed_trail=seed_trail,
+                replica=_Replica.of(core) if self._replaying else None))
             i = self._capture_slow(env, None, None, infos, None)
             blk = self._block
             blk.force[i] = True
@@ -940,17 +1056,17 @@ class Recorder:
             self._check_open()
             if self._block is None:
                 raise RuntimeError("Recorder.log_step before log_reset")
-            if self._fast and infos is not None:
-                i = self._capture_fast(env, rewards)
+            if self._fast and infos is not None and env.core is self._fast_core:
+                i = self._capture_fast(env.core, rewards)
             else:
+                self._replaying = False
                 i = self._capture_slow(env, actions, rewards, infos, observations)
-            blk = self._block
-            blk.force[i] = False
+                self._block.force[i] = False
             if not self._done:
                 how = _episode_over(env, terminations, truncations)
                 if how is not None:
                     self._done = True
-                    blk.end[i] = how
+                    self._block.end[i] = how
             self.steps_logged += 1
             self._end_of_step()
 
@@ -1028,6 +1144,7 @@ class Recorder:
         blk = self._block
         if blk is None or blk.count == 0:
             return
+        self._settle(blk)
         self._sink.rows(blk)
         blk.count = 0
         blocks = self._blocks[blk.key]
@@ -1055,33 +1172,82 @@ class Recorder:
         blk.end[i] = None
         return blk, i, env_step, t
 
-    def _capture_fast(self, env: Any, rewards: Mapping[str, float] | None) -> int:
-        """One step of an env with a batched core (B = 1): a handful of array copies. The core's
-        ``last_info`` holds the arrays the env's per-agent ``infos`` were built from."""
-        blk, i, env_step, t = self._row(env)
-        core = env.core
+    def _capture_fast(self, core: Any, rewards: Mapping[str, float] | None) -> int:
+        """One step of an env with a batched core (B = 1). The step's info arrays and rewards are
+        fresh objects every step: kept by reference and written into the block all at once at
+        the hand-off (``_settle``: a few array ops per block instead of a dozen per step). What
+        the core updates in place -- maps, positions, links -- the writer process replays from
+        the actions (``_Replica``); otherwise (writer in this process, or a step the replay
+        cannot follow) it is copied here. Profiled: work here runs ~2x slower between env steps
+        than in a loop of its own, and the maps copy alone was ~4 µs of a ~50 µs step."""
+        blk = self._block
+        if blk.count == blk.cap:
+            self._hand_off()
+            blk = self._block
+        i = blk.count
+        blk.count = i + 1
         info = core.last_info
-        blk.maps[:, i] = core.maps[0].reshape(blk.maps.shape[0], -1)
-        blk.raw[i, :, :2] = core.positions[0]
-        blk.links[i] = core.links[0]
-        blk.merged[i] = info["exchange"][0]
-        blk.collided[i] = info["collided"][0]
-        blk.net[i] = info["network"][0]
-        blk.gain[i] = info["comm_gain"][0]
-        blk.action[i] = info["actions"][0]
-        blk.cov[i] = info["coverage"][0]
-        if rewards is None:
-            blk.rew[i] = np.nan
+        env_step = int(info["step"][0])
+        replay = self._replaying and env_step == self._replayed + 1
+        if replay:
+            self._replayed = env_step
         else:
-            blk.rew[i] = [rewards[a] for a in self._agents]
-        blk.team[i] = info["team_coverage"][0]
-        blk.dsh[i] = core.d_shared[0]
-        blk.step[i] = t
-        blk.env_step[i] = env_step
+            self._replaying = False  # a step it did not see: copy from now on, this episode
+            maps, positions, links = blk.row_views(i)
+            src_maps, src_positions, src_links = self._fast_views
+            np.copyto(maps, src_maps)
+            np.copyto(positions, src_positions)
+            np.copyto(links, src_links)
+        t = self._offset + env_step
+        self._next_step = t + 1
+        blk.end[i] = None
+        # the rewards dict is the caller's: its values now, in agent order
+        blk.pending.append((i, t, env_step, info, None if rewards is None else [rewards[a] for a in self._agents],
+                            replay))
         notes = blk.notes[i]
         if notes:
             notes.clear()
         return i
+
+    def _settle(self, blk: _Block) -> None:
+        """Write the kept per-step infos of ``_capture_fast`` rows into the block."""
+        pending = blk.pending
+        if not pending:
+            return
+        first, count = pending[0][0], len(pending)
+        rows: Any = slice(first, first + count)
+        if pending[-1][0] != first + count - 1:  # not one run of rows (a reset row in between)
+            rows = np.fromiter((p[0] for p in pending), np.int64, count)
+        infos = [p[3] for p in pending]
+
+        def stack(key: str) -> np.ndarray:
+            return np.concatenate([info[key] for info in infos])  # each [1, ...]: B = 1
+
+        if not any(p[5] for p in pending):  # replayed rows get these from the writer's replica
+            blk.merged[rows] = stack("exchange")
+            blk.collided[rows] = stack("collided")
+            blk.net[rows] = stack("network")
+            blk.gain[rows] = stack("comm_gain")
+            blk.team[rows] = stack("team_coverage")
+        elif not all(p[5] for p in pending):
+            copied = [r for r, p in enumerate(pending) if not p[5]]
+            at = np.asarray([pending[r][0] for r in copied])
+            for field, key in (("merged", "exchange"), ("collided", "collided"), ("net", "network"),
+                               ("gain", "comm_gain"), ("team", "team_coverage")):
+                getattr(blk, field)[at] = np.concatenate([infos[r][key] for r in copied])
+        blk.action[rows] = stack("actions")
+        blk.cov[rows] = stack("coverage")  # replayed rows: what the replay is checked by
+        blk.dsh[rows] = stack("d_shared")
+        blk.force[rows] = False
+        blk.replay[rows] = [p[5] for p in pending]
+        blk.step[rows] = np.fromiter((p[1] for p in pending), np.int64, count)
+        blk.env_step[rows] = np.fromiter((p[2] for p in pending), np.int64, count)
+        rewards = [p[4] for p in pending]
+        if None in rewards:
+            nan = [np.nan] * blk.rew.shape[1]
+            rewards = [nan if r is None else r for r in rewards]
+        blk.rew[rows] = rewards
+        pending.clear()
 
     def _capture_slow(self, env: Any, actions: Mapping[str, int] | None, rewards: Mapping[str, float] | None,
                       infos: Mapping[str, Mapping[str, Any]] | None,
@@ -1135,6 +1301,7 @@ class Recorder:
         blk.dsh[i] = env.d_shared
         blk.step[i] = t
         blk.env_step[i] = env_step
+        blk.replay[i] = False
         blk.sim[i] = float(env.sim_time) if self._has_sim_time else 0.0
         robot = getattr(env, "collided_robot", None)
         blk.notes[i] = [] if robot is None else [(f"step {env_step}: {robot} in contact (robot collision)", "WARN")]

@@ -18,12 +18,13 @@ recording process, which then closes the recording.
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 from multiprocessing.connection import Connection
 from typing import Any
 
-from explore_viz.record.recorder import _Block, _Writer
+from explore_viz.record.recorder import _Block, _Replica, _Writer
 
 
 def serve(conn: Connection) -> int:
@@ -55,6 +56,7 @@ def serve(conn: Connection) -> int:
             elif kind == "open":
                 _, path, app_id, name, recording_id = msg
                 writer = _Writer(path, app_id, name, recording_id)
+                _Replica.warm_up()
             elif kind == "sync":
                 if writer is not None:
                     writer.sync()
@@ -84,6 +86,18 @@ def serve(conn: Connection) -> int:
     return code
 
 
+def _keep_to_one_cpu() -> None:
+    """Run the writer (and the rerun threads it starts) on one CPU, the last one allowed, when
+    there are several: left free to roam, its threads wake on the recording process's CPU and
+    preempt the run being recorded (measured on 2 cores: 36-46 % overhead instead of 23-30 %)."""
+    try:
+        cpus = sorted(os.sched_getaffinity(0))
+        if len(cpus) > 1:
+            os.sched_setaffinity(0, {cpus[-1]})
+    except (AttributeError, OSError):  # not Linux, or not allowed: leave it to the scheduler
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if len(args) != 1 or not args[0].isdigit():
@@ -91,6 +105,7 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 2
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _keep_to_one_cpu()
     return serve(Connection(int(args[0])))
 
 
