@@ -1223,18 +1223,14 @@ class Recorder:
         def stack(key: str) -> np.ndarray:
             return np.concatenate([info[key] for info in infos])  # each [1, ...]: B = 1
 
-        if not any(p[5] for p in pending):  # replayed rows get these from the writer's replica
-            blk.merged[rows] = stack("exchange")
-            blk.collided[rows] = stack("collided")
-            blk.net[rows] = stack("network")
-            blk.gain[rows] = stack("comm_gain")
-            blk.team[rows] = stack("team_coverage")
-        elif not all(p[5] for p in pending):
-            copied = [r for r, p in enumerate(pending) if not p[5]]
-            at = np.asarray([pending[r][0] for r in copied])
+        copied = [r for r, p in enumerate(pending) if not p[5]]  # replayed rows get these from the replica
+        if copied:
+            whole = len(copied) == count
+            at = rows if whole else np.asarray([pending[r][0] for r in copied])
+            kept = infos if whole else [infos[r] for r in copied]
             for field, key in (("merged", "exchange"), ("collided", "collided"), ("net", "network"),
                                ("gain", "comm_gain"), ("team", "team_coverage")):
-                getattr(blk, field)[at] = np.concatenate([infos[r][key] for r in copied])
+                getattr(blk, field)[at] = np.concatenate([info[key] for info in kept])
         blk.action[rows] = stack("actions")
         blk.cov[rows] = stack("coverage")  # replayed rows: what the replay is checked by
         blk.dsh[rows] = stack("d_shared")
