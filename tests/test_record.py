@@ -377,7 +377,7 @@ def test_recording_started_mid_episode(tmp_path):
 def test_bench_record_smoke():
     from explore_viz.record.bench import bench_record
 
-    out = bench_record(episodes=1, repeats=1, verbose=False)
+    out = bench_record(episodes=1, repeats=1, verbose=False, policy_episodes=1)
     assert out["step_alone_us"] > 0 and out["step_recorded_us"] > 0
     assert 100 < out["bytes_per_step"] < 20_000  # compressed maps that changed + geometry
     assert out["frontier_step_alone_us"] > out["step_alone_us"]  # BFS planning on top of the step
@@ -583,7 +583,7 @@ def test_env_changed_between_steps_is_a_clear_error(tmp_path):
     rec = Recorder(tmp_path / "changed.rrd", flush_steps=4)
     obs, infos = env.reset(seed=0)
     rec.log_reset(env, infos)
-    with pytest.raises(RuntimeError, match="replaying step 3 gave another state than the env's"):
+    with pytest.raises(RuntimeError, match="replaying steps up to 3 gave another state than the env.s"):
         for t in range(1, 12):
             if t == 3:
                 env.core.known_free[0, 0] += 7  # an edit the recorder is not told about

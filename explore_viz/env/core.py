@@ -30,6 +30,12 @@ REWARD_TERMS = ("r_exp", "r_com", "p", "r_rep", "r_bou", "r_ndi", "r_col")
 STATE_CHANNELS = 3
 
 
+def coverage_of(known_free: np.ndarray, free_total: np.ndarray | int) -> np.ndarray:
+    """Free-cell share known in each collaborative map: known free cells ``[..., N]`` over the
+    arena's free cells (``[...]`` or one count)."""
+    return known_free / np.asarray(free_total)[..., None]
+
+
 def team_coverage_of(coverage: np.ndarray) -> np.ndarray:
     """Team coverage from per-agent coverage ``[..., N]``: the best collaborative map's."""
     return coverage.max(axis=-1)
@@ -162,7 +168,7 @@ class BatchedExplorationEnv:
             c.r_rep, c.r_bou, c.r_col, c.r_ndi, c.r_exp, c.use_action_mask,
             collided, discovered, discovered_free, comm_gain, n_unknown, exchange, rewards, terms)
         self.step_count += 1
-        coverage = self.known_free / self.free_total[:, None]
+        coverage = coverage_of(self.known_free, self.free_total)
         team_coverage = team_coverage_of(coverage)
         # Checked after each step: a first detection that already reaches the target ends the
         # episode after step 1.
@@ -218,7 +224,7 @@ class BatchedExplorationEnv:
     @property
     def coverage(self) -> np.ndarray:
         """Free-cell share known in each agent's collaborative map, ``float[B, N]``."""
-        return self.known_free / self.free_total[:, None]
+        return coverage_of(self.known_free, self.free_total)
 
     @property
     def last_info(self) -> dict[str, Any]:

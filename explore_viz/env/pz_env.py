@@ -10,7 +10,8 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from explore_viz.env.config import EnvConfig
-from explore_viz.env.core import COLLABORATIVE, SPECIFIC, TRANSMISSION, BatchedExplorationEnv, network_of
+from explore_viz.env.core import (COLLABORATIVE, SPECIFIC, TRANSMISSION, BatchedExplorationEnv, network_of,
+                                  team_coverage_of)
 from explore_viz.env.grid import N_ACTIONS
 
 AgentID = str
@@ -161,7 +162,7 @@ class ExplorationEnv(ParallelEnv):
 
     @property
     def team_coverage(self) -> float:
-        return float(self.core.coverage[0].max())
+        return float(team_coverage_of(self.core.coverage[0]))
 
     @property
     def done(self) -> bool:

@@ -102,9 +102,14 @@ def _phase(env: ExplorationEnv, path: Path, mode: str, episodes: int, seed: int,
     return n, w, c, writer, n + warm_steps
 
 
-def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: bool = True) -> dict[str, Any]:
+def bench_record(episodes: int = 40, repeats: int = 3, seed: int = 0, verbose: bool = True,
+                 policy_episodes: int = 5) -> dict[str, Any]:
     """Recording overhead per step (writer in its own process, the default for files, and in
     this process), the writer's CPU, per-file cost, bytes per step.
+
+    ``episodes`` (masked-random actions) is long enough that the write-out of the last block after
+    the last step (~10 ms, charged in full) weighs what it does in a run of 8,000 steps, not 4x
+    that; runs driven by a policy take ``policy_episodes`` (the CNN's steps are 50x longer).
 
     Each round runs ``episodes`` episodes alone, then recorded into one file with the writer
     process, then with the writer in this process; a recorded phase ends with ``flush()`` (all
@@ -147,7 +152,7 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
         for r in range(repeats):
             for key, driver in drivers.items():
                 for m in modes:
-                    n, w, _, _, _ = _phase(env, Path(d) / f"{key}{m}{r}.rrd", m, max(2, episodes // 2), seed, driver)
+                    n, w, _, _, _ = _phase(env, Path(d) / f"{key}{m}{r}.rrd", m, policy_episodes, seed, driver)
                     policy_wall[key][m].append(w / n)
     w = {m: min(v) for m, v in wall.items()}
     c = {m: min(v) for m, v in cpu.items()}
@@ -173,7 +178,8 @@ def bench_record(episodes: int = 10, repeats: int = 3, seed: int = 0, verbose: b
         "target_overhead_pct": 25.0,
     }
     if verbose:
-        print(f"bench record: paper defaults, masked-random actions; best of {repeats} rounds x {episodes} episodes")
+        print(f"bench record: paper defaults, masked-random actions; best of {repeats} rounds x {episodes} episodes "
+              f"({policy_episodes} with policies)")
         print(f"  step alone                    {out['step_alone_us']:7.1f} µs wall   {out['cpu_step_alone_us']:7.1f} µs CPU")
         print(f"  step + record (writer process){out['step_recorded_us']:7.1f} µs wall   {out['cpu_step_recorded_us']:7.1f} µs CPU"
               f" + writer {out['writer_cpu_us_per_step']:.1f} µs CPU")

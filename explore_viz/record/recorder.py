@@ -17,9 +17,11 @@ Why it is built this way (profiled at paper defaults, where an env step costs ~5
   other is written). For the grid env it also *replays* the logged actions on a copy of the
   env's state (``_Replica``: the env's own compiled step rules) to get maps, positions and links,
   so the recording process copies no maps: copying ~30 KB per step between env steps cost ~4 µs,
-  the replay ~5 µs of the writer's time. Every replayed step is checked against the coverage and
-  D_shared the env reported; a step the recorder did not see ends the replay for that episode
-  (maps are copied again), a state changed behind its back is a one-line error.
+  the replay ~5 µs of the writer's time. The replica also gives what the env's infos would
+  (coverage, D_shared, networks, collisions, exchanges, gains), so only actions and rewards are
+  kept per step; the last replayed step of each hand-off is checked against the coverage and
+  D_shared the env reported. A step the recorder did not see ends the replay for that episode
+  (maps are copied again); a state changed behind its back is a one-line error.
 - The writer holds the arrays it handed to rerun until the next block: released by rerun's file
   thread, numpy-backed memory would take the GIL from the thread building rows, many times a block.
 - Only what changed becomes a row: a map when one of its cells changed (whole-word compare),
@@ -330,8 +332,10 @@ class _Replica:
     def replay(self, blk: "_Block", rows: slice) -> None:
         """Step through ``blk.action[rows]``, writing into those rows what the recording process
         did not capture (maps, positions, links, networks, collisions, exchanges, gains, team
-        coverage); raise if a replayed step's coverage or D_shared differs from the env's."""
-        from explore_viz.env.core import network_of, team_coverage_of
+        coverage, per-agent coverage, D_shared). Raise if the last replayed step's coverage or D_shared
+        differs from the env's (a state that went astray stays astray: these counts only grow
+        with what the maps know)."""
+        from explore_viz.env.core import coverage_of, network_of, team_coverage_of
         from explore_viz.env.kernels import replay_steps
 
         s = self.state
@@ -345,11 +349,13 @@ class _Replica:
                      s["action_masks"], *self.params, self.n_terms, blk.maps[:, rows], blk.raw[rows],
                      blk.links[rows], reach, known_free, d_shared, blk.collided[rows], blk.merged[rows],
                      blk.gain[rows])
-        ok = (known_free / self.free_total == blk.cov[rows]).all(axis=1) & (d_shared == blk.dsh[rows])
-        if not ok.all():
-            bad = int(blk.env_step[rows][np.argmin(ok)])
-            raise RuntimeError(f"replaying step {bad} gave another state than the env's (was the env changed "
-                               "between steps without log_reset?)")
+        coverage = coverage_of(known_free, self.free_total)
+        last = rows.stop - 1  # the env's own figures, kept for the last replayed row (Recorder._settle)
+        if not (np.array_equal(coverage[-1], blk.cov[last]) and d_shared[-1] == blk.dsh[last]):
+            raise RuntimeError(f"replaying steps up to {int(blk.env_step[last])} gave another state than the "
+                               "env's (was the env changed between steps without log_reset?)")
+        blk.cov[rows] = coverage
+        blk.dsh[rows] = d_shared
         blk.net[rows] = network_of(reach)
         blk.team[rows] = team_coverage_of(blk.cov[rows])
 
@@ -850,7 +856,9 @@ class _ProcessSink:
     def rows(self, blk: _Block) -> None:
         c = blk.count
         self._busy.add(blk.name)
-        self._send(("rows", blk.name, c, blk.end[:c], blk.notes[:c]))
+        # ends and notes are rare: only the rows that have one travel
+        self._send(("rows", blk.name, c, {i: e for i, e in enumerate(blk.end[:c]) if e},
+                    {i: x for i, x in enumerate(blk.notes[:c]) if x}))
         self._drain_replies()
 
     def wait_free(self, blk: _Block) -> None:
@@ -1018,7 +1026,7 @@ class Recorder:
             t_start = max(self._next_step, int(env.step_count))
             self._offset = t_start - int(env.step_count)
             seed_trail = None
-            if not self._has_poses and getattr(env, "trajectories", None):
+            if not self._has_poses and int(env.step_count) > 0 and getattr(env, "trajectories", None):
                 seed_trail = [_dedupe(style.cell_to_scene(np.asarray(env.trajectories[a], np.float32).reshape(-1, 2), n))
                               for a in agents]  # a recording started mid-episode keeps the path so far
             self._episodes += 1
@@ -1031,7 +1039,7 @@ class Recorder:
                 sim_time=float(env.sim_time) if self._has_sim_time else 0.0,
                 detection_pad=int(cfg.detection_pad), comm_pad=int(cfg.comm_pad), seed_trail=seed_trail,
                 replica=_Replica.of(core) if self._replaying else None))
-            i = self._capture_slow(env, None, None, infos, None)
+            i = self._capture_reset_fast(env) if self._fast else self._capture_slow(env, None, None, infos, None)
             blk = self._block
             blk.force[i] = True
             what = (f"episode {self._episodes} start" if int(env.step_count) == 0 else
@@ -1053,7 +1061,8 @@ class Recorder:
         read directly and needs neither.
         """
         with self._lock:
-            self._check_open()
+            if self._closed:
+                raise RuntimeError("Recorder is closed")
             if self._block is None:
                 raise RuntimeError("Recorder.log_step before log_reset")
             if self._fast and infos is not None and env.core is self._fast_core:
@@ -1068,7 +1077,9 @@ class Recorder:
                     self._done = True
                     self._block.end[i] = how
             self.steps_logged += 1
-            self._end_of_step()
+            blk = self._block
+            if blk.count >= blk.cap or time.monotonic() - self._last_flush >= self.flush_seconds:
+                self._hand_off()
 
     def flush(self) -> None:
         """Send every buffered step and wait until it is written to the file / memory sink."""
@@ -1209,6 +1220,32 @@ class Recorder:
             notes.clear()
         return i
 
+    def _capture_reset_fast(self, env: Any) -> int:
+        """An episode's first row (or a recording's) straight from the batched core: what
+        ``_capture_slow`` reads through the env's views, without its per-agent calls."""
+        from explore_viz.env.core import network_of, team_coverage_of
+
+        blk, i, env_step, t = self._row(env)
+        core = self._fast_core
+        for dst, src in zip(blk.row_views(i), self._fast_views):
+            np.copyto(dst, src)
+        coverage = core.coverage[0]
+        blk.merged[i] = False
+        blk.collided[i] = False
+        blk.net[i] = network_of(core.reach[0])
+        blk.gain[i] = 0
+        blk.action[i] = -1
+        blk.cov[i] = coverage
+        blk.rew[i] = np.nan
+        blk.team[i] = team_coverage_of(coverage)
+        blk.dsh[i] = core.d_shared[0]
+        blk.step[i] = t
+        blk.env_step[i] = env_step
+        blk.replay[i] = False
+        blk.sim[i] = 0.0
+        blk.notes[i] = []
+        return i
+
     def _settle(self, blk: _Block) -> None:
         """Write the kept per-step infos of ``_capture_fast`` rows into the block."""
         pending = blk.pending
@@ -1229,11 +1266,14 @@ class Recorder:
             at = rows if whole else np.asarray([pending[r][0] for r in copied])
             kept = infos if whole else [infos[r] for r in copied]
             for field, key in (("merged", "exchange"), ("collided", "collided"), ("net", "network"),
-                               ("gain", "comm_gain"), ("team", "team_coverage")):
+                               ("gain", "comm_gain"), ("team", "team_coverage"), ("cov", "coverage"),
+                               ("dsh", "d_shared")):
                 getattr(blk, field)[at] = np.concatenate([info[key] for info in kept])
+        if len(copied) < count:  # what the replay is checked by: the env's figures at its last row
+            r = max(r for r, p in enumerate(pending) if p[5])
+            blk.cov[pending[r][0]] = infos[r]["coverage"][0]
+            blk.dsh[pending[r][0]] = infos[r]["d_shared"][0]
         blk.action[rows] = stack("actions")
-        blk.cov[rows] = stack("coverage")  # replayed rows: what the replay is checked by
-        blk.dsh[rows] = stack("d_shared")
         blk.force[rows] = False
         blk.replay[rows] = [p[5] for p in pending]
         blk.step[rows] = np.fromiter((p[1] for p in pending), np.int64, count)

@@ -7,7 +7,8 @@ only) and reads the captured steps from the recorder's shared-memory blocks:
 - ``("open", path, app_id, name, recording_id)``: the rerun stream (file sink at the first reset);
 - ``("block", shm_name, key)``: attach a block;
 - ``("reset", meta)``: start an episode;
-- ``("rows", shm_name, count, end, notes)``: turn the block's steps into rows; answers ``("free", shm_name)``;
+- ``("rows", shm_name, count, end, notes)``: turn the block's steps into rows (``end``, ``notes``:
+  {row: value} for the rows that have one); answers ``("free", shm_name)``;
 - ``("sync",)``: wait until written; answers ``("synced",)``;
 - ``("close",)``: footer, answers ``("closed",)``, exits.
 
@@ -42,8 +43,8 @@ def serve(conn: Connection) -> int:
                 _, name, count, end, notes = msg
                 blk = blocks[name]
                 blk.count = count
-                blk.end[:count] = end
-                blk.notes[:count] = notes
+                blk.end[:count] = [end.get(i) for i in range(count)]
+                blk.notes[:count] = [notes.get(i, []) for i in range(count)]
                 assert writer is not None
                 writer.rows(blk)
                 conn.send(("free", name))
