@@ -1270,14 +1270,19 @@ class Recorder:
                                ("dsh", "d_shared")):
                 getattr(blk, field)[at] = np.concatenate([info[key] for info in kept])
         if len(copied) < count:  # what the replay is checked by: the env's figures at its last row
-            r = max(r for r, p in enumerate(pending) if p[5])
+            r = count - len(copied) - 1  # replayed rows come first (a replay stops for the episode)
             blk.cov[pending[r][0]] = infos[r]["coverage"][0]
             blk.dsh[pending[r][0]] = infos[r]["d_shared"][0]
         blk.action[rows] = stack("actions")
         blk.force[rows] = False
-        blk.replay[rows] = [p[5] for p in pending]
-        blk.step[rows] = np.fromiter((p[1] for p in pending), np.int64, count)
-        blk.env_step[rows] = np.fromiter((p[2] for p in pending), np.int64, count)
+        if not copied:  # all replayed: consecutive env steps, checked one by one in _capture_fast
+            blk.replay[rows] = True
+            blk.env_step[rows] = np.arange(pending[0][2], pending[0][2] + count)
+            blk.step[rows] = np.arange(pending[0][1], pending[0][1] + count)
+        else:
+            blk.replay[rows] = [p[5] for p in pending]
+            blk.step[rows] = np.fromiter((p[1] for p in pending), np.int64, count)
+            blk.env_step[rows] = np.fromiter((p[2] for p in pending), np.int64, count)
         rewards = [p[4] for p in pending]
         if None in rewards:
             nan = [np.nan] * blk.rew.shape[1]
