@@ -204,6 +204,8 @@ def _block_layout(cap: int, n_agents: int, n: int, beams: int) -> list[tuple[str
         ("sim", (cap,), np.float64),
         ("force", (cap,), np.bool_),  # an episode's first row: log everything
         ("replay", (cap,), np.bool_),  # maps, positions, links: the writer replays the action (see _Replica)
+        ("busy", (1,), np.uint8),  # handed to the writer process, not written yet (_ProcessSink.wait_free)
+        ("waiting", (1,), np.uint8),  # the recording process waits for it: the writer says when it is free
     ]
 
 
@@ -809,7 +811,6 @@ class _ProcessSink:
         finally:
             theirs.close()
         self._conn = Connection(ours.detach())
-        self._busy: set[str] = set()
         self._synced = 0
         self._error: str | None = None
         self._closed = False
@@ -836,16 +837,12 @@ class _ProcessSink:
             raise self._fail("waiting for the writer") from None
         kind = reply[0]
         if kind == "free":
-            self._busy.discard(reply[1])
+            pass  # the block's busy flag already says so (see wait_free)
         elif kind == "synced":
             self._synced += 1
         elif kind == "error":
             self._error = reply[1]
             raise self._fail("writing")
-
-    def _drain_replies(self) -> None:
-        while self._conn.poll():
-            self._receive()
 
     def new_block(self, blk: _Block) -> None:
         self._send(("block", blk.name, blk.key))
@@ -855,15 +852,26 @@ class _ProcessSink:
 
     def rows(self, blk: _Block) -> None:
         c = blk.count
-        self._busy.add(blk.name)
+        blk.busy[0] = 1
         # ends and notes are rare: only the rows that have one travel
         self._send(("rows", blk.name, c, {i: e for i, e in enumerate(blk.end[:c]) if e},
                     {i: x for i, x in enumerate(blk.notes[:c]) if x}))
-        self._drain_replies()
+        # an error is read when the block is needed again (wait_free): a poll here cost ~50 µs
 
     def wait_free(self, blk: _Block) -> None:
-        while blk.name in self._busy:
-            self._receive()
+        """A block is free again when the writer has cleared its busy flag (shared memory): no
+        reply to read per block -- a system call costs ~50-100 µs between steps on this 2-core
+        VM. Waiting, the writer is asked to say so as well; the flags carry no ordering, so the
+        wait also looks again every millisecond."""
+        while blk.busy[0]:
+            blk.waiting[0] = 1
+            if not blk.busy[0]:
+                break
+            if self._conn.poll(0.001):
+                self._receive()  # "free", or an error
+            elif self._proc.poll() is not None:
+                raise self._fail("waiting for the writer")
+        blk.waiting[0] = 0
 
     def sync(self) -> None:
         target = self._synced + 1

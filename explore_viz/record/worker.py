@@ -8,7 +8,8 @@ only) and reads the captured steps from the recorder's shared-memory blocks:
 - ``("block", shm_name, key)``: attach a block;
 - ``("reset", meta)``: start an episode;
 - ``("rows", shm_name, count, end, notes)``: turn the block's steps into rows (``end``, ``notes``:
-  {row: value} for the rows that have one); answers ``("free", shm_name)``;
+  {row: value} for the rows that have one); clears the block's busy flag (shared memory) and
+  answers ``("free", shm_name)`` only when the recording process waits for it;
 - ``("sync",)``: wait until written; answers ``("synced",)``;
 - ``("close",)``: footer, answers ``("closed",)``, exits.
 
@@ -47,7 +48,9 @@ def serve(conn: Connection) -> int:
                 blk.notes[:count] = [notes.get(i, []) for i in range(count)]
                 assert writer is not None
                 writer.rows(blk)
-                conn.send(("free", name))
+                blk.busy[0] = 0  # the recording process may fill it again
+                if blk.waiting[0]:  # and it is waiting for that
+                    conn.send(("free", name))
             elif kind == "reset":
                 assert writer is not None
                 writer.reset(msg[1])
