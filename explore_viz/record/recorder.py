@@ -14,7 +14,8 @@ Why it is built this way (profiled at paper defaults, where an env step costs ~5
   produces (looked up once).
 - For file recordings the writer runs in a process of its own (``explore_viz.record.worker``),
   kept to one CPU, reading the blocks from shared memory (two blocks: one filling while the
-  other is written). For the grid env it also *replays* the logged actions on a copy of the
+  other is written; a flag in each says when the writer is done, since every socket call costs
+  ~50-100 µs between steps on a 2-core VM). For the grid env it also *replays* the logged actions on a copy of the
   env's state (``_Replica``: the env's own compiled step rules) to get maps, positions and links,
   so the recording process copies no maps: copying ~30 KB per step between env steps cost ~4 µs,
   the replay ~5 µs of the writer's time. The replica also gives what the env's infos would
