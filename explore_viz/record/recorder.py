@@ -334,8 +334,8 @@ class _Replica:
 
     def replay(self, blk: "_Block", rows: slice) -> None:
         """Step through ``blk.action[rows]``, writing into those rows what the recording process
-        did not capture (maps, positions, links, networks, collisions, exchanges, gains, team
-        coverage, per-agent coverage, D_shared). Raise if the last replayed step's coverage or D_shared
+        did not capture (maps, positions, links, networks, collisions, exchanges, gains, team and
+        per-agent coverage, D_shared). Raise if the last replayed step's coverage or D_shared
         differs from the env's (a state that went astray stays astray: these counts only grow
         with what the maps know)."""
         from explore_viz.env.core import coverage_of, network_of, team_coverage_of
@@ -494,7 +494,7 @@ class _Writer:
                                         recording=self._native)
         # Held until the next block: releasing numpy-backed arrow memory takes the GIL, and if
         # rerun's file thread dropped the last reference it would wait for the GIL of the thread
-        # building rows, many times a block (profiled: ~20 % of the writer's CPU in hand-overs).
+        # building rows, many times a block (profiled in-process: ~20 % of the recording's CPU).
         self._sent.append((timelines, comps))
 
     def rows(self, blk: _Block) -> None:
