@@ -220,13 +220,15 @@ def test_scene_redraws_at_most_scene_hz_while_playing_maps_every_step() -> None:
         steps0, scenes0, t0 = a.steps_drawn, a.scenes_drawn, time.perf_counter()
         a.session.set_playing(True)
         a._wake.set()
-        time.sleep(1.5)
+        deadline = time.monotonic() + 60  # wait for progress, not for a time: a slow machine draws fewer steps
+        while a.steps_drawn - steps0 < 20 and time.monotonic() < deadline:
+            time.sleep(0.05)
         steps, scenes, elapsed = a.steps_drawn - steps0, a.scenes_drawn - scenes0, time.perf_counter() - t0
         a.session.set_playing(False)
     finally:
         a.stop()
-    assert steps >= 20  # ~60 on a quiet machine
-    assert 1 <= scenes <= 2.0 * elapsed + 2
+    assert steps >= 20
+    assert 1 <= scenes <= 2.0 * elapsed + 2  # the rate limit: at most 2 a second (+ the first and a late one)
 
 
 def test_run_serve_prints_url_and_stops_on_ctrl_c(tmp_path: Path) -> None:

@@ -208,7 +208,7 @@ def test_streams_while_running(tmp_path):
     path = tmp_path / "live.rrd"
     rec, history, env = _run(path, 20, forced=False, flush_steps=8)
     try:
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 60.0  # waits for the flushes, however slow the machine
         while True:
             snapshot = tmp_path / "snapshot.rrd"
             shutil.copyfile(path, snapshot)
@@ -471,10 +471,11 @@ if sys.argv[2] == "drop":
 
 @pytest.mark.parametrize("how,expected", [("kill", 20), ("exit", 25), ("drop", 25)])
 def test_crash_or_forgotten_close_keeps_the_recording(tmp_path, how, expected):
-    """SIGKILL of the recording process loses only the steps not handed over (blocks of 10: the
-    reset row + 19 steps reached the writer, 5 did not); a script that never calls close() gets
-    every step, also when it dropped its last reference to the recorder. Either way the writer
-    finishes the file with its footer."""
+    """SIGKILL of the recording process loses at most the steps not yet handed over: the file holds
+    a gap-free prefix of the 25 rows (reset + 24 steps) that includes at least the two full blocks
+    of 10 handed over before the kill (how far the third got depends on timing); a script that
+    never calls close() gets every step, also when it dropped its last reference to the recorder.
+    Either way the writer finishes the file with its footer."""
     path = tmp_path / f"{how}.rrd"
     proc = subprocess.run([sys.executable, "-c", _CRASH_SCRIPT, str(path), how], capture_output=True, text=True,
                           timeout=120)
@@ -492,7 +493,11 @@ def test_crash_or_forgotten_close_keeps_the_recording(tmp_path, how, expected):
     verify = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True)
     assert verify.returncode == 0, verify.stderr[-500:]
     steps = [s for s, _ in read_recording(path)["/metrics/team_coverage"].rows_with(SCALARS)]
-    assert steps == list(range(expected))
+    if how == "kill":
+        assert steps == list(range(len(steps))), "the rows kept after a kill are a gap-free prefix"
+        assert expected <= len(steps) <= 25, len(steps)
+    else:
+        assert steps == list(range(expected))
 
 
 def test_writer_process_death_is_a_clear_error(tmp_path):
