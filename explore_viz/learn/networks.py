@@ -1,6 +1,6 @@
 """Actor and critic networks.
 
-Two architectures, chosen by name:
+Three architectures, chosen by name:
 
 * ``paper`` — the network of the paper (§3.3, Fig. 6, Table 4), exactly: Conv2d(3→64, k3, s1) + ReLU
   → flatten 64·(n−2)² → FC 128 + ReLU → FC 128 + ReLU → 10 logits (actor) or 1 value (critic).
@@ -11,6 +11,9 @@ Two architectures, chosen by name:
   view is translation invariant: an egocentric ``window × window`` crop (off-map cells marked in an
   extra plane) goes through three strided 3×3 convs; a coarse global-frame summary (average-pooled
   planes, ``coarse × coarse``) says where the rest of the map is known. ~0.34 M parameters at n = 50.
+* ``geodesic`` — ``compact``'s layout on exact shortest-path planes computed from the agent's own
+  observation (``features.py``: BFS distance to the nearest frontier and from the agent, the route
+  to it, frontier cells; the first-move set as a vector), which strided convolutions cannot compute.
 
 Both actors return *masked* logits: forbidden actions get a large negative logit, so sampling and
 log-probabilities honour the action mask (an all-zero mask row is treated as all-allowed).
@@ -25,9 +28,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from explore_viz.learn.features import N_GEODESIC_PLANES, N_GEODESIC_VECTOR, geodesic_inputs
+
 N_ACTIONS = 10  # fixed by the action space (8 moves, stay, comm)
 MASKED_LOGIT = -1e8
-ARCHS = ("paper", "compact")
+ARCHS = ("paper", "compact", "geodesic")
 
 
 def init_layer(layer: nn.Module, gain: float = math.sqrt(2.0)) -> nn.Module:
@@ -220,7 +225,9 @@ def check_arch(arch: str) -> str:
 
 
 def build_actor(arch: str, grid_size: int) -> nn.Module:
-    return PaperActor(grid_size) if check_arch(arch) == "paper" else CompactActor(grid_size)
+    if check_arch(arch) == "geodesic":
+        return GeodesicActor(grid_size)
+    return PaperActor(grid_size) if arch == "paper" else CompactActor(grid_size)
 
 
 def build_critic(arch: str, grid_size: int, n_values: int = 1, n_agents: int = 4) -> nn.Module:
@@ -231,3 +238,42 @@ def build_critic(arch: str, grid_size: int, n_values: int = 1, n_agents: int = 4
 
 def n_parameters(module: nn.Module) -> int:
     return sum(p.numel() for p in module.parameters())
+
+
+# ---------------------------------------------------------------------------------------------
+# geodesic architecture
+
+
+class GeodesicActor(nn.Module):
+    """``compact``'s layout on the geodesic planes of ``features.geodesic_inputs``: an egocentric
+    crop of 11 planes (the one-hot map planes, frontier cells, BFS distance to the nearest frontier
+    and from the agent, the route between them) through three strided convs, plus compact's coarse
+    global summary and the per-sample vector (the BFS first-move set, the distance to the nearest
+    frontier, none left, standing on one) into two FC layers. The critic is compact's.
+
+    The planes are computed on the CPU (numba) from the uint8 observation and moved to its device,
+    so the actor takes the same input as the others."""
+
+    def __init__(self, grid_size: int) -> None:
+        super().__init__()
+        spec = CompactSpec.for_grid(grid_size)
+        self.spec = spec
+        self.local = StridedConv(N_GEODESIC_PLANES, spec.window, spec.channels)
+        n_global = N_COARSE * spec.coarse * spec.coarse
+        self.fc1 = init_layer(nn.Linear(self.local.out_features + n_global + N_GEODESIC_VECTOR, spec.hidden))
+        self.fc2 = init_layer(nn.Linear(spec.hidden, spec.hidden))
+        self.head = init_layer(nn.Linear(spec.hidden, N_ACTIONS), gain=0.01)
+
+    def inputs(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(egocentric planes [B, 11, w, w], vector [B, 11]) on the observation's device."""
+        planes, vector = geodesic_inputs(obs.detach().cpu().numpy(), self.spec.window)
+        return torch.from_numpy(planes).to(obs.device), torch.from_numpy(vector).to(obs.device)
+
+    def features(self, obs: torch.Tensor) -> torch.Tensor:
+        planes, vector = self.inputs(obs)
+        coarse = coarse_planes(obs, self.spec.coarse)
+        h = F.relu(self.fc1(torch.cat([self.local(planes), coarse, vector], dim=1)))
+        return F.relu(self.fc2(h))
+
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        return apply_mask(self.head(self.features(obs)), mask)
