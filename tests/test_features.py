@@ -9,6 +9,7 @@ import torch
 from explore_viz.env import BatchedExplorationEnv, EnvConfig
 from explore_viz.env.grid import MOVES
 from explore_viz.learn.baselines import FrontierBatch, frontier_distance
+from explore_viz.learn.bench_features import frontier_samples
 from explore_viz.learn.features import (DISTANCE_CAP, PLANE_NAMES, UNREACHED, VECTOR_NAMES, geodesic_distances,
                                         geodesic_inputs)
 from explore_viz.learn.networks import (MASKED_LOGIT, build_actor, build_critic, egocentric_crop, local_planes,
@@ -169,3 +170,14 @@ def test_geodesic_actor_masks_saves_and_loads(tmp_path) -> None:
 def test_bad_observation_shape_is_refused() -> None:
     with pytest.raises(ValueError, match=r"uint8 \[B, 3, n, n\]"):
         geodesic_distances(np.zeros((3, 6, 6), dtype=np.uint8))
+
+
+def test_frontier_samples_count_ties_only_on_steps_toward_a_frontier() -> None:
+    data = frontier_samples(EnvConfig(grid_size=12, n_agents=2), num_envs=2, steps=15, seed=1)
+    rows = np.arange(len(data["labels"]))
+    assert data["correct"][rows, data["labels"]].all()  # the baseline's own action is always right
+    toward = data["toward"]
+    assert toward.any() and (~toward).any()
+    assert (data["correct"][~toward].sum(axis=1) == 1).all()  # comm, random steps: only itself
+    assert not data["correct"][toward, 8:].any()  # a tie set holds moves only
+    assert (data["distance"][toward] > 0).all()
