@@ -14,7 +14,7 @@ from explore_viz.learn.features import (DISTANCE_CAP, PLANE_NAMES, UNREACHED, VE
                                         geodesic_inputs)
 from explore_viz.learn.networks import (MASKED_LOGIT, build_actor, build_critic, egocentric_crop, local_planes,
                                         n_parameters, own_positions)
-from explore_viz.learn.policy import load_actors, save_policy_folder
+from explore_viz.learn.policy import load_actors, load_policy, save_policy_folder
 
 F, O, U = 0, 1, 2
 X = UNREACHED
@@ -165,6 +165,8 @@ def test_geodesic_actor_masks_saves_and_loads(tmp_path) -> None:
     with torch.no_grad():
         assert torch.equal(loaded[0](o, m), logits)
         assert torch.equal(loaded[1](o, m), actors[1](o, m))
+    actions = load_policy(tmp_path / "pol", config, deterministic=True).act_batch(obs, masks)
+    assert actions.shape == (3, 2) and (masks[np.arange(3)[:, None], np.arange(2), actions] == 1).all()
 
 
 def test_bad_observation_shape_is_refused() -> None:
