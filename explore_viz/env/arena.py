@@ -1,4 +1,4 @@
-"""Arenas: random generation like the paper's training arenas, validation, JSON load/save.
+"""Arenas: random generation (the paper's rectangles, or structured rooms), validation, JSON load/save.
 
 Arena JSON (DESIGN.md): ``{"name", "cell_size", "rows": [...], "starts": [[y, x], ...]}`` with
 ``#`` occupied, ``.`` free and the FIRST row string being the TOP row (largest y).
@@ -16,6 +16,7 @@ import numpy as np
 from scipy import ndimage
 
 from explore_viz.env.config import EnvConfig
+from explore_viz.env.structured import rooms_grid
 from explore_viz.fileio import atomic_write_text, read_json
 
 Start = tuple[int, int]
@@ -113,20 +114,10 @@ def repair_connectivity(grid: np.ndarray, keep: Sequence[Start] = ()) -> np.ndar
     return a
 
 
-def generate_arena(
-    rng: np.random.Generator, config: EnvConfig, starts: Sequence[Start] | None = None
-) -> tuple[np.ndarray, list[Start]]:
-    """A random arena of rectangular obstacles and starts uniform over valid placements.
-
-    Obstacle density is drawn from ``config.obstacle_density``; rectangle sides from
-    ``config.obstacle_size``. Free space is made 4-connected by construction (smaller pockets
-    are filled), and given ``starts`` stay free and connected.
-    """
+def rectangles_grid(rng: np.random.Generator, config: EnvConfig) -> np.ndarray:
+    """Obstacle grid of random rectangles: density drawn from ``config.obstacle_density``,
+    rectangle sides from ``config.obstacle_size`` (the paper's kind of training arena)."""
     n = config.grid_size
-    if starts is not None:
-        for k, (y, x) in enumerate(starts):
-            if not (0 <= y < n and 0 <= x < n):
-                raise ValueError(f"start of agent_{k} {(y, x)} is outside the {n}x{n} arena")
     lo, hi = config.obstacle_density
     density = rng.uniform(lo, hi)
     smin, smax = config.obstacle_size
@@ -144,6 +135,34 @@ def generate_arena(
                 break
         if covered >= target:
             break
+    return grid
+
+
+def obstacle_grid(rng: np.random.Generator, config: EnvConfig) -> np.ndarray:
+    """The obstacle grid of ``config.arena_generator``: "rectangles", "rooms" (see
+    :mod:`explore_viz.env.structured`) or "mix" (one of the two per episode, even odds)."""
+    kind = config.arena_generator
+    if kind == "mix":
+        kind = "rooms" if rng.random() < 0.5 else "rectangles"
+    if kind == "rooms":
+        return rooms_grid(rng, config.grid_size)
+    return rectangles_grid(rng, config)
+
+
+def generate_arena(
+    rng: np.random.Generator, config: EnvConfig, starts: Sequence[Start] | None = None
+) -> tuple[np.ndarray, list[Start]]:
+    """A random arena of ``config.arena_generator``'s kind and starts uniform over valid placements.
+
+    Free space is made 4-connected by construction (smaller pockets are filled), and given
+    ``starts`` stay free and connected.
+    """
+    n = config.grid_size
+    if starts is not None:
+        for k, (y, x) in enumerate(starts):
+            if not (0 <= y < n and 0 <= x < n):
+                raise ValueError(f"start of agent_{k} {(y, x)} is outside the {n}x{n} arena")
+    grid = obstacle_grid(rng, config)
     keep = [tuple(map(int, s)) for s in starts] if starts is not None else []
     grid = repair_connectivity(grid, keep=keep)
     if starts is None:

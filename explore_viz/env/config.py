@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from typing import Any
 
 STUDY_CASES = (1, 2, 3, 4)
+ARENA_GENERATORS = ("rectangles", "rooms", "mix")
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,9 @@ class EnvConfig:
     # Random arenas: rectangles covering a share of cells drawn from this range.
     obstacle_density: tuple[float, float] = (0.1, 0.3)
     obstacle_size: tuple[int, int] = (1, 8)  # side lengths of rectangles, cells
+    # Generated arenas: "rectangles" (above), "rooms" (walls, doors, corridors, loops: env/structured.py)
+    # or "mix" (one of the two per episode, drawn from the env's seeded RNG).
+    arena_generator: str = "rectangles"
     use_action_mask: bool = True  # False: every action_mask is all ones
 
     def __post_init__(self) -> None:
@@ -56,6 +60,9 @@ class EnvConfig:
         smin, smax = self.obstacle_size
         if not 1 <= smin <= smax:
             raise ValueError(f"obstacle_size must be 1 <= min <= max, got {self.obstacle_size!r}")
+        if self.arena_generator not in ARENA_GENERATORS:
+            raise ValueError(f"arena_generator must be one of {', '.join(ARENA_GENERATORS)}, "
+                             f"got {self.arena_generator!r}")
         for name in ("detection_range", "comm_range"):
             cells = getattr(self, name) / self.cell_size
             if abs(cells - round(cells)) > 1e-9:
