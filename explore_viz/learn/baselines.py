@@ -13,6 +13,13 @@
    breaks agent-agent deadlocks.
 With no reachable frontier left it takes a random allowed move.
 
+``coordinated`` — coordinated multi-robot frontier exploration after Burgard et al. (2005),
+decentralized the same way: each agent treats itself and the agents its transmission map shows
+linked (value 2) as the team, assigns them frontier targets greedily on its own collaborative map
+(utility minus BFS travel cost; an assigned target devalues the targets near it, so the next agent
+goes elsewhere), in a fixed order (cell index) so that agents with the same map agree, and heads
+for its own target; steps 4-5 as for ``frontier``. Alone it is nearest-frontier exploration.
+
 All agents of all envs are handled together in numpy (``FrontierBatch``), so evaluation and
 imitation can drive a batched env; ``random`` draws uniformly among the allowed actions.
 """
@@ -84,11 +91,58 @@ def frontier_distance(collaborative: np.ndarray, targets_y: np.ndarray, targets_
 
 
 @njit(cache=True)
+def _bfs_first_moves(c: np.ndarray, y0: int, x0: int, moves: np.ndarray, dist: np.ndarray,
+                     first: np.ndarray, queue: np.ndarray) -> int:
+    """Layered BFS from (y0, x0) over the free cells of map ``c`` with the env's move rules (no
+    diagonal past a non-free orthogonal cell). Fills ``dist`` (-1 unreached) and ``first`` (bit a
+    set iff move a starts a shortest path to the cell; exact ties kept); ``queue[:tail]`` holds the
+    reached cells in BFS order. Returns tail."""
+    n = c.shape[0]
+    dist[:, :] = -1
+    dist[y0, x0] = 0
+    first[y0, x0] = 0
+    head, tail = 0, 1
+    queue[0] = y0 * n + x0
+    while head < tail:
+        cell = queue[head]
+        head += 1
+        y, x = cell // n, cell % n
+        d = dist[y, x]
+        for a in range(8):
+            dy, dx = moves[a, 0], moves[a, 1]
+            ty, tx = y + dy, x + dx
+            if ty < 0 or ty >= n or tx < 0 or tx >= n or c[ty, tx] != 0:
+                continue
+            if dy != 0 and dx != 0 and (c[ty, x] != 0 or c[y, tx] != 0):
+                continue
+            bits = np.uint8(1 << a) if d == 0 else first[y, x]
+            if dist[ty, tx] == -1:
+                dist[ty, tx] = d + 1
+                first[ty, tx] = bits
+                queue[tail] = ty * n + tx
+                tail += 1
+            elif dist[ty, tx] == d + 1:
+                first[ty, tx] |= bits
+    return tail
+
+
+@njit(cache=True)
+def _is_frontier(c: np.ndarray, y: int, x: int) -> bool:
+    """A cell whose 8-neighbourhood holds an unknown cell (callers pass known-free cells)."""
+    n = c.shape[0]
+    for dy in range(-1, 2):
+        for dx in range(-1, 2):
+            ty, tx = y + dy, x + dx
+            if 0 <= ty < n and 0 <= tx < n and c[ty, tx] == 2:
+                return True
+    return False
+
+
+@njit(cache=True)
 def _first_moves(coll: np.ndarray, py: np.ndarray, px: np.ndarray, moves: np.ndarray) -> np.ndarray:
     """For each map m: bit a of out[m] is set iff move a starts a shortest known-free path from
     (py[m], px[m]) to a nearest frontier cell (legal moves only: no diagonal past a non-free
-    orthogonal cell). 0 when no frontier is reachable or the agent stands on one.
-    Layered BFS from the agent, propagating the set of first moves (exact ties)."""
+    orthogonal cell). 0 when no frontier is reachable or the agent stands on one."""
     M, n = coll.shape[0], coll.shape[1]
     out = np.zeros(M, dtype=np.uint8)
     dist = np.empty((n, n), dtype=np.int32)
@@ -96,48 +150,17 @@ def _first_moves(coll: np.ndarray, py: np.ndarray, px: np.ndarray, moves: np.nda
     queue = np.empty(n * n, dtype=np.int32)
     for m in range(M):
         c = coll[m]
-        dist[:, :] = -1
-        y0, x0 = py[m], px[m]
-        dist[y0, x0] = 0
-        first[y0, x0] = 0
-        head, tail = 0, 1
-        queue[0] = y0 * n + x0
-        result = np.uint8(0)
-        while head < tail:
-            cell = queue[head]
-            head += 1
-            y, x = cell // n, cell % n
-            d = dist[y, x]
-            for a in range(8):
-                dy, dx = moves[a, 0], moves[a, 1]
-                ty, tx = y + dy, x + dx
-                if ty < 0 or ty >= n or tx < 0 or tx >= n or c[ty, tx] != 0:
-                    continue
-                if dy != 0 and dx != 0 and (c[ty, x] != 0 or c[y, tx] != 0):
-                    continue
-                bits = np.uint8(1 << a) if d == 0 else first[y, x]
-                if dist[ty, tx] == -1:
-                    dist[ty, tx] = d + 1
-                    first[ty, tx] = bits
-                    queue[tail] = ty * n + tx
-                    tail += 1
-                elif dist[ty, tx] == d + 1:
-                    first[ty, tx] |= bits
-        # the nearest frontier layer: cells whose 8-neighbourhood holds an unknown cell
+        tail = _bfs_first_moves(c, py[m], px[m], moves, dist, first, queue)
+        # the nearest frontier layer
         best = -1
+        result = np.uint8(0)
         for i in range(tail):
             cell = queue[i]
             y, x = cell // n, cell % n
             d = dist[y, x]
             if best >= 0 and d > best:
                 break
-            is_frontier = False
-            for dy in range(-1, 2):
-                for dx in range(-1, 2):
-                    ty, tx = y + dy, x + dx
-                    if 0 <= ty < n and 0 <= tx < n and c[ty, tx] == 2:
-                        is_frontier = True
-            if is_frontier:
+            if _is_frontier(c, y, x):
                 if d == 0:
                     break  # standing on a frontier: no "closer" move
                 best = d
@@ -146,10 +169,78 @@ def _first_moves(coll: np.ndarray, py: np.ndarray, px: np.ndarray, moves: np.nda
     return out
 
 
+@njit(cache=True)
+def _coordinated_moves(coll: np.ndarray, trans: np.ndarray, moves: np.ndarray, cost_per_cell: float,
+                       radius: float) -> np.ndarray:
+    """Burgard et al.'s greedy frontier assignment, as agent m computes it from its own maps:
+    the robots are its own cell (transmission value 3) and its linked agents' cells (value 2), in
+    cell-index order; targets are the frontier cells of its collaborative map, utility 1 each; the
+    (robot, target) pair of largest utility - cost_per_cell · BFS distance is assigned (ties: lower
+    robot, then lower target cell index), and every target within ``radius`` cells (Euclidean) of
+    the assigned one loses 1 - distance/radius utility; repeated until m itself is assigned. Returns
+    the first-move bits of m's shortest paths to its target (0: no reachable frontier)."""
+    M, n = coll.shape[0], coll.shape[1]
+    out = np.zeros(M, dtype=np.uint8)
+    first = np.zeros((n, n), dtype=np.uint8)
+    scratch = np.zeros((n, n), dtype=np.uint8)
+    queue = np.empty(n * n, dtype=np.int32)
+    targets = np.empty(n * n, dtype=np.int64)
+    for m in range(M):
+        c, t = coll[m], trans[m]
+        robots = np.flatnonzero(t.ravel() >= 2)  # linked agents (2) and self (3), by cell index
+        G = robots.size
+        me = -1
+        dists = np.empty((G, n, n), dtype=np.int32)
+        for g in range(G):
+            y0, x0 = robots[g] // n, robots[g] % n
+            if t[y0, x0] == 3:
+                me = g
+                _bfs_first_moves(c, y0, x0, moves, dists[g], first, queue)
+            else:
+                _bfs_first_moves(c, y0, x0, moves, dists[g], scratch, queue)
+        F = 0
+        for y in range(n):
+            for x in range(n):
+                if c[y, x] == 0 and _is_frontier(c, y, x):
+                    targets[F] = y * n + x
+                    F += 1
+        if me < 0 or F == 0:
+            continue
+        utility = np.ones(F)
+        assigned = np.zeros(G, dtype=np.bool_)
+        for _ in range(G):
+            best, br, bf = -np.inf, -1, -1
+            for g in range(G):
+                if assigned[g]:
+                    continue
+                for f in range(F):
+                    d = dists[g, targets[f] // n, targets[f] % n]
+                    if d >= 0 and utility[f] - cost_per_cell * d > best:
+                        best, br, bf = utility[f] - cost_per_cell * d, g, f
+            if br < 0:
+                break
+            ty, tx = targets[bf] // n, targets[bf] % n
+            if br == me:
+                out[m] = first[ty, tx]
+                break
+            assigned[br] = True
+            for f in range(F):
+                d = np.sqrt((targets[f] // n - ty) ** 2 + (targets[f] % n - tx) ** 2)
+                if d < radius:
+                    utility[f] -= 1.0 - d / radius
+    return out
+
+
+COORDINATED_COST_PER_CELL = 0.05  # 20 cells of travel are worth a whole unassigned target
+COORDINATED_RADIUS = 10.0  # cells: an assigned target devalues the frontier around it
+
+
 class FrontierBatch:
     """Nearest-frontier actions for ``[B, N]`` agents; keeps per-agent memory between steps."""
 
-    def __init__(self, num_envs: int, n_agents: int, seed: int = 0, comm_every: int = 5) -> None:
+    def __init__(self, num_envs: int, n_agents: int, seed: int = 0, comm_every: int | None = 5) -> None:
+        if comm_every is not None and comm_every < 1:
+            raise ValueError(f"comm_every must be a positive number of steps or None (never), got {comm_every!r}")
         self.B, self.N = num_envs, n_agents
         self.comm_every = comm_every
         self.rng = np.random.default_rng(seed)
@@ -164,6 +255,10 @@ class FrontierBatch:
         self.last_pos[sel] = -1
         self.last_action[sel] = -1
 
+    def first_move_bits(self, coll: np.ndarray, trans: np.ndarray, py: np.ndarray, px: np.ndarray) -> np.ndarray:
+        """uint8[M]: bit a set iff move a heads for this agent's target (a nearest frontier)."""
+        return _first_moves(coll, py, px, MOVES)
+
     def act(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
         """obs uint8[B, N, 3, n, n], masks int8[B, N, 10] -> actions int64[B, N]."""
         B, N = obs.shape[:2]
@@ -176,7 +271,7 @@ class FrontierBatch:
         pos = np.stack([py, px], axis=1).reshape(B, N, 2)
 
         coll = np.ascontiguousarray(flat[:, 1])
-        bits = _first_moves(coll, py.astype(np.int64), px.astype(np.int64), MOVES)
+        bits = self.first_move_bits(coll, trans, py.astype(np.int64), px.astype(np.int64))
         ty = py[:, None] + MOVES[None, :, 0]
         tx = px[:, None] + MOVES[None, :, 1]
         inside = (ty >= 0) & (ty < n) & (tx >= 0) & (tx < n)
@@ -204,13 +299,33 @@ class FrontierBatch:
         actions = np.where(stuck, random_move.reshape(B, N), actions)
 
         linked = (trans == TM_LINKED_AGENT).reshape(B * N, -1).any(axis=1).reshape(B, N)
-        comm_now = linked & (self.steps % self.comm_every == self.comm_every - 1)
+        if self.comm_every is None:
+            comm_now = np.zeros_like(linked)
+        else:
+            comm_now = linked & (self.steps % self.comm_every == self.comm_every - 1)
         actions = np.where(comm_now, COMM, actions)
 
         self.steps += 1
         self.last_pos = pos
         self.last_action = actions.copy()
         return actions.astype(np.int64)
+
+
+class CoordinatedBatch(FrontierBatch):
+    """Coordinated frontier exploration (Burgard et al. 2005), decentralized: each agent assigns
+    frontier targets to itself and the agents it sees linked (``_coordinated_moves``) and heads for
+    its own; comm, avoidance and unsticking as in :class:`FrontierBatch`.
+
+    ``cost_per_cell`` weighs travel against utility (one unit of utility = 1 / cost_per_cell cells of
+    travel); ``radius`` is how far (cells) an assigned target lowers the utility of others."""
+
+    def __init__(self, num_envs: int, n_agents: int, seed: int = 0, comm_every: int | None = 5,
+                 cost_per_cell: float = COORDINATED_COST_PER_CELL, radius: float = COORDINATED_RADIUS) -> None:
+        super().__init__(num_envs, n_agents, seed=seed, comm_every=comm_every)
+        self.cost_per_cell, self.radius = float(cost_per_cell), float(radius)
+
+    def first_move_bits(self, coll: np.ndarray, trans: np.ndarray, py: np.ndarray, px: np.ndarray) -> np.ndarray:
+        return _coordinated_moves(coll, np.ascontiguousarray(trans), MOVES, self.cost_per_cell, self.radius)
 
 
 def random_actions(masks: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -291,9 +291,9 @@ def plot_results(out: Path, config: EnvConfig, results: dict[str, list[metrics.E
 
 
 def resolve_config(args: EvaluateArgs) -> EnvConfig:
-    from explore_viz.learn.policy import BUILTIN, read_policy_meta
+    from explore_viz.learn.policy import is_baseline, read_policy_meta
 
-    folders = [p for p in args.policy if p not in BUILTIN]
+    folders = [p for p in args.policy if not is_baseline(p)]
     if folders:
         meta = read_policy_meta(folders[0])
         try:

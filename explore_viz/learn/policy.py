@@ -1,6 +1,8 @@
 """Policies usable wherever one is needed (app, recorder, robots, evaluation).
 
-``load_policy(spec, config, seed)`` with spec a policy folder, ``"frontier"`` or ``"random"``.
+``load_policy(spec, config, seed)`` with spec a policy folder or a baseline: ``"frontier"``,
+``"coordinated"`` or ``"random"``. The two frontier baselines take ``comm`` every 5 steps while
+linked; ``"frontier:comm=2"`` / ``"coordinated:comm=never"`` set the period (steps, or never).
 Every policy acts on observations only, through two entry points:
 
 * ``act(observations: dict[agent, {"observation", "action_mask"}]) -> dict[agent, int]``
@@ -30,12 +32,42 @@ import torch.nn.functional as F
 from explore_viz.env import EnvConfig
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
-from explore_viz.learn.baselines import FrontierBatch, random_actions
+from explore_viz.learn.baselines import CoordinatedBatch, FrontierBatch, random_actions
 from explore_viz.learn.networks import ARCHS, build_actor
 
 POLICY_FORMAT = "explore-viz-policy"
 POLICY_VERSION = 1
-BUILTIN = ("frontier", "random")
+BUILTIN = ("frontier", "coordinated", "random")
+DEFAULT_COMM_EVERY = 5  # steps between the frontier baselines' comm actions while linked
+
+
+def baseline_spec(spec: str | os.PathLike) -> tuple[str, dict[str, Any]] | None:
+    """``(name, options)`` of a baseline spec such as ``"coordinated"`` or ``"frontier:comm=2"``
+    (options: ``comm_every``, an int or None for ``comm=never``); None when ``spec`` names no
+    baseline (a policy folder). A bad option raises ``UserError``."""
+    s = str(spec)
+    name, sep, rest = s.partition(":")
+    if name not in BUILTIN:
+        return None
+    options: dict[str, Any] = {}
+    if sep:
+        for item in rest.split(","):
+            key, eq, value = item.partition("=")
+            if name == "random" or key != "comm" or not eq:
+                raise UserError(f"policy {s!r}: unknown option {item!r} (frontier and coordinated take "
+                                "comm=N or comm=never, e.g. frontier:comm=2)")
+            if value == "never":
+                options["comm_every"] = None
+            elif value.isdigit() and int(value) >= 1:
+                options["comm_every"] = int(value)
+            else:
+                raise UserError(f"policy {s!r}: comm must be a positive number of steps or 'never', got {value!r}")
+    return name, options
+
+
+def is_baseline(spec: str | os.PathLike) -> bool:
+    """True when ``spec`` names a baseline (with or without options) rather than a policy folder."""
+    return baseline_spec(spec) is not None
 
 
 class Policy(Protocol):
@@ -89,14 +121,17 @@ class RandomPolicy(_BasePolicy):
 class FrontierPolicy(_BasePolicy):
     """Decentralized nearest-frontier (see baselines.py); memory per env and agent."""
 
-    def __init__(self, n_agents: int, seed: int = 0, comm_every: int = 5) -> None:
-        self.name, self.n_agents = "frontier", n_agents
+    batch_type: type[FrontierBatch] = FrontierBatch
+
+    def __init__(self, n_agents: int, seed: int = 0, comm_every: int | None = DEFAULT_COMM_EVERY,
+                 name: str = "frontier") -> None:
+        self.name, self.n_agents = name, n_agents
         self.seed, self.comm_every = seed, comm_every
         self._batch: FrontierBatch | None = None
 
     def _ensure(self, num_envs: int) -> FrontierBatch:
         if self._batch is None or self._batch.B != num_envs:
-            self._batch = FrontierBatch(num_envs, self.n_agents, seed=self.seed, comm_every=self.comm_every)
+            self._batch = self.batch_type(num_envs, self.n_agents, seed=self.seed, comm_every=self.comm_every)
         return self._batch
 
     def reset(self, envs: np.ndarray | None = None) -> None:
@@ -105,6 +140,16 @@ class FrontierPolicy(_BasePolicy):
 
     def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
         return self._ensure(obs.shape[0]).act(obs, masks)
+
+
+class CoordinatedPolicy(FrontierPolicy):
+    """Decentralized coordinated frontier exploration (Burgard et al.; see baselines.py)."""
+
+    batch_type = CoordinatedBatch
+
+    def __init__(self, n_agents: int, seed: int = 0, comm_every: int | None = DEFAULT_COMM_EVERY,
+                 name: str = "coordinated") -> None:
+        super().__init__(n_agents, seed=seed, comm_every=comm_every, name=name)
 
 
 class NetworkPolicy(_BasePolicy):
@@ -161,7 +206,7 @@ def save_policy_folder(path: str | Path, actors: Sequence[torch.nn.Module], arch
 def read_policy_meta(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_dir():
-        raise UserError(f"policy {path}: no such folder (or use 'frontier' / 'random')")
+        raise UserError(f"policy {path}: no such folder (or use 'frontier' / 'coordinated' / 'random')")
     meta = ckpt.load_json(path / "policy.json")
     if not isinstance(meta, dict) or meta.get("format") != POLICY_FORMAT:
         raise UserError(f"policy {path}: policy.json is not an explore-viz policy file")
@@ -196,13 +241,17 @@ def load_actors(path: str | Path, config: EnvConfig | None = None, arch: str | N
 
 def load_policy(spec: str | os.PathLike, config: EnvConfig | None = None, seed: int = 0,
                 deterministic: bool = False) -> _BasePolicy:
-    """A policy by name ("frontier", "random") or policy folder path."""
+    """A policy by baseline spec ("frontier", "coordinated", "random", "frontier:comm=2", ...; see
+    :func:`baseline_spec`) or policy folder path."""
     config = config or EnvConfig()
     s = str(spec)
-    if s == "frontier":
-        return FrontierPolicy(config.n_agents, seed=seed)
-    if s == "random":
-        return RandomPolicy(config.n_agents, seed=seed)
+    baseline = baseline_spec(s)
+    if baseline is not None:
+        name, options = baseline
+        if name == "random":
+            return RandomPolicy(config.n_agents, seed=seed)
+        cls = CoordinatedPolicy if name == "coordinated" else FrontierPolicy
+        return cls(config.n_agents, seed=seed, name=s, **options)
     actors, meta = load_actors(s, config)
     # A few observations per call: one thread is fastest, and far faster than two when other
     # processes share the cores (OpenMP workers spin).

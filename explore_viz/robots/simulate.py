@@ -32,7 +32,7 @@ class SimulateArgs:
     """Run the TurtleBot3 world (paper §5.3) with a policy on one setup of starting positions."""
 
     setup: int = 1  # starting positions, Table 4 (1..4)
-    policy: str = "frontier"  # policy folder, "frontier" or "random"
+    policy: str = "frontier"  # policy folder, "frontier", "coordinated" or "random"
     out: Path | None = None  # metrics as JSON (the Fig. 11 PNG goes next to it)
     record: Path | None = None  # rerun .rrd recording
     max_steps: int = 1000  # RL steps
@@ -51,8 +51,10 @@ class SimulateResult:
 
 def _policy_config(spec: str, max_steps: int) -> EnvConfig:
     """The policy's own EnvConfig (a folder's policy.json) or the defaults, with max_steps."""
+    from explore_viz.learn.policy import is_baseline
+
     p = Path(spec)
-    if spec not in ("frontier", "random") and p.is_dir():
+    if not is_baseline(spec) and p.is_dir():
         from explore_viz.learn.policy import read_policy_meta
 
         meta = read_policy_meta(p)
@@ -61,8 +63,8 @@ def _policy_config(spec: str, max_steps: int) -> EnvConfig:
                 return EnvConfig.from_dict(meta["env_config"]).replace(max_steps=max_steps)
             except (TypeError, ValueError) as e:
                 raise UserError(f"policy {p}: bad env_config in policy.json ({e})") from None
-    elif spec not in ("frontier", "random"):
-        raise UserError(f"policy {spec!r}: no such folder (or use 'frontier' / 'random')")
+    elif not is_baseline(spec):
+        raise UserError(f"policy {spec!r}: no such folder (or use 'frontier' / 'coordinated' / 'random')")
     return EnvConfig(max_steps=max_steps)
 
 

@@ -1,0 +1,111 @@
+"""The classical baselines: coordinated frontier exploration and the comm-period specs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from explore_viz.env import BatchedExplorationEnv, EnvConfig
+from explore_viz.env.grid import COMM, FREE, MOVES, OCCUPIED, TM_INSIDE, TM_LINKED_AGENT, TM_SELF, UNKNOWN
+from explore_viz.errors import UserError
+from explore_viz.learn.baselines import CoordinatedBatch, FrontierBatch, _coordinated_moves, _first_moves
+from explore_viz.learn.policy import BUILTIN, available_policies, baseline_spec, is_baseline, load_policy
+
+
+def corridor_observation() -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
+    """Two linked agents side by side in a known corridor (rows 6-8, x 2..12 free), unknown beyond
+    both ends: frontier cells at x = 2 (4 moves away) and x = 12 (6 moves away) for both."""
+    n = 15
+    coll = np.full((n, n), OCCUPIED, dtype=np.uint8)
+    coll[6:9, 2:13] = FREE
+    coll[6:9, :2] = UNKNOWN
+    coll[6:9, 13:] = UNKNOWN
+    agents = [(6, 6), (7, 6)]
+    obs = np.zeros((1, 2, 3, n, n), dtype=np.uint8)
+    for k, (y, x) in enumerate(agents):
+        obs[0, k, 0] = coll
+        obs[0, k, 1] = coll
+        obs[0, k, 2] = TM_INSIDE
+        other = agents[1 - k]
+        obs[0, k, 2][other] = TM_LINKED_AGENT
+        obs[0, k, 2][y, x] = TM_SELF
+    masks = np.ones((1, 2, 10), dtype=np.int8)
+    return obs, masks, agents
+
+
+def heading(actions: np.ndarray) -> list[int]:
+    """dx of each agent's move (-1 west, +1 east)."""
+    return [int(MOVES[a, 1]) for a in actions]
+
+
+def test_frontier_sends_both_one_way_and_coordinated_splits_them() -> None:
+    obs, masks, _ = corridor_observation()
+    for seed in range(5):
+        frontier = FrontierBatch(1, 2, seed=seed).act(obs, masks)[0]
+        assert heading(frontier) == [-1, -1]
+        coordinated = CoordinatedBatch(1, 2, seed=seed).act(obs, masks)[0]
+        # robots in cell-index order: (6, 6) takes the nearer west frontier, (7, 6) the east one
+        assert heading(coordinated) == [-1, 1]
+
+
+def test_coordinated_without_comm_still_splits_and_never_communicates() -> None:
+    obs, masks, _ = corridor_observation()
+    policy = CoordinatedBatch(1, 2, comm_every=None)
+    for _ in range(12):
+        actions = policy.act(obs, masks)[0]
+        assert COMM not in actions.tolist()
+    periodic = FrontierBatch(1, 2, comm_every=2)
+    assert [int(periodic.act(obs, masks)[0, 0]) == COMM for _ in range(4)] == [False, True, False, True]
+    with pytest.raises(ValueError, match="comm_every"):
+        FrontierBatch(1, 2, comm_every=0)
+
+
+def test_coordinated_alone_heads_for_a_nearest_frontier() -> None:
+    # With no linked agent the assignment is the nearest frontier: its first moves are among the
+    # nearest-frontier moves of the frontier baseline's BFS.
+    rng = np.random.default_rng(0)
+    n, M = 20, 60
+    coll = rng.choice([FREE, OCCUPIED, UNKNOWN], p=[0.6, 0.15, 0.25], size=(M, n, n)).astype(np.uint8)
+    py, px = rng.integers(0, n, M), rng.integers(0, n, M)
+    for m in range(M):  # the agent's own detection window is known, as in the env
+        win = coll[m, max(0, py[m] - 2): py[m] + 3, max(0, px[m] - 2): px[m] + 3]
+        win[win == UNKNOWN] = FREE
+    coll[np.arange(M), py, px] = FREE
+    trans = np.full((M, n, n), TM_INSIDE, dtype=np.uint8)
+    trans[np.arange(M), py, px] = TM_SELF
+    nearest = _first_moves(coll, py, px, MOVES)
+    alone = _coordinated_moves(coll, trans, MOVES, 0.05, 10.0)
+    assert ((alone & ~nearest) == 0).all()
+    assert ((alone == 0) == (nearest == 0)).all()
+    assert (alone != 0).sum() > M // 2
+
+
+@pytest.mark.parametrize("generator", ["rooms", "rectangles"])
+def test_coordinated_explores_generated_arenas(generator: str) -> None:
+    c = EnvConfig(arena_generator=generator, max_steps=1000)
+    B = 3
+    env = BatchedExplorationEnv(c, num_envs=B, autoreset=False)
+    env.reset(seed=[2_100_000 + j for j in range(B)])
+    policy = load_policy("coordinated", c, seed=0)
+    reached, live = np.zeros(B, dtype=bool), np.ones(B, dtype=bool)
+    while live.any():
+        _, _, _, term, trunc, _ = env.step(policy.act_batch(env.maps, env.action_masks))
+        reached |= term & live
+        live &= ~(term | trunc)
+        for b in np.flatnonzero(term | trunc):
+            env.reset_env(int(b), seed=0)  # keeps the batch stepping; no longer counted
+    assert reached.all()
+
+
+def test_baseline_specs() -> None:
+    assert "coordinated" in BUILTIN and "coordinated" in available_policies(None)
+    assert baseline_spec("coordinated") == ("coordinated", {})
+    assert baseline_spec("frontier:comm=2") == ("frontier", {"comm_every": 2})
+    assert baseline_spec("coordinated:comm=never") == ("coordinated", {"comm_every": None})
+    assert baseline_spec("policies/case4") is None and not is_baseline("policies/case4")
+    for bad in ("frontier:comm=0", "frontier:comm=x", "frontier:speed=2", "random:comm=2", "frontier:comm"):
+        with pytest.raises(UserError, match="policy"):
+            baseline_spec(bad)
+    p = load_policy("coordinated:comm=20", EnvConfig())
+    assert p.name == "coordinated:comm=20" and p.comm_every == 20
+    assert load_policy("coordinated").comm_every == 5 and load_policy("frontier:comm=never").comm_every is None
