@@ -109,3 +109,58 @@ def test_baseline_specs() -> None:
     p = load_policy("coordinated:comm=20", EnvConfig())
     assert p.name == "coordinated:comm=20" and p.comm_every == 20
     assert load_policy("coordinated").comm_every == 5 and load_policy("frontier:comm=never").comm_every is None
+
+
+def test_pareto_front_hand_worked() -> None:
+    from explore_viz.env.metrics import pareto_front
+
+    # (comm, steps): (0, 500) and (5, 200) and (20, 180) trade off; (10, 300) is beaten by (5, 200);
+    # (30, 180) ties (20, 180) on steps but spends more; a NaN point is never on the front.
+    points = [(0, 500), (10, 300), (5, 200), (20, 180), (30, 180), (1, float("nan"))]
+    assert pareto_front(points) == [0, 2, 3]
+    assert pareto_front([]) == []
+
+
+class CommOnlyAgent0:
+    """agent_0 takes comm every step, the others stay."""
+
+    def reset(self, envs: np.ndarray | None = None) -> None:
+        pass
+
+    def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
+        actions = np.full(obs.shape[:2], 8, dtype=np.int64)
+        actions[:, 0] = COMM
+        return actions
+
+
+def test_episodes_count_comm_actions_per_agent() -> None:
+    from explore_viz.learn.evaluate import Task, run_episodes
+
+    c = EnvConfig(grid_size=20, max_steps=7)
+    rs = run_episodes(CommOnlyAgent0(), c, [Task(0, 5), Task(1, 6), Task(2, 7)], num_envs=2)
+    assert [r.steps_run for r in rs] == [7, 7, 7] and not any(r.reached for r in rs)
+    assert [r.comm_per_agent for r in rs] == [7 / 4] * 3
+    from explore_viz.env.metrics import summarize
+
+    assert summarize(rs)["comm_per_agent_mean"] == 7 / 4
+
+
+def test_evaluate_writes_the_pareto_plot_with_the_classical_curve(tmp_path) -> None:
+    import csv
+
+    from explore_viz.learn.evaluate import EvaluateArgs, run_evaluate
+    from explore_viz.learn.pareto import pareto_baseline_specs
+
+    out = tmp_path / "eval"
+    args = EvaluateArgs(policy=["random", "coordinated"], episodes=2, seed=1, out=out, max_steps=60,
+                        grid_size=12, agents=2, num_envs=2, pareto_baselines=True)
+    assert run_evaluate(args) == 0
+    assert (out / "pareto.png").stat().st_size > 0
+    with open(out / "pareto.csv") as fh:
+        rows = {r["policy"]: r for r in csv.DictReader(fh)}
+    curve = [s for specs in pareto_baseline_specs().values() for s in specs]
+    assert len(curve) == 12 and "frontier:comm=never" in curve and "coordinated:comm=20" in curve
+    assert set(rows) == set(curve) | {"random", "coordinated"}
+    assert float(rows["frontier:comm=never"]["comm_per_agent_mean"]) == 0
+    assert float(rows["coordinated:comm=5"]["comm_per_agent_mean"]) == float(rows["coordinated"]["comm_per_agent_mean"])
+    assert float(rows["random"]["comm_per_agent_mean"]) > 0  # comm is one of the allowed actions

@@ -1,4 +1,5 @@
-"""The paper's evaluation metrics (§5.1): steps to target, Jaccard overlap, D_shared, robustness."""
+"""The paper's evaluation metrics (§5.1): steps to target, Jaccard overlap, D_shared, robustness;
+and the communication spent (comm actions per agent), for the steps-vs-communication Pareto plot."""
 
 from __future__ import annotations
 
@@ -45,6 +46,7 @@ class EpisodeResult:
     coverage_curve: list[float] = field(default_factory=list)
     seed: int | None = None
     arena: str | None = None
+    comm_per_agent: float = 0.0  # comm actions taken in the episode, summed over agents, / n_agents
 
 
 def steps_to_target(team_coverage_curve: Sequence[float], target: float) -> int | None:
@@ -78,4 +80,22 @@ def summarize(episodes: Sequence[EpisodeResult]) -> dict[str, float]:
         "d_shared_mean": d_mean, "d_shared_std": d_std,
         "robustness": (len(steps) / len(episodes)) if episodes else math.nan,
         "final_coverage_mean": _mean_std([e.final_coverage for e in episodes])[0],
+        "comm_per_agent_mean": _mean_std([e.comm_per_agent for e in episodes])[0],
     }
+
+
+def pareto_front(costs: Sequence[Sequence[float]]) -> list[int]:
+    """Indices of the non-dominated points when every coordinate is to be minimized (e.g.
+    ``(comm actions per agent, n_steps)``): no other point is <= in all and < in one. Points with a
+    NaN coordinate are never on the front."""
+    if len(costs) == 0:
+        return []
+    a = np.asarray(costs, dtype=np.float64).reshape(len(costs), -1)
+    ok = ~np.isnan(a).any(axis=1)
+    front = []
+    for i in np.flatnonzero(ok):
+        others = a[ok]
+        dominated = ((others <= a[i]).all(axis=1) & (others < a[i]).any(axis=1)).any()
+        if not dominated:
+            front.append(int(i))
+    return front

@@ -28,10 +28,12 @@ import numpy as np
 from tqdm import tqdm
 
 from explore_viz.env import BatchedExplorationEnv, EnvConfig, load_arena, metrics
+from explore_viz.env.grid import COMM
 from explore_viz.errors import UserError
 from explore_viz.fileio import atomic_write_text
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.paper import markdown_table
+from explore_viz.learn.pareto import format_pareto_table, pareto_baseline_specs, write_pareto
 
 EVAL_SEED_OFFSET = 10**6
 
@@ -52,6 +54,9 @@ class EvaluateArgs:
     case: int | None = None  # study case of the env (default: the first policy folder's, else 4)
     grid_size: int | None = None  # only for baselines without a policy folder (default 50)
     agents: int | None = None  # only for baselines without a policy folder (default 4)
+    # also evaluate frontier and coordinated at comm periods 1, 2, 5, 10, 20 and never: the
+    # classical curve of pareto.png
+    pareto_baselines: bool = False
 
 
 @dataclass
@@ -102,12 +107,14 @@ def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs
     results: dict[int, metrics.EpisodeResult] = {}
     slot_task: list[Task | None] = [None] * B
     curves: list[list[float]] = [[] for _ in range(B)]
+    comm_count = np.zeros(B, dtype=np.int64)  # comm actions of the slot's episode, all agents
     queue = list(tasks)
 
     def start(b: int) -> None:
         task = queue.pop(0) if queue else None
         slot_task[b] = task
         curves[b] = []
+        comm_count[b] = 0
         try:
             if task is None:
                 env.reset_env(b, seed=0)  # idle slot: keeps the batch stepping, results ignored
@@ -123,6 +130,7 @@ def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs
     while any(t is not None for t in slot_task):
         actions = policy.act_batch(env.maps, env.action_masks)
         _, _, _, term, trunc, info = env.step(actions)
+        comm_count += (np.asarray(actions) == COMM).sum(axis=1)
         for b in range(B):
             if slot_task[b] is not None:
                 curves[b].append(float(info["team_coverage"][b]))
@@ -136,7 +144,8 @@ def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs
                     reached=n_steps is not None, n_steps=n_steps, steps_run=int(env.step_count[b]),
                     final_coverage=float(info["team_coverage"][b]), jaccard=metrics.mean_jaccard(spec),
                     d_shared=int(info["d_shared"][b]), jaccard_pairs=jm.round(4).tolist(),
-                    coverage_curve=[round(c, 4) for c in curves[b]], seed=task.seed, arena=task.name)
+                    coverage_curve=[round(c, 4) for c in curves[b]], seed=task.seed, arena=task.name,
+                    comm_per_agent=float(comm_count[b]) / config.n_agents)
                 if progress is not None:
                     progress(1)
             start(int(b))
@@ -290,6 +299,16 @@ def plot_results(out: Path, config: EnvConfig, results: dict[str, list[metrics.E
     plt.close(fig)
 
 
+# ---------------------------------------------------------------------------------------------
+# communication vs steps (Pareto plot)
+
+def evaluate_pareto_baselines(config: EnvConfig, tasks: Sequence[Task], args: EvaluateArgs) -> dict[str, dict[str, float]]:
+    """Summaries of every spec of :func:`pareto_baseline_specs` on ``tasks``."""
+    return {spec: metrics.summarize(evaluate_policy(spec, config, tasks, seed=args.seed, num_envs=args.num_envs,
+                                                    workers=args.workers))
+            for specs in pareto_baseline_specs().values() for spec in specs}
+
+
 def resolve_config(args: EvaluateArgs) -> EnvConfig:
     from explore_viz.learn.policy import is_baseline, read_policy_meta
 
@@ -335,10 +354,14 @@ def run_evaluate(args: EvaluateArgs) -> int:
     print(f"{len(tasks)} test arenas ({'files ' + str(args.arenas) if args.arenas else 'seeds from ' + str(eval_seed(args.seed, 0))}), "
           f"max_steps {config.max_steps}, {time.perf_counter() - t0:.1f} s")
     print(format_table(summaries))
+    curve = evaluate_pareto_baselines(config, tasks, args) if args.pareto_baselines else {}
+    print(format_pareto_table({**curve, **summaries}))
     if args.out is not None:
         args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
         write_outputs(Path(args.out), config, args_dict, results, summaries)
-        print(f"wrote {Path(args.out) / 'results.json'}, results.md, episodes.csv, steps.png, coverage.png")
+        write_pareto(Path(args.out), summaries, curve)
+        print(f"wrote {Path(args.out) / 'results.json'}, results.md, episodes.csv, steps.png, coverage.png, "
+              "pareto.png, pareto.csv")
     return 0
 
 
@@ -347,4 +370,5 @@ def quick_summary(results: Sequence[metrics.EpisodeResult]) -> dict[str, Any]:
 
 
 __all__ = ["EvaluateArgs", "run_evaluate", "run_episodes", "evaluate_policy", "make_tasks", "eval_seed",
-           "EVAL_SEED_OFFSET", "format_table", "quick_summary", "mean_episode_return"]
+           "EVAL_SEED_OFFSET", "format_table", "quick_summary", "mean_episode_return",
+           "evaluate_pareto_baselines"]
