@@ -258,7 +258,7 @@ def test_policy_choices_and_default(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     monkeypatch.chdir(tmp_path)
     monkeypatch.setattr(paths, "SHIPPED_POLICIES", tmp_path / "shipped")  # no shipped policies
     assert default_policy() == "frontier"
-    assert policy_choices()[-3:] == ["frontier", "random", "manual"]
+    assert policy_choices()[-4:] == ["frontier", "coordinated", "random", "manual"]
     (tmp_path / "shipped" / "case1").mkdir(parents=True)
     (tmp_path / "shipped" / "case1" / "policy.json").write_text("{}")
     assert policy_choices()[0] == str(tmp_path / "shipped" / "case1")  # found from anywhere

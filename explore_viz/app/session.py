@@ -68,7 +68,7 @@ def default_policy() -> str:
 
 
 def policy_choices() -> list[str]:
-    """Every policy folder in policies/, then frontier, random, and manual (the user picks)."""
+    """Every policy folder in policies/, then the baselines (frontier, coordinated, random), and manual."""
     from explore_viz.learn.policy import available_policies
 
     found = [p for d in policies_dirs() for p in available_policies(d)] + available_policies(None)
