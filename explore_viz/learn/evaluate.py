@@ -42,7 +42,8 @@ EVAL_SEED_OFFSET = 10**6
 class EvaluateArgs:
     """explore-viz evaluate: compare policies on held-out test arenas."""
 
-    policy: list[str] = field(default_factory=lambda: ["frontier"])  # folder, "frontier" or "random"; repeatable
+    policy: list[str] = field(default_factory=lambda: ["frontier"])
+    """policy folder or baseline (frontier, coordinated, random, frontier:comm=N|never); repeatable"""
     episodes: int = 100
     seed: int = 0
     out: Path | None = None  # folder for results.json, episodes.csv, steps.png, coverage.png
@@ -54,9 +55,8 @@ class EvaluateArgs:
     case: int | None = None  # study case of the env (default: the first policy folder's, else 4)
     grid_size: int | None = None  # only for baselines without a policy folder (default 50)
     agents: int | None = None  # only for baselines without a policy folder (default 4)
-    # also evaluate frontier and coordinated at comm periods 1, 2, 5, 10, 20 and never: the
-    # classical curve of pareto.png
     pareto_baselines: bool = False
+    """also evaluate frontier and coordinated at comm periods 1, 2, 5, 10, 20 and never (pareto.png)"""
 
 
 @dataclass
@@ -302,7 +302,8 @@ def plot_results(out: Path, config: EnvConfig, results: dict[str, list[metrics.E
 # ---------------------------------------------------------------------------------------------
 # communication vs steps (Pareto plot)
 
-def evaluate_pareto_baselines(config: EnvConfig, tasks: Sequence[Task], args: EvaluateArgs) -> dict[str, dict[str, float]]:
+def evaluate_pareto_baselines(config: EnvConfig, tasks: Sequence[Task],
+                              args: EvaluateArgs) -> dict[str, dict[str, float]]:
     """Summaries of every spec of :func:`pareto_baseline_specs` on ``tasks``."""
     return {spec: metrics.summarize(evaluate_policy(spec, config, tasks, seed=args.seed, num_envs=args.num_envs,
                                                     workers=args.workers))

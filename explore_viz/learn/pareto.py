@@ -77,15 +77,14 @@ def write_pareto(out: Path, summaries: dict[str, dict[str, float]],
                     ax.annotate(label, (x, y), textcoords="offset points", xytext=(3, 3), fontsize=7)
         for k, s in summaries.items():
             ax.plot(s[x_key], s["n_steps_mean"], "s", ms=6, label=f"{Path(k).name} (robust {s['robustness']:.2f})")
-        if unplotted:
-            ax.text(0.01, 0.01, "no episode reached the target (not plotted): " + ", ".join(unplotted),
-                    transform=ax.transAxes, fontsize=7, va="bottom", wrap=True)
         ax.set_xlabel(x_label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("mean steps to target (successful episodes)")
     axes[0].set_title("Steps vs communication actions", fontsize=10)
     axes[1].set_title("Steps vs map data shared", fontsize=10)
     axes[1].legend(fontsize=7, loc="best")
-    fig.tight_layout()
+    if unplotted:
+        fig.text(0.01, 0.01, "no episode reached the target (not plotted): " + ", ".join(unplotted), fontsize=7)
+    fig.tight_layout(rect=(0, 0.04 if unplotted else 0, 1, 1))
     fig.savefig(out / "pareto.png", dpi=110)
     plt.close(fig)

@@ -17,7 +17,7 @@ class RecordArgs:
     """Run one episode headless and stream it to a rerun recording."""
 
     policy: str
-    """Policy folder, "frontier" or "random"."""
+    """Policy folder or baseline ("frontier", "coordinated", "random", "frontier:comm=2", ...)."""
     out: Path
     """Recording to write (.rrd); streamed as the run goes, finalized at the end."""
     seed: int = 0
