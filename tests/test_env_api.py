@@ -88,10 +88,15 @@ def test_determinism_same_seed_same_episode():
     assert any((c[0][0][ag] != a[0][0][ag]).any() for ag in a[0][0])
 
 
-@pytest.mark.parametrize("case", [1, 2, 3, 4])
-def test_batched_equals_single_envs_over_whole_episodes(case):
-    """B envs stepped together equal B PettingZoo envs stepped alone, resets included."""
-    cfg = EnvConfig(grid_size=20, n_agents=4, study_case=case, max_steps=25, coverage_target=0.5)
+@pytest.mark.parametrize("case,knob", [
+    (1, {}), (2, {}), (3, {}), (4, {}),
+    (4, {"comm_loss": 0.3}), (2, {"comm_latency": 3}), (3, {"comm_bandwidth": 12}),
+    (4, {"comm_loss": 0.2, "comm_latency": 2, "comm_bandwidth": 30}),
+])
+def test_batched_equals_single_envs_over_whole_episodes(case, knob):
+    """B envs stepped together equal B PettingZoo envs stepped alone, resets included, also under
+    each communication constraint."""
+    cfg = EnvConfig(grid_size=20, n_agents=4, study_case=case, max_steps=25, coverage_target=0.5, **knob)
     B, seed = 3, 100 * case
     batched = BatchedExplorationEnv(cfg, num_envs=B, autoreset=True)
     bobs, bmasks = batched.reset(seed=seed)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 STUDY_CASES = (1, 2, 3, 4)
 
@@ -32,6 +32,10 @@ class EnvConfig:
     obstacle_density: tuple[float, float] = (0.1, 0.3)
     obstacle_size: tuple[int, int] = (1, 8)  # side lengths of rectangles, cells
     use_action_mask: bool = True  # False: every action_mask is all ones
+    # Communication that can fail (DESIGN.md "Extensions"); the defaults are the paper's model.
+    comm_loss: float = 0.0  # probability that a direct link fails for one step, each link independently
+    comm_latency: int = 0  # steps between an exchange and its maps landing in the receivers' maps
+    comm_bandwidth: int = 0  # most cells a receiver gets per exchange, nearest first (0: unlimited)
 
     def __post_init__(self) -> None:
         if self.study_case not in STUDY_CASES:
@@ -61,6 +65,21 @@ class EnvConfig:
             if abs(cells - round(cells)) > 1e-9:
                 raise ValueError(f"{name} must be a whole number of cells ({getattr(self, name)} m / "
                                  f"{self.cell_size} m = {cells:g})")
+
+        if not (isinstance(self.comm_loss, (int, float)) and not isinstance(self.comm_loss, bool)
+                and 0.0 <= self.comm_loss <= 1.0):
+            raise ValueError(f"comm_loss must be a probability in [0, 1], got {self.comm_loss!r}")
+        if not _whole(self.comm_latency) or not 0 <= self.comm_latency <= self.max_steps:
+            raise ValueError(f"comm_latency must be a whole number of steps in [0, max_steps={self.max_steps}], "
+                             f"got {self.comm_latency!r}")
+        if not _whole(self.comm_bandwidth) or self.comm_bandwidth < 0:
+            raise ValueError(f"comm_bandwidth must be a whole number of cells >= 0 (0: unlimited), "
+                             f"got {self.comm_bandwidth!r}")
+
+    @property
+    def comm_constrained(self) -> bool:
+        """Whether any communication constraint is on (off: the paper's instant, lossless merge)."""
+        return self.comm_loss > 0 or self.comm_latency > 0 or self.comm_bandwidth > 0
 
     @property
     def detection_pad(self) -> int:
@@ -101,3 +120,62 @@ class EnvConfig:
             if key in kwargs:
                 kwargs[key] = tuple(kwargs[key])
         return cls(**kwargs)
+
+
+def _whole(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def parse_env_overrides(items: Sequence[str], several: bool = False) -> dict[str, Any]:
+    """``["key=value", ...]`` (``--env`` on the command line) -> ``{field: value}`` typed like the
+    EnvConfig field; with ``several`` each item may list values ``key=v1,v2`` and every value is a
+    list. Tuple fields take ``low:high``. Unknown keys and unparsable values raise UserError
+    naming the key; range checks are EnvConfig's (ValueError)."""
+    from explore_viz.errors import UserError
+
+    defaults = {f.name: getattr(EnvConfig(), f.name) for f in dataclasses.fields(EnvConfig)}
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, text = str(item).partition("=")
+        key = key.strip().replace("-", "_")
+        if not sep or not text.strip():
+            raise UserError(f"--env {item!r}: expected key=value")
+        if key not in defaults:
+            raise UserError(f"--env {key}: not an EnvConfig field (choose from {', '.join(defaults)})")
+        texts = text.split(",") if several else [text]
+        try:
+            values = [_parse_value(defaults[key], t.strip()) for t in texts]
+        except ValueError:
+            raise UserError(f"--env {key}={text}: expected {_type_name(defaults[key])}") from None
+        out[key] = values if several else values[0]
+    return out
+
+
+def _parse_value(default: Any, text: str) -> Any:
+    if isinstance(default, bool):
+        if text.lower() in ("1", "true", "yes", "on"):
+            return True
+        if text.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(text)
+    if isinstance(default, int):
+        return int(text)
+    if isinstance(default, float):
+        value = float(text)
+        if not math.isfinite(value):
+            raise ValueError(text)
+        return value
+    if isinstance(default, tuple):
+        parts = text.split(":")
+        if len(parts) != len(default):
+            raise ValueError(text)
+        return tuple(_parse_value(d, p.strip()) for d, p in zip(default, parts))
+    raise ValueError(text)
+
+
+def _type_name(default: Any) -> str:
+    if isinstance(default, bool):
+        return "true or false"
+    if isinstance(default, tuple):
+        return ":".join(_type_name(d) for d in default)
+    return {int: "an integer", float: "a number"}.get(type(default), type(default).__name__)

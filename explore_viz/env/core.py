@@ -10,11 +10,17 @@ State per env b:
   2 transmission map (uint8, reused in place: copy what you keep);
 - counters kept incrementally so no step rescans whole maps: known cells and known free cells
   of each collaborative map, discoveries of the previous step (case 3), ``d_since[b, k, j]``
-  = k's discoveries since it last exchanged maps with j (case 4), and D_shared.
+  = k's discoveries since it last exchanged maps with j (case 4), and D_shared;
+- communication constraints (EnvConfig ``comm_*``): ``links[b]`` holds the links that work this
+  step and ``failed_links[b]`` those in range that failed; messages in flight wait in
+  ``inflight[b, slot, k]`` (a map of what receiver k gets, unknown elsewhere) while
+  ``inflight_valid[b, slot, k]``; slot t mod L holds those sent at step t. Link failures are drawn
+  from a stream of their own, seeded with the env's seed, so arenas and starts do not depend on them.
 """
 
 from __future__ import annotations
 
+import copy
 from typing import Any, Sequence
 
 import numpy as np
@@ -28,6 +34,11 @@ SPECIFIC, COLLABORATIVE, TRANSMISSION = 0, 1, 2
 # reward_terms: each term as it enters the agent's reward (p is the case's weight on r_com).
 REWARD_TERMS = ("r_exp", "r_com", "p", "r_rep", "r_bou", "r_ndi", "r_col")
 STATE_CHANNELS = 3
+COMM_STREAM = 0x636F6D6D  # second entropy word of the link-failure RNG ("comm")
+# The arrays that make up the state of an episode (state_dict), besides the RNG states.
+STATE_ARRAYS = ("arena", "maps", "positions", "step_count", "free_total", "known", "known_free", "prev_discovered",
+                "d_since", "d_shared", "links", "failed_links", "reach", "action_masks", "needs_reset", "inflight",
+                "inflight_valid")
 
 
 def coverage_of(known_free: np.ndarray, free_total: np.ndarray | int) -> np.ndarray:
@@ -78,10 +89,20 @@ class BatchedExplorationEnv:
         self.d_since = np.zeros((B, N, N), dtype=np.int64)
         self.d_shared = np.zeros(B, dtype=np.int64)
         self.links = np.zeros((B, N, N), dtype=bool)
+        self.failed_links = np.zeros((B, N, N), dtype=bool)
         self.reach = np.zeros((B, N, N), dtype=bool)
         self.action_masks = np.ones((B, N, N_ACTIONS), dtype=np.int8)
         self.needs_reset = np.ones(B, dtype=bool)
-        self._rngs = [np.random.default_rng(None if seed is None else seed + b) for b in range(B)]
+        # Ring of L slots with latency L; one scratch slot for bandwidth alone; none otherwise.
+        slots = c.comm_latency if c.comm_latency > 0 else (1 if c.comm_bandwidth > 0 else 0)
+        self.inflight = np.full((B, slots, N, n, n), UNKNOWN, dtype=np.uint8)
+        self.inflight_valid = np.zeros((B, slots, N), dtype=bool)
+        self._link_fails = np.zeros((B, N, N), dtype=bool)
+        self._pair_index = np.triu_indices(N, 1)
+        self._rngs: list[np.random.Generator] = [None] * B  # type: ignore[list-item]
+        self._comm_rngs: list[np.random.Generator] = [None] * B  # type: ignore[list-item]
+        for b in range(B):
+            self._seed_env(b, None if seed is None else seed + b)
         self._env_index = np.arange(B)[:, None]
         self._last_info: dict[str, np.ndarray] = {}
 
@@ -97,7 +118,8 @@ class BatchedExplorationEnv:
             seeds = [seed + b for b in range(B)] if np.isscalar(seed) else list(seed)
             if len(seeds) != B:
                 raise ValueError(f"expected {B} seeds, got {len(seeds)}")
-            self._rngs = [np.random.default_rng(int(s)) for s in seeds]
+            for b, s in enumerate(seeds):
+                self._seed_env(b, int(s))
         for b in range(B):
             self.reset_env(b, arena=None if arenas is None else arenas[b],
                            starts=None if starts is None else starts[b])
@@ -108,7 +130,7 @@ class BatchedExplorationEnv:
         """Reset env b: validate or generate its arena and starts, place agents, first detection."""
         c = self.config
         if seed is not None:
-            self._rngs[b] = np.random.default_rng(seed)
+            self._seed_env(b, seed)
         rng = self._rngs[b]
         if arena is not None:
             grid = validate_arena(arena, c.grid_size, c.n_agents)
@@ -133,6 +155,8 @@ class BatchedExplorationEnv:
         self.d_since[b] = 0
         self.d_shared[b] = 0
         self.needs_reset[b] = False
+        self.inflight_valid[b] = False  # messages of the last episode never land
+        self.failed_links[b] = False  # a reset is no step: no link fails
         # The first detection is no step's discovery; it only seeds the known-cell counters.
         kernels.reset_env_maps(self.arena[b], self.maps[b], self.positions[b], c.detection_pad,
                                c.comm_pad, c.use_action_mask, self.links[b], self.reach[b],
@@ -161,12 +185,21 @@ class BatchedExplorationEnv:
         exchange = np.zeros((B, N, N), dtype=bool)
         rewards = np.zeros((B, N), dtype=np.float32)
         terms = np.zeros((len(REWARD_TERMS), B, N), dtype=np.float64)
+        lossy = c.comm_loss > 0
+        if lossy:  # the env's link-failure stream is drawn only when links can fail
+            iu, ju = self._pair_index
+            for b in range(B):
+                fails = self._comm_rngs[b].random(len(iu)) < c.comm_loss
+                self._link_fails[b, iu, ju] = fails
+                self._link_fails[b, ju, iu] = fails
         kernels.step_envs(
             self.arena, self.maps, self.positions, actions, self.known, self.known_free,
             self.prev_discovered, self.d_since, self.d_shared, self.links, self.reach,
             self.action_masks, c.detection_pad, c.comm_pad, c.study_case, float(c.e_max),
             c.r_rep, c.r_bou, c.r_col, c.r_ndi, c.r_exp, c.use_action_mask,
-            collided, discovered, discovered_free, comm_gain, n_unknown, exchange, rewards, terms)
+            collided, discovered, discovered_free, comm_gain, n_unknown, exchange, rewards, terms,
+            lossy, self._link_fails, self.failed_links, c.comm_latency, c.comm_bandwidth,
+            self.inflight, self.inflight_valid, self.step_count)
         self.step_count += 1
         coverage = coverage_of(self.known_free, self.free_total)
         team_coverage = team_coverage_of(coverage)
@@ -201,6 +234,10 @@ class BatchedExplorationEnv:
         self._last_info = info
         return self.maps, self.action_masks, rewards, terminated, truncated, info
 
+    def _seed_env(self, b: int, seed: int | None) -> None:
+        self._rngs[b] = np.random.default_rng(seed)
+        self._comm_rngs[b] = np.random.default_rng(None if seed is None else [seed, COMM_STREAM])
+
     # -----------------------------------------------------------------------------------------
     # views
 
@@ -209,7 +246,9 @@ class BatchedExplorationEnv:
 
         0. team knowledge: the union of all collaborative maps (0 free / 1 occupied / 2 unknown);
         1. agent positions: k + 1 on agent k's cell, 0 elsewhere;
-        2. how many agents' collaborative maps know the cell (0..N): what sharing could still add.
+        2. how many agents' collaborative maps know the cell (0..N): what sharing could still add;
+           with comm_latency a cell in flight to an agent counts as known to it (it will land
+           without more sharing).
         """
         B, N, n = self.num_envs, self.n_agents, self.n
         co = self.maps[:, :, COLLABORATIVE]
@@ -218,8 +257,40 @@ class BatchedExplorationEnv:
         pos = self.positions
         out.reshape(B, STATE_CHANNELS, -1)[self._env_index, 1, pos[..., 0] * n + pos[..., 1]] = (
             np.arange(1, N + 1, dtype=np.uint8))
-        out[:, 2] = (co != UNKNOWN).sum(axis=1, dtype=np.uint8)
+        if self.inflight_valid.any():
+            pending = ((self.inflight != UNKNOWN) & self.inflight_valid[..., None, None]).any(axis=1)
+            out[:, 2] = ((co != UNKNOWN) | pending).sum(axis=1, dtype=np.uint8)
+        else:
+            out[:, 2] = (co != UNKNOWN).sum(axis=1, dtype=np.uint8)
         return out
+
+    # -----------------------------------------------------------------------------------------
+    # state copy
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue every episode, as plain arrays and values: maps,
+        positions, links, messages in flight, step counts, reward bookkeeping, RNG states."""
+        d: dict[str, Any] = {name: getattr(self, name).copy() for name in STATE_ARRAYS}
+        d["config"] = self.config.to_dict()
+        d["rng"] = [copy.deepcopy(r.bit_generator.state) for r in self._rngs]
+        d["comm_rng"] = [copy.deepcopy(r.bit_generator.state) for r in self._comm_rngs]
+        return d
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` output (of an env with the same config and batch size)."""
+        if d.get("config") != self.config.to_dict():
+            raise ValueError("state_dict: it was taken from an env with another EnvConfig")
+        for name in STATE_ARRAYS:
+            arr = np.asarray(d[name])
+            if arr.shape != getattr(self, name).shape:
+                raise ValueError(f"state_dict: {name} has shape {arr.shape}, expected {getattr(self, name).shape}")
+        for name in STATE_ARRAYS:
+            np.copyto(getattr(self, name), d[name])  # in place: views handed out stay valid
+        for rngs, states in ((self._rngs, d["rng"]), (self._comm_rngs, d["comm_rng"])):
+            for b, state in enumerate(states):
+                rngs[b] = np.random.default_rng()
+                rngs[b].bit_generator.state = copy.deepcopy(state)
+        self._last_info = {}
 
     @property
     def coverage(self) -> np.ndarray:

@@ -11,8 +11,9 @@ import numpy as np
 
 FREE, OCCUPIED, UNKNOWN = 0, 1, 2
 
-# Transmission-map values.
-TM_OUTSIDE, TM_INSIDE, TM_LINKED_AGENT, TM_SELF = 0, 1, 2, 3
+# Transmission-map values. TM_FAILED_LINK marks an agent in range whose link failed this step:
+# it appears only with EnvConfig.comm_loss > 0.
+TM_OUTSIDE, TM_INSIDE, TM_LINKED_AGENT, TM_SELF, TM_FAILED_LINK = 0, 1, 2, 3, 4
 
 # Action indices are part of the public API (DESIGN.md): eight moves, stay, comm. +y is up.
 ACTION_NAMES: tuple[str, ...] = (
@@ -65,18 +66,39 @@ def network_ids(links: np.ndarray) -> np.ndarray:
 
 
 def transmission_map(
-    n: int, positions: np.ndarray, k: int, links: np.ndarray, comm_pad: int
+    n: int, positions: np.ndarray, k: int, links: np.ndarray, comm_pad: int,
+    failed: np.ndarray | None = None,
 ) -> np.ndarray:
     """Agent k's transmission map: 0 outside its comm square, 1 inside, 2 on the cells of agents
-    directly linked to it, 3 on its own cell."""
+    directly linked to it, 4 on those of agents in range whose link failed this step (``failed``),
+    3 on its own cell."""
     p = np.asarray(positions, dtype=np.int64)
     y, x = p[k]
     out = np.zeros((n, n), dtype=np.uint8)
     out[max(0, y - comm_pad): y + comm_pad + 1, max(0, x - comm_pad): x + comm_pad + 1] = TM_INSIDE
     for j in np.flatnonzero(links[k]):
         out[p[j, 0], p[j, 1]] = TM_LINKED_AGENT
+    if failed is not None:
+        for j in np.flatnonzero(failed[k]):
+            out[p[j, 0], p[j, 1]] = TM_FAILED_LINK
     out[y, x] = TM_SELF
     return out
+
+
+def bandwidth_cells(message: np.ndarray, own: np.ndarray, y: int, x: int, bandwidth: int) -> np.ndarray:
+    """``bool[n, n]``: the cells a receiver at (y, x) with collaborative map ``own`` gets from the
+    union ``message`` under a bandwidth of ``bandwidth`` cells (0: all): the cells it does not know
+    and the message does, nearest first by Chebyshev distance, ties by cell index y·n + x."""
+    n = own.shape[0]
+    wanted = (np.asarray(own) == UNKNOWN) & (np.asarray(message) != UNKNOWN)
+    if bandwidth <= 0:
+        return wanted
+    cells = np.flatnonzero(wanted.ravel())
+    dist = np.maximum(np.abs(cells // n - y), np.abs(cells % n - x))
+    chosen = cells[np.lexsort((cells, dist))[:bandwidth]]
+    out = np.zeros(n * n, dtype=bool)
+    out[chosen] = True
+    return out.reshape(n, n)
 
 
 def own_position(transmission: np.ndarray) -> tuple[int, int]:

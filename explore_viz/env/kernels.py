@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from explore_viz.env.comm_kernels import compose_messages, land_messages, mark_failed_links
+
 # Kept literal here so numba sees constants; grid.py holds the named versions.
 _FREE, _OCC, _UNK = 0, 1, 2
 _N_MOVES, _STAY, _COMM = 8, 8, 9
@@ -100,7 +102,30 @@ def link_networks(pos, comm_pad, links, reach):
             cheb = max(abs(pos[i, 0] - pos[j, 0]), abs(pos[i, 1] - pos[j, 1]))
             links[i, j] = i != j and cheb <= comm_pad
             reach[i, j] = i == j or links[i, j]
-    for m in range(N):  # Warshall
+    close_reach(reach)
+
+
+@njit(cache=True)
+def link_networks_lossy(pos, comm_pad, fails, links, failed, reach):
+    """Like :func:`link_networks` when links can fail (EnvConfig.comm_loss): a link in range
+    works unless this step's draw ``fails[i, j]`` (symmetric) says it failed; ``failed`` holds the
+    links in range that failed; networks are the components of the working links."""
+    N = pos.shape[0]
+    for i in range(N):
+        for j in range(N):
+            cheb = max(abs(pos[i, 0] - pos[j, 0]), abs(pos[i, 1] - pos[j, 1]))
+            in_range = i != j and cheb <= comm_pad
+            links[i, j] = in_range and not fails[i, j]
+            failed[i, j] = in_range and fails[i, j]
+            reach[i, j] = i == j or links[i, j]
+    close_reach(reach)
+
+
+@njit(cache=True)
+def close_reach(reach):
+    """Transitive closure in place (Warshall)."""
+    N = reach.shape[0]
+    for m in range(N):
         for i in range(N):
             if reach[i, m]:
                 for j in range(N):
@@ -199,6 +224,17 @@ def rewards_for(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions, 
                 discovered, gain, n_unknown, comm, reach, exchange, prev_discovered, d_since,
                 rewards, terms):
     """The four study cases (paper §3.5, DESIGN.md). A failed move earns r_col and nothing else."""
+    rewards_received(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions, pos, collided,
+                     discovered, gain, n_unknown, comm, comm, reach, exchange, prev_discovered,
+                     d_since, rewards, terms)
+
+
+@njit(cache=True)
+def rewards_received(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions, pos, collided,
+                     discovered, gain, n_unknown, comm, received, reach, exchange, prev_discovered,
+                     d_since, rewards, terms):
+    """:func:`rewards_for` where w (r_com's comm indicator) is ``received[k]``: with latency a
+    merge lands steps after the agent took comm, and its r_com is counted when it lands."""
     N = actions.shape[0]
     for k in range(N):
         r_exp = discovered[k] / e_max
@@ -206,7 +242,7 @@ def rewards_for(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions, 
         y, x = pos[k, 0], pos[k, 1]
         bou = r_bou if (y == 0 or x == 0 or y == n - 1 or x == n - 1) else 0.0
         ndi = -r_ndi if r_exp < r_exp_min else 0.0
-        w = 1.0 if comm[k] else 0.0
+        w = 1.0 if received[k] else 0.0
         if case == 4:
             r_com = w * gain[k] / e_max
             # d_kj: k's discoveries since it last exchanged with j, this step's included.
@@ -257,13 +293,23 @@ def rewards_for(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions, 
 def step_envs(arena, maps, positions, actions, known, known_free, prev_discovered, d_since, d_shared,
               links, reach, masks, det_pad, comm_pad, case, e_max, r_rep, r_bou, r_col, r_ndi,
               r_exp_min, use_mask, collided, discovered, discovered_free, gain, n_unknown, exchange,
-              rewards, terms):
-    """One step of every env: moves, detection, links, comm merges, maps, masks, rewards."""
+              rewards, terms, lossy, fails, failed, latency, bandwidth, inflight, inflight_valid,
+              step_count):
+    """One step of every env: moves, detection, links, comm merges, maps, masks, rewards.
+
+    Communication constraints (EnvConfig.comm_*; all off gives the paper's step): ``lossy``
+    uses this step's link failures ``fails[b]`` (``failed[b]`` gets the failed links in range);
+    with ``latency`` L > 0 the messages sent at step t wait in ring slot t mod L of ``inflight[b]``
+    (``inflight_valid[b]`` marks the live ones) and land at step t + L, before the step's own
+    exchanges are composed; with a ``bandwidth`` and no latency, slot 0 is scratch space.
+    ``step_count[b]`` is the number of steps before this one."""
     B, N = actions.shape
     n = arena.shape[1]
     new_pos = np.empty((N, 2), dtype=np.int64)
     old_pos = np.empty((N, 2), dtype=np.int64)
     comm = np.empty(N, dtype=np.bool_)
+    received = np.empty(N, dtype=np.bool_)
+    messaging = latency > 0 or bandwidth > 0
     for b in range(B):
         old_pos[:, :] = positions[b]
         resolve_moves(arena[b], positions[b], actions[b], new_pos, collided[b])
@@ -274,15 +320,37 @@ def step_envs(arena, maps, positions, actions, known, known_free, prev_discovere
             known_free[b, k] += discovered_free[b, k]
             n_unknown[b, k] = n * n - known[b, k]
             comm[k] = actions[b, k] == _COMM
-        link_networks(positions[b], comm_pad, links[b], reach[b])
-        merge(maps[b], comm, reach[b], exchange[b], known[b], known_free[b], gain[b])
+        if lossy:
+            link_networks_lossy(positions[b], comm_pad, fails[b], links[b], failed[b], reach[b])
+        else:
+            link_networks(positions[b], comm_pad, links[b], reach[b])
+        if not messaging:
+            merge(maps[b], comm, reach[b], exchange[b], known[b], known_free[b], gain[b])
+            received[:] = comm
+        else:
+            for i in range(N):
+                gain[b, i] = 0
+                for j in range(N):
+                    exchange[b, i, j] = comm[i] and comm[j] and i != j and reach[b, i, j]
+            slot = (step_count[b] + 1) % latency if latency > 0 else 0
+            if latency > 0:  # messages sent L steps ago arrive first
+                land_messages(maps[b], inflight[b, slot], inflight_valid[b, slot], known[b],
+                              known_free[b], gain[b], received)
+            compose_messages(maps[b], exchange[b], positions[b], bandwidth, inflight[b, slot],
+                             inflight_valid[b, slot])
+            if latency == 0:
+                land_messages(maps[b], inflight[b, slot], inflight_valid[b, slot], known[b],
+                              known_free[b], gain[b], received)
         for k in range(N):
             d_shared[b] += gain[b, k]
         write_transmission(maps[b], old_pos, positions[b], links[b], comm_pad, False)
+        if lossy:
+            mark_failed_links(maps[b], positions[b], failed[b])
         action_masks(maps[b], positions[b], use_mask, masks[b])
-        rewards_for(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions[b], positions[b],
-                    collided[b], discovered[b], gain[b], n_unknown[b], comm, reach[b], exchange[b],
-                    prev_discovered[b], d_since[b], rewards[b], terms[:, b])
+        rewards_received(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions[b],
+                         positions[b], collided[b], discovered[b], gain[b], n_unknown[b], comm,
+                         received, reach[b], exchange[b], prev_discovered[b], d_since[b],
+                         rewards[b], terms[:, b])
 
 
 @njit(cache=True)
@@ -316,6 +384,10 @@ def replay_steps(arena, maps, positions, actions_seq, known, known_free, prev_di
     exchange = np.zeros((1, N, N), dtype=np.bool_)
     rewards = np.zeros((1, N), dtype=np.float32)
     terms = np.zeros((n_terms, 1, N), dtype=np.float64)
+    no_links = np.zeros((1, N, N), dtype=np.bool_)  # communication constraints off
+    no_msgs = np.zeros((1, 0, N, n, n), dtype=np.uint8)
+    no_valid = np.zeros((1, 0, N), dtype=np.bool_)
+    no_steps = np.zeros(1, dtype=np.int64)
     for s in range(S):
         collided[:, :] = False
         discovered[:, :] = 0
@@ -328,7 +400,8 @@ def replay_steps(arena, maps, positions, actions_seq, known, known_free, prev_di
         step_envs(arena, maps, positions, actions_seq[s:s + 1], known, known_free, prev_discovered,
                   d_since, d_shared, links, reach, masks, det_pad, comm_pad, case, e_max, r_rep,
                   r_bou, r_col, r_ndi, r_exp_min, use_mask, collided, discovered, discovered_free,
-                  gain, n_unknown, exchange, rewards, terms)
+                  gain, n_unknown, exchange, rewards, terms, False, no_links, no_links, 0, 0,
+                  no_msgs, no_valid, no_steps)
         for k in range(N):
             for ch in range(3):
                 for yy in range(n):

@@ -12,7 +12,7 @@ from pettingzoo import ParallelEnv
 from explore_viz.env.config import EnvConfig
 from explore_viz.env.core import (COLLABORATIVE, SPECIFIC, TRANSMISSION, BatchedExplorationEnv, network_of,
                                   team_coverage_of)
-from explore_viz.env.grid import N_ACTIONS
+from explore_viz.env.grid import N_ACTIONS, TM_FAILED_LINK, TM_SELF
 
 AgentID = str
 
@@ -45,8 +45,10 @@ class ExplorationEnv(ParallelEnv):
     @functools.lru_cache(maxsize=None)
     def observation_space(self, agent: AgentID) -> spaces.Space:
         n = self.config.grid_size
+        # TM_FAILED_LINK (4) appears only when links can fail
+        high = TM_FAILED_LINK if self.config.comm_loss > 0 else TM_SELF
         return spaces.Dict({
-            "observation": spaces.Box(0, 3, shape=(3, n, n), dtype=np.uint8),
+            "observation": spaces.Box(0, high, shape=(3, n, n), dtype=np.uint8),
             "action_mask": spaces.Box(0, 1, shape=(N_ACTIONS,), dtype=np.int8),
         })
 
@@ -147,6 +149,11 @@ class ExplorationEnv(ParallelEnv):
         return self.core.links[0]
 
     @property
+    def failed_links(self) -> np.ndarray:
+        """Links in range that failed this step (EnvConfig.comm_loss), ``bool[N, N]``."""
+        return self.core.failed_links[0]
+
+    @property
     def networks(self) -> dict[AgentID, int]:
         ids = network_of(self.core.reach[0]).tolist()
         return {a: ids[k] for k, a in enumerate(self.possible_agents)}
@@ -167,6 +174,22 @@ class ExplorationEnv(ParallelEnv):
     @property
     def done(self) -> bool:
         return self._done
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to continue the episode (see :meth:`BatchedExplorationEnv.state_dict`),
+        plus the live agents and trajectories."""
+        d = self.core.state_dict()
+        d.update(agents=list(self.agents), done=self._done,
+                 trajectories={a: list(t) for a, t in self.trajectories.items()})
+        return d
+
+    def load_state_dict(self, d: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` output on an env of the same config; both then step alike."""
+        self.core.load_state_dict(d)
+        self.agents = list(d["agents"])
+        self._done = bool(d["done"])
+        self._seeded = True
+        self.trajectories = {a: [tuple(p) for p in t] for a, t in d["trajectories"].items()}
 
     def _map(self, agent: AgentID, channel: int) -> np.ndarray:
         view = self.core.maps[0, self._index[agent], channel].view()
