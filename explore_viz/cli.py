@@ -119,6 +119,8 @@ def main(argv: list[str] | None = None) -> int:
 
         if command == "evaluate":
             rest = _merge_repeated(rest, "--policy")
+        if command in ("evaluate", "train"):
+            rest = _merge_repeated(rest, "--env")
         args = tyro.cli(args_cls, args=rest, prog=f"explore-viz {command}")
         if command == "simulate":  # the robots layer is below the recorder: hand it in from here
             from explore_viz.record import Recorder

@@ -349,3 +349,63 @@ def test_env_overrides_parse_typed_values():
 def test_bad_env_overrides_name_the_key(item, match):
     with pytest.raises(UserError, match=match):
         parse_env_overrides([item])
+
+
+# -------------------------------------------------------------------------------------------------
+# evaluate --env (sweeps) and train --env
+
+
+def test_evaluate_sweeps_env_fields_on_the_same_arenas(tmp_path, capsys):
+    import json
+
+    from explore_viz.cli import main
+
+    common = ["--episodes", "3", "--max-steps", "120", "--grid-size", "12", "--agents", "2", "--num-envs", "3"]
+    assert main(["evaluate", "--policy", "frontier", "--policy", "random", *common, "--out", str(tmp_path / "plain")]) == 0
+    assert main(["evaluate", "--policy", "frontier", "random", *common, "--env", "comm_loss=0,1",
+                 "--env", "comm_latency=0,3", "--out", str(tmp_path / "sweep")]) == 0
+    assert "comm_loss" in capsys.readouterr().out
+    plain = json.loads((tmp_path / "plain" / "results.json").read_text())["summary"]
+    data = json.loads((tmp_path / "sweep" / "env_sweep.json").read_text())
+    assert data["episodes"] == 3 and (tmp_path / "sweep" / "env_sweep.png").is_file()
+    loss = data["sweep"]["comm_loss"]
+    assert loss["values"] == [0.0, 1.0] and set(loss["policies"]) == {"frontier", "random"}
+    for name in ("frontier", "random"):
+        # value 0 is the default env on the same arenas: the plain evaluation's numbers
+        for key in ("n_steps_mean", "robustness", "d_shared_mean"):
+            assert loss["policies"][name][key][0] == plain[name][key]
+        assert loss["policies"][name]["d_shared_mean"][1] == 0  # every link fails: nothing is shared
+    assert plain["frontier"]["d_shared_mean"] > 0
+    assert data["sweep"]["comm_latency"]["values"] == [0, 3]
+
+
+@pytest.mark.parametrize("item,match", [("comm_los=0.1", "comm_los"), ("comm_loss=0.5,2", "comm_loss"),
+                                        ("comm_latency=x", "comm_latency")])
+def test_evaluate_bad_env_is_a_one_line_error(item, match):
+    from explore_viz.learn.evaluate import EvaluateArgs, run_evaluate
+
+    with pytest.raises(UserError, match=match):
+        run_evaluate(EvaluateArgs(policy=["frontier"], episodes=1, grid_size=12, agents=2, env=[item]))
+
+
+def test_train_under_a_constraint_records_it_and_evaluates_under_another(tmp_path):
+    import json
+
+    from explore_viz.learn.evaluate import EvaluateArgs, run_evaluate
+    from explore_viz.learn.train import TrainArgs, run_train
+
+    def args(out=tmp_path / "run", **kw):
+        return TrainArgs(case=4, out=out, episodes=2, seed=7, num_envs=2, grid_size=12, agents=2,
+                         max_steps=20, checkpoint_every=1, eval_episodes=0, threads=1, progress=False, **kw)
+
+    assert run_train(args(env=["comm_loss=0.2", "comm_latency=2"])) == 0
+    meta = json.loads((tmp_path / "run" / "policy.json").read_text())
+    assert meta["env_config"]["comm_loss"] == 0.2 and meta["env_config"]["comm_latency"] == 2
+    assert "--env comm_loss=0.2 comm_latency=2" in meta["training"]["command"]
+    with pytest.raises(UserError, match="env"):  # resuming under another setting is refused
+        run_train(args(env=["comm_loss=0.3"], resume=True))
+    with pytest.raises(UserError, match="comm_bandwith"):
+        run_train(args(env=["comm_bandwith=3"], out=tmp_path / "other"))
+    assert run_evaluate(EvaluateArgs(policy=[str(tmp_path / "run")], episodes=2, max_steps=40, num_envs=2,
+                                     env=["comm_loss=0,0.5"], out=tmp_path / "ev")) == 0
+    assert json.loads((tmp_path / "ev" / "env_sweep.json").read_text())["env_config"]["comm_latency"] == 2

@@ -52,6 +52,9 @@ class EvaluateArgs:
     case: int | None = None  # study case of the env (default: the first policy folder's, else 4)
     grid_size: int | None = None  # only for baselines without a policy folder (default 50)
     agents: int | None = None  # only for baselines without a policy folder (default 4)
+    # EnvConfig fields, key=value or key=v1,v2,... (repeatable): one value sets the field, several
+    # sweep it (each policy at each value; env_sweep.png / env_sweep.json in --out)
+    env: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -322,7 +325,15 @@ def run_evaluate(args: EvaluateArgs) -> int:
     if args.workers < 1 or args.num_envs < 1:
         raise UserError("--workers and --num-envs must be positive")
     config = resolve_config(args)
+    swept: dict[str, list[Any]] = {}
+    if args.env:
+        from explore_viz.learn.env_sweep import split_env_items, with_env
+
+        fixed, swept = split_env_items(args.env)
+        config = with_env(config, fixed)
     tasks = make_tasks(args.episodes, args.seed, args.arenas)
+    if swept:
+        return run_env_sweep(args, config, tasks, swept)
     results: dict[str, list[metrics.EpisodeResult]] = {}
     summaries: dict[str, dict[str, float]] = {}
     t0 = time.perf_counter()
@@ -339,6 +350,26 @@ def run_evaluate(args: EvaluateArgs) -> int:
         args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
         write_outputs(Path(args.out), config, args_dict, results, summaries)
         print(f"wrote {Path(args.out) / 'results.json'}, results.md, episodes.csv, steps.png, coverage.png")
+    return 0
+
+
+def run_env_sweep(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], swept: dict[str, list[Any]]) -> int:
+    """Every policy at every value of the swept EnvConfig fields, on the same test arenas."""
+    from explore_viz.learn import env_sweep
+
+    def evaluate(spec: str, cfg: EnvConfig, ts: Sequence[Task]) -> list[metrics.EpisodeResult]:
+        changed = ", ".join(f"{k}={getattr(cfg, k)}" for k in swept)
+        return evaluate_policy(spec, cfg, ts, seed=args.seed, num_envs=args.num_envs, workers=args.workers,
+                               deterministic=args.deterministic, desc=f"{Path(spec).name} {changed}")
+
+    sweep = env_sweep.sweep_env(args.policy, config, swept, tasks, evaluate)
+    print(f"{len(tasks)} test arenas, seed {args.seed}, max_steps {config.max_steps}")
+    print(env_sweep.format_sweep(sweep))
+    if args.out is not None:
+        env_sweep.write_sweep(Path(args.out), sweep, {"episodes": len(tasks), "seed": args.seed,
+                                                      "max_steps": config.max_steps, "policies": list(args.policy),
+                                                      "env_config": config.to_dict()})
+        print(f"wrote {Path(args.out) / 'env_sweep.png'}, env_sweep.json")
     return 0
 
 

@@ -21,7 +21,7 @@ import math
 import shlex
 import signal
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ import numpy as np
 from tqdm import tqdm
 
 from explore_viz.env import EnvConfig
+from explore_viz.env.config import parse_env_overrides
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.happo import Happo, HappoConfig
@@ -39,7 +40,7 @@ CSV_FIELDS = ["update", "agent_steps", "episodes", "wall_s", "ep_return", "ep_co
               "mean_reward", "policy_loss", "value_loss", "entropy", "clip_frac", "approx_kl", "collect_s", "train_s"]
 # Arguments that must match to resume a run.
 RUN_IDENTITY = ("case", "seed", "num_envs", "grid_size", "agents", "max_steps", "arch", "advantage",
-                "actor_minibatches", "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "critic_warmup")
+                "actor_minibatches", "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "critic_warmup", "env")
 
 
 @dataclass
@@ -70,13 +71,17 @@ class TrainArgs:
     eval_episodes: int = 20  # final evaluation (max_steps 1000) stored in policy.json; 0 skips
     threads: int = 1  # torch threads: 1 is ~10x faster than 2 when other processes share the 2 cores
     progress: bool = True
+    # EnvConfig fields to train under, key=value (repeatable), e.g. comm_loss=0.2; kept in policy.json
+    env: list[str] = field(default_factory=list)
 
 
 def env_config_of(args: TrainArgs) -> EnvConfig:
+    overrides = parse_env_overrides(args.env)
     try:
-        return EnvConfig(grid_size=args.grid_size, n_agents=args.agents, study_case=args.case, max_steps=args.max_steps)
-    except ValueError as e:
-        raise UserError(str(e)) from None
+        base = EnvConfig(grid_size=args.grid_size, n_agents=args.agents, study_case=args.case, max_steps=args.max_steps)
+        return base.replace(**overrides)
+    except (TypeError, ValueError) as e:
+        raise UserError(f"--env: {e}" if overrides else str(e)) from None
 
 
 def happo_config_of(args: TrainArgs) -> HappoConfig:
@@ -97,6 +102,8 @@ def command_line(args: TrainArgs) -> str:
         v = getattr(args, name)
         if v != getattr(defaults, name):
             parts += [f"--{name.replace('_', '-')}", str(v)]
+    if args.env:
+        parts += ["--env", *args.env]
     return shlex.join(parts)
 
 
