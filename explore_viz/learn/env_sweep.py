@@ -100,7 +100,7 @@ def plot_sweep(path: Path, sweep: dict[str, Any], info: dict[str, Any]) -> None:
             line, = axes[0, c].plot(values, mean, marker="o", label=Path(spec).name)
             axes[0, c].fill_between(values, mean - std, mean + std, color=line.get_color(), alpha=0.15)
             axes[1, c].plot(values, rows["robustness"], marker="o", color=line.get_color(), label=Path(spec).name)
-        axes[0, c].set_ylabel("n_steps (reached episodes, mean ± std)")
+        axes[0, c].set_ylabel("n_steps to 90 % (mean ± std)")
         axes[1, c].set_ylabel("robustness")
         axes[1, c].set_ylim(-0.03, 1.03)
         axes[1, c].set_xlabel(key)
