@@ -194,6 +194,21 @@ def test_latency_two_delivers_the_union_of_step_t_at_t_plus_two_and_not_before()
     assert infos["agent_0"]["comm_gain"] == 0 and (env.state()[2] <= 2).all()
 
 
+def test_critic_state_counts_cells_in_flight_as_known_to_their_receivers():
+    env = BatchedExplorationEnv(EnvConfig(grid_size=20, n_agents=4, comm_latency=4), num_envs=3, seed=5)
+    _, masks = env.reset(seed=5)
+    rng = np.random.default_rng(5)
+    live = 0
+    for _ in range(60):
+        a = masked_random(rng, masks)
+        a[rng.random(a.shape) < 0.5] = COMM
+        _, masks, *_ = env.step(a)
+        pending = ((env.inflight != UNKNOWN) & env.inflight_valid[..., None, None]).any(axis=1)
+        assert (env.state()[:, 2] == ((env.maps[:, :, 1] != UNKNOWN) | pending).sum(axis=1)).all()
+        live += int(env.inflight_valid.sum())
+    assert live > 20
+
+
 def test_messages_in_flight_are_dropped_by_a_reset():
     env = pz(EnvConfig(grid_size=20, n_agents=2, comm_latency=1), [(10, 4), (10, 10)])
     act(env, COMM, COMM)

@@ -117,3 +117,29 @@ def mark_failed_links(maps, pos, failed):
         for j in range(N):
             if failed[k, j]:
                 maps[k, 2, pos[j, 0], pos[j, 1]] = _TM_FAILED_LINK
+
+
+@njit(cache=True)
+def count_known_or_in_flight(maps, inflight, valid, out):
+    """``out[b, y, x]`` = how many agents' collaborative maps know the cell or have it in a message
+    in flight to them (the critic's state channel 2 under latency). Visits live slots only."""
+    B, N = maps.shape[0], maps.shape[1]
+    n = maps.shape[3]
+    S = inflight.shape[1]
+    seen = np.zeros((n, n), dtype=np.bool_)
+    for b in range(B):
+        out[b, :, :] = 0
+        for k in range(N):
+            for yy in range(n):
+                for xx in range(n):
+                    seen[yy, xx] = maps[b, k, 1, yy, xx] != _UNK
+            for s in range(S):
+                if valid[b, s, k]:
+                    for yy in range(n):
+                        for xx in range(n):
+                            if inflight[b, s, k, yy, xx] != _UNK:
+                                seen[yy, xx] = True
+            for yy in range(n):
+                for xx in range(n):
+                    if seen[yy, xx]:
+                        out[b, yy, xx] += 1

@@ -77,11 +77,6 @@ class EnvConfig:
                              f"got {self.comm_bandwidth!r}")
 
     @property
-    def comm_constrained(self) -> bool:
-        """Whether any communication constraint is on (off: the paper's instant, lossless merge)."""
-        return self.comm_loss > 0 or self.comm_latency > 0 or self.comm_bandwidth > 0
-
-    @property
     def detection_pad(self) -> int:
         """Detection padding in cells (r_d / l): the window is (2·pad+1)²."""
         return int(round(self.detection_range / self.cell_size))

@@ -28,6 +28,7 @@ import numpy as np
 from explore_viz.env.arena import Start, generate_arena, validate_arena, validate_starts
 from explore_viz.env.config import EnvConfig
 from explore_viz.env import kernels
+from explore_viz.env.comm_kernels import count_known_or_in_flight
 from explore_viz.env.grid import N_ACTIONS, UNKNOWN, merge_maps
 
 SPECIFIC, COLLABORATIVE, TRANSMISSION = 0, 1, 2
@@ -258,8 +259,7 @@ class BatchedExplorationEnv:
         out.reshape(B, STATE_CHANNELS, -1)[self._env_index, 1, pos[..., 0] * n + pos[..., 1]] = (
             np.arange(1, N + 1, dtype=np.uint8))
         if self.inflight_valid.any():
-            pending = ((self.inflight != UNKNOWN) & self.inflight_valid[..., None, None]).any(axis=1)
-            out[:, 2] = ((co != UNKNOWN) | pending).sum(axis=1, dtype=np.uint8)
+            count_known_or_in_flight(self.maps, self.inflight, self.inflight_valid, out[:, 2])
         else:
             out[:, 2] = (co != UNKNOWN).sum(axis=1, dtype=np.uint8)
         return out
