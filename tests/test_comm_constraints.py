@@ -150,6 +150,17 @@ def test_failures_come_from_the_seeded_link_stream_and_leave_the_arena_stream_al
     assert (a.arena == b.arena).all() and a.positions == b.positions
 
 
+@pytest.mark.parametrize("loss", [0.0, 1.0])
+def test_render_draws_failed_links_in_grey(loss):
+    from explore_viz.env.render import FAILED_LINK_COLOR, LINK_COLOR
+
+    env = ExplorationEnv(EnvConfig(grid_size=20, n_agents=2, comm_loss=loss), render_mode="rgb_array")
+    env.reset(seed=0, options={"arena": OPEN, "starts": [(10, 2), (10, 8)]})
+    act(env, STAY, STAY)
+    img = env.render()  # +y up: row (n - 1 - y) * 10 + 5; the link's middle is at x = 5
+    assert (img[95, 55] == (FAILED_LINK_COLOR if loss else LINK_COLOR)).all()
+
+
 def test_transmission_maps_with_failures_match_the_reference_rule():
     cfg = EnvConfig(grid_size=24, n_agents=4, comm_loss=0.5)
     env = BatchedExplorationEnv(cfg, num_envs=3, seed=4)

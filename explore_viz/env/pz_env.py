@@ -210,7 +210,8 @@ class ExplorationEnv(ParallelEnv):
             return None
         from explore_viz.env.render import render_rgb
 
-        return render_rgb(self.arena, self.core.maps[0], self.core.positions[0], self.links)
+        return render_rgb(self.arena, self.core.maps[0], self.core.positions[0], self.links,
+                          failed_links=self.failed_links)
 
     def close(self) -> None:
         pass

@@ -11,7 +11,11 @@ AGENT_COLORS = np.array(
      (166, 86, 40), (247, 129, 191), (153, 153, 153)], dtype=np.uint8)
 # Map palette: free, occupied, unknown (the paper's Fig. 2: white / orange / grey).
 MAP_COLORS = np.array([(245, 245, 245), (230, 120, 40), (150, 150, 150)], dtype=np.uint8)
-TRANSMISSION_COLORS = np.array([(40, 40, 40), (90, 140, 200), (250, 210, 60), (230, 30, 30)], dtype=np.uint8)
+# Transmission palette: outside, inside, linked agent, own cell, agent whose link failed (grid.TM_*).
+TRANSMISSION_COLORS = np.array([(40, 40, 40), (90, 140, 200), (250, 210, 60), (230, 30, 30), (120, 120, 120)],
+                               dtype=np.uint8)
+LINK_COLOR = np.array([250, 210, 60], np.uint8)
+FAILED_LINK_COLOR = np.array([110, 110, 110], np.uint8)
 
 
 def agent_color(k: int) -> np.ndarray:
@@ -35,8 +39,9 @@ def _line(img: np.ndarray, p0: tuple[float, float], p1: tuple[float, float], col
 
 
 def render_rgb(arena: np.ndarray, maps: np.ndarray, positions: np.ndarray, links: np.ndarray,
-               scale: int = 10) -> np.ndarray:
-    """The true arena, dimmed where no agent knows it, with agents and their direct links."""
+               scale: int = 10, failed_links: np.ndarray | None = None) -> np.ndarray:
+    """The true arena, dimmed where no agent knows it, with agents and their direct links (links
+    that failed this step in grey)."""
     n = arena.shape[0]
     team = merge_maps(maps[:, 1])  # what the team knows
     base = np.where(arena == OCCUPIED, OCCUPIED, FREE)
@@ -53,7 +58,9 @@ def render_rgb(arena: np.ndarray, maps: np.ndarray, positions: np.ndarray, links
     for i in range(N):
         for j in range(i + 1, N):
             if links[i, j]:
-                _line(img, centre(*positions[i]), centre(*positions[j]), np.array([250, 210, 60], np.uint8))
+                _line(img, centre(*positions[i]), centre(*positions[j]), LINK_COLOR)
+            elif failed_links is not None and failed_links[i, j]:
+                _line(img, centre(*positions[i]), centre(*positions[j]), FAILED_LINK_COLOR)
     for k, (y, x) in enumerate(positions):
         r0 = (n - 1 - int(y)) * scale
         c0 = int(x) * scale
