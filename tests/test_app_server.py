@@ -18,10 +18,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from explore_viz.app.images import MAP_COLORS, MAP_LABELS, TX_COLORS, agent_color, decode_png, map_image
+from explore_viz.app.images import MAP_LABELS, decode_png, map_image
+from explore_viz.app.layout import EditRefused
 from explore_viz.app.scene import OVERLAY_SCALE, grid_heading
-from explore_viz.app.session import EditRefused, Session
+from explore_viz.app.session import Session
+from explore_viz.app.viser_png import png_of
 from explore_viz.errors import UserError
+from explore_viz.palette import MAP_COLORS, TX_COLORS, agent_color
 
 STARTS = [(1, 1), (1, 3), (40, 40), (40, 44)]
 
@@ -52,7 +55,14 @@ def app(tmp_path: Path) -> Iterator:
 
 
 def _png(handle) -> np.ndarray:
-    return decode_png(handle._impl.props._data)
+    return decode_png(png_of(handle))
+
+
+def _said(app, monkeypatch) -> list[tuple[str, str]]:
+    """The notifications the app sends from now on, as (title, body)."""
+    said: list[tuple[str, str]] = []
+    monkeypatch.setattr(app, "notify", lambda client, title, body, color="red": said.append((title, body)))
+    return said
 
 
 def test_binds_loopback_by_default(app) -> None:
@@ -160,22 +170,25 @@ def test_trajectory_and_heading(app) -> None:
     assert grid_heading(np.array([[1, 1], [2, 1], [2, 1]])) == pytest.approx(np.pi / 2)
 
 
-def test_refused_edit_notifies_and_keeps_state(app) -> None:
+def test_refused_edit_notifies_and_keeps_state(app, monkeypatch) -> None:
     s = app.session
+    said = _said(app, monkeypatch)
     before = s.env.arena.copy()
     assert app.act(None, s.toggle_cell, 1, 1, 1) is None  # start cell: refused, no raise
     assert np.array_equal(s.env.arena, before)
+    app.set_start_text(None, "agent_0", "a, b")
+    assert said[-1][0] == "Edit refused" and "two integers" in said[-1][1] and s.starts[0] == (1, 1)
     with pytest.raises(EditRefused):
-        app.set_start_text("agent_0", "a, b")
+        s.set_start("agent_0", 0, 0)
 
 
 def test_recording_in_memory_exports_rrd(app) -> None:
-    app.set_recording(True)
+    app.set_recording(None, True)
     for _ in range(3):
-        app.step_once()
+        app.step(None)
     data = app.session.recording_bytes()
     assert data[:4] == b"RRF2" and len(data) > 1000
-    app.set_recording(False)
+    app.set_recording(None, False)
     assert app.session.recording_bytes()[:4] == b"RRF2"  # still exportable after stopping
 
 
@@ -200,7 +213,7 @@ def test_serve_args_refused() -> None:
         run_serve(ServeArgs(port=0, record="/no/such/dir/out.rrd"))
     with pytest.raises(UserError, match=".rrd"):
         run_serve(ServeArgs(port=0, record="out.txt"))
-    with pytest.raises(UserError, match="study case"):
+    with pytest.raises(UserError, match="--study-case"):
         run_serve(ServeArgs(port=0, study_case=7))
     assert args.scene_hz == 10.0
     for bad in (0.0, 61.0):
@@ -218,8 +231,7 @@ def test_scene_redraws_at_most_scene_hz_while_playing_maps_every_step() -> None:
         assert a.panels.scene_hz.value == 2
         a.session.set_speed(40.0)
         steps0, scenes0, t0 = a.steps_drawn, a.scenes_drawn, time.perf_counter()
-        a.session.set_playing(True)
-        a._wake.set()
+        a.play(None, True)
         deadline = time.monotonic() + 60  # wait for progress, not for a time: a slow machine draws fewer steps
         while a.steps_drawn - steps0 < 20 and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -284,11 +296,11 @@ def test_turtlebot_world_boxes(tmp_path: Path) -> None:
 
 
 def test_drag_start_snaps_to_cell(app) -> None:
-    app._on_start_drag(None, "agent_2", 5.3, 7.9)  # metres -> cell (y 15, x 10)
+    app.drag_start(None, "agent_2", 5.3, 7.9)  # metres -> cell (y 15, x 10)
     assert app.session.starts[2] == (15, 10)
     assert tuple(app.session.env.positions["agent_2"]) == (15, 10)
     assert np.allclose(app.view.start_gizmos[2].position[:2], (5.25, 7.75))  # snapped centre
-    app._on_start_drag(None, "agent_2", 0.1, 0.1)  # onto the wall: refused, gizmo put back
+    app.drag_start(None, "agent_2", 0.1, 0.1)  # onto the wall: refused, gizmo put back
     assert app.session.starts[2] == (15, 10)
     assert np.allclose(app.view.start_gizmos[2].position[:2], (5.25, 7.75))
 
@@ -308,10 +320,76 @@ def test_path_segments_merge_runs_and_repeats() -> None:
 
 def test_choosing_a_trained_policy_says_its_study_case_changed(app, monkeypatch) -> None:
     shipped = str(Path(__file__).resolve().parents[1] / "policies" / "case2")
-    said: list[tuple[str, str]] = []
-    monkeypatch.setattr(app, "notify", lambda client, title, body, color="red": said.append((title, body)))
+    said = _said(app, monkeypatch)
     app.choose_policy(None, shipped)
     assert app.session.config.study_case == 2 and app.panels.case.value == "2"
     assert said and said[0][0] == "Study case 2" and shipped in said[0][1]
     app.choose_policy(None, "frontier")  # no case of its own: nothing to say
     assert len(said) == 1 and app.session.config.study_case == 2
+
+
+def test_a_bad_seed_or_speed_from_a_tab_is_told_and_changes_nothing(app, monkeypatch) -> None:
+    """#20: seed -5 / speed NaN typed in the browser: a notification, the session as it was, and
+    the inputs back to the running values; Step still works."""
+    said = _said(app, monkeypatch)
+    app.set_speed(None, 20)
+    app.new_arena(None, -5)
+    assert said[-1][0] == "Not possible" and "seed" in said[-1][1]
+    assert app.session.seed == 0 and app.panels.seed.value == 0
+    app.set_speed(None, float("nan"))
+    assert said[-1][0] == "Not possible" and "speed" in said[-1][1]
+    assert app.session.speed == 20.0 and app.panels.speed.value == 20
+    app.step(None)
+    app.reset(None)
+    app.new_arena(None)
+    assert app.session.seed == 1 and len(said) == 2
+
+
+def test_serve_on_an_address_this_machine_lacks_exits_2(tmp_path: Path) -> None:
+    """#20: `serve --host 10.1.2.3` used to hang without a word once viser gave up. 192.0.2.1 is
+    TEST-NET-1 (never a local address); a bind attempt sends no traffic."""
+    proc = subprocess.run([sys.executable, "-m", "explore_viz.cli", "serve", "--host", "192.0.2.1", "--port", "0"],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("explore-viz: error: --host 192.0.2.1")
+    assert "open http" not in proc.stdout
+
+
+def test_listen_check_names_the_problem() -> None:
+    from explore_viz.app.server import check_listen
+
+    check_listen("127.0.0.1", 0)
+    with pytest.raises(UserError, match="--host 192.0.2.1: this machine cannot listen"):
+        check_listen("192.0.2.1", 8080)
+    with pytest.raises(UserError, match="--host no-such-host.invalid: cannot resolve"):
+        check_listen("no-such-host.invalid", 0)
+    import socket
+
+    with socket.socket() as busy:  # a busy port is fine: viser takes the next one
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        check_listen("127.0.0.1", busy.getsockname()[1])
+
+
+def test_panels_need_only_their_actions() -> None:
+    """The panel is built on a bare viser server with a stand-in for the app's actions, and
+    reports the view and edit settings it shows as one ViewOptions."""
+    import viser
+
+    from explore_viz.app.panels import Panels
+    from explore_viz.app.scene import ViewOptions
+
+    s = Session(policy="manual", seed=0)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        view = ViewOptions(overlay="transmission", overlay_agent=2, brush=3)
+        p = Panels(server.gui, s.snapshot(), actions=object(), worlds=["grid"], policies=["frontier", "random"],
+                   scene_hz=5.0, view=view)
+        assert p.view_options() == view and p.scene_hz.value == 5
+        assert p.policy.options[0] == "manual"  # the running policy is offered even if not listed
+        p.brush.value = 5
+        p.squares.value = False
+        assert p.view_options() == ViewOptions(overlay="transmission", overlay_agent=2, brush=5, show_squares=False)
+    finally:
+        server.stop()

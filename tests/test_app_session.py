@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from explore_viz.app.scene import ray_to_cell
-from explore_viz.app.session import EditRefused, Session, check_layout, free_components
+from explore_viz.app.layout import EditRefused, check_layout, free_components
+from explore_viz.app.session import Session
 from explore_viz.errors import UserError
 
 N = 50
@@ -251,7 +252,7 @@ def test_upload_bytes_loads_the_arena(session: Session, tmp_path: Path) -> None:
 
 
 def test_policy_choices_and_default(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    from explore_viz.app.session import default_policy, policy_choices
+    from explore_viz.app.policies import default_policy, policy_choices
 
     import explore_viz.paths as paths
 
@@ -303,3 +304,77 @@ def test_switching_to_a_policy_of_another_case_loads_its_weights_once(monkeypatc
     first = [s.policy.act(s.obs) for _ in range(3)]  # the switch's policy is fresh: its RNG at the start
     s.reset()  # a replay loads afresh
     assert len(loads) == 2 and [s.policy.act(s.obs) for _ in range(3)] == first
+
+
+@pytest.mark.parametrize("bad", [-5, -1, 2.5, float("nan"), float("inf"), "3", True, 2**32])
+def test_a_bad_seed_is_refused_and_the_session_goes_on(session: Session, bad) -> None:
+    """#20: a seed of -5 used to stick in the session, so Step, Reset and New arena all failed."""
+    arena, starts = session.env.arena.copy(), list(session.starts)
+    with pytest.raises(UserError, match="seed must be a whole number"):
+        session.new_random_arena(bad)
+    assert session.seed == 0 and session.snapshot().seed == 0
+    assert np.array_equal(session.env.arena, arena) and session.starts == starts  # nothing changed
+    assert session.step() and session.snapshot().step == 1
+    session.reset()
+    assert session.snapshot().step == 0
+    session.new_random_arena()
+    assert session.seed == 1
+    session.new_random_arena(5.0)  # a whole float from the number widget is fine
+    assert session.seed == 5
+
+
+def test_a_bad_seed_at_start_is_refused() -> None:
+    with pytest.raises(UserError, match="seed"):
+        Session(policy="manual", seed=-5)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), 0.0, -3.0, 1000.0, "fast", None])
+def test_a_bad_speed_is_refused(session: Session, bad) -> None:
+    """#20: a speed of NaN used to be taken, and the app then stepped with no throttle."""
+    session.set_speed(30)
+    with pytest.raises(UserError, match="speed must be"):
+        session.set_speed(bad)
+    assert session.speed == 30.0 and session.snapshot().speed == 30.0
+    session.set_speed(240.0)
+    assert session.speed == 240.0
+
+
+def test_arena_bytes_are_the_saved_file_and_load_back_without_temp_files(session: Session, tmp_path: Path,
+                                                                         monkeypatch: pytest.MonkeyPatch) -> None:
+    import tempfile
+
+    def no_temp(*args, **kwargs):
+        raise AssertionError("a temp file round trip")
+
+    monkeypatch.setattr(tempfile, "TemporaryDirectory", no_temp)
+    monkeypatch.setattr(tempfile, "NamedTemporaryFile", no_temp)
+    session.toggle_cell(30, 5)
+    data = session.arena_json_bytes()
+    saved = session.save_arena_file(tmp_path / "explore-viz-seed0.json").read_bytes()
+    assert data == saved  # the download is what Save writes (same name: explore-viz-seed0)
+    session.toggle_cell(30, 5)
+    session.load_arena_bytes("back.json", data)
+    assert session.env.arena[30, 5] == 1 and session.starts == [(1, 1), (1, 3), (40, 40), (40, 44)]
+    with pytest.raises(UserError, match=r"bad\.json: not valid JSON \(line 1"):
+        session.load_arena_bytes("bad.json", b"{nope")
+    with pytest.raises(UserError, match="odd.json: not a text file"):
+        session.load_arena_bytes("odd.json", b"\xff\xfe")
+    with pytest.raises(UserError, match="2 starts for 4 agents"):
+        session.load_arena_bytes("two.json", write_arena(tmp_path / "two.json", ring_arena(), [(1, 1), (1, 3)])
+                                 .read_bytes())
+    assert session.env.arena[30, 5] == 1  # nothing lost
+
+
+def test_world_bytes_round_trip(tmp_path: Path) -> None:
+    s = Session(policy="manual", seed=0)
+    s.set_world("turtlebot")
+    s.add_box(10.0, 22.5)
+    data = s.arena_json_bytes()
+    boxes = s.snapshot().boxes
+    other = Session(policy="manual", seed=0, world="turtlebot")
+    assert other.snapshot().boxes != boxes
+    other.load_arena_bytes("world.json", data)
+    assert other.snapshot().boxes == boxes  # JSON floats round-trip exactly
+    with pytest.raises(UserError, match="world.json: box 0"):
+        other.load_arena_bytes("world.json", b'{"boxes": [{"x": 1}]}')
+    assert other.snapshot().boxes == boxes  # JSON floats round-trip exactly

@@ -4,7 +4,8 @@
 edits, overrides, history) that the app draws; `bench_app()` measures it.
 """
 
-from explore_viz.app.session import EditRefused, Session
+from explore_viz.app.layout import EditRefused
+from explore_viz.app.session import Session
 
 __all__ = ["EditRefused", "ServeArgs", "Session", "bench_app", "run_serve"]
 

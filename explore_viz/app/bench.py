@@ -110,8 +110,7 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
             page.evaluate("() => { window.__bench.steps.clear(); window.__bench.imgs.clear(); }")
             sent0 = dict(app.panels.map_changes)
             t0 = time.perf_counter()
-            s.set_playing(True)
-            app._wake.set()
+            app.play(None, True)
             time.sleep(play_s)
             s.set_playing(False)
             elapsed = time.perf_counter() - t0

@@ -3,7 +3,7 @@
 viser encodes images through imageio (no OpenCV here), ~1.8 ms for a 200x200 RGB map; a
 palette PNG through Pillow at compress level 1 takes ~0.25 ms (200x200) or ~0.05 ms (50x50).
 - 3-D textures are filtered linearly by viser, so the ground overlay is upscaled with np.repeat
-  and handed to a viser image handle (`set_png`).
+  and handed to a viser image handle (`viser_png.set_png`).
 - The GUI panel maps are 1 px per cell and scaled up by the browser with
   ``image-rendering: pixelated`` (`map_strip_html`): an agent's three maps go out as one HTML
   block. Measured in headless Chromium here: twelve viser image components cost ~1.5 ms of the
@@ -16,27 +16,13 @@ from __future__ import annotations
 import base64
 import html
 import io
-from typing import Any
 
 import numpy as np
 from PIL import Image
 
-# Cell classes in every map: 0 free, 1 occupied, 2 unknown (DESIGN.md); index 3 = marker.
-MAP_COLORS = np.array([[238, 240, 244], [52, 56, 68], [150, 156, 172]], dtype=np.uint8)
-# Transmission map values: 0 outside own comm square, 1 inside, 2 linked agents, 3 own cell.
-TX_COLORS = np.array([[44, 48, 58], [118, 168, 222], [250, 204, 64], [232, 80, 80]], dtype=np.uint8)
-AGENT_COLORS = np.array([
-    [31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40],
-    [148, 103, 189], [140, 86, 75], [227, 119, 194], [23, 190, 207],
-], dtype=np.uint8)
-MERGE_COLOR = (255, 215, 0)
+from explore_viz.palette import MAP_COLORS, TX_COLORS
 
 MAP_LABELS = ("agent-specific", "collaborative", "transmission")
-
-
-def agent_color(i: int) -> tuple[int, int, int]:
-    c = AGENT_COLORS[i % len(AGENT_COLORS)]
-    return int(c[0]), int(c[1]), int(c[2])
 
 
 def upscale(index: np.ndarray, scale: int) -> np.ndarray:
@@ -97,16 +83,3 @@ def map_strip_html(pngs: list[bytes], labels: tuple[str, ...], key: str,
                      f'style="width:100%;display:block;image-rendering:pixelated">{ring}</div>'
                      f'<figcaption style="font-size:0.75em;text-align:center">{html.escape(label)}</figcaption></figure>')
     return f'<div style="display:flex;gap:0.35em;padding:0 0.6em 0.4em">{"".join(cells)}</div>'
-
-
-def set_png(handle: Any, png: bytes) -> None:
-    """Give a viser image handle (the ground overlay) pre-encoded PNG bytes (skips its RGB re-encode).
-
-    Falls back to the public `.image` setter if the handle's layout ever changes.
-    """
-    if hasattr(handle, "_impl") and hasattr(handle._impl, "props") and hasattr(handle._impl.props, "_data"):
-        if getattr(handle._impl.props, "_format", "png") != "png":
-            handle._format = "png"
-        handle._data = png  # viser skips the message when the bytes are unchanged
-        return
-    handle.image = decode_png(png)

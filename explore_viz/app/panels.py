@@ -1,23 +1,58 @@
-"""The control panel (server.gui: one panel shared by every tab) and its live readouts."""
+"""The control panel (server.gui: one panel shared by every tab) and its live readouts.
+
+The panel knows the app only through `PanelActions`: each widget, when a person uses it, calls
+one action with the tab that asked and the widget's value. The app owns the state; `update`
+and `sync_inputs` show it from a Snapshot.
+"""
 
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import numpy as np
 import viser
 import viser.uplot as uplot
 
-from explore_viz.app.images import MAP_COLORS, MAP_LABELS, TX_COLORS, agent_color, map_image, map_strip_html
-from explore_viz.app.scene import OVERLAYS
-from explore_viz.app.session import Snapshot, policy_choices
-
-if TYPE_CHECKING:
-    from explore_viz.app.server import App
+from explore_viz.app.images import MAP_LABELS, map_image, map_strip_html
+from explore_viz.app.scene import OVERLAYS, ViewOptions
+from explore_viz.app.settings import SCENE_HZ_RANGE
+from explore_viz.app.snapshot import Snapshot
+from explore_viz.env.config import STUDY_CASES
+from explore_viz.env.grid import ACTION_NAMES
+from explore_viz.palette import MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color
 
 PLOT_PERIOD_S = 0.1  # plots redraw at most 10x a second; readouts and maps every step
-SCENE_HZ_RANGE = (1.0, 60.0)  # the "3-D updates/s" slider and `serve --scene-hz`
+
+
+class PanelActions(Protocol):
+    """What the panel's widgets ask for. `client` is the tab that asked; a refused request is
+    told to that tab and changes nothing."""
+
+    def play(self, client: Any, on: bool) -> None: ...
+    def step(self, client: Any) -> None: ...
+    def reset(self, client: Any) -> None: ...
+    def new_arena(self, client: Any, seed: Any = None) -> None: ...
+    def set_speed(self, client: Any, steps_per_s: Any) -> None: ...
+    def choose_policy(self, client: Any, spec: str) -> None: ...
+    def set_world(self, client: Any, world: str) -> None: ...
+    def set_study_case(self, client: Any, case: int) -> None: ...
+    def all_communicate(self, client: Any) -> None: ...
+    def set_always_comm(self, client: Any, on: bool) -> None: ...
+    def force_comm(self, client: Any, agent: str) -> None: ...
+    def set_manual_action(self, client: Any, agent: str, action: int) -> None: ...
+    def set_start_text(self, client: Any, agent: str, text: str) -> None: ...
+    def set_view(self, client: Any, options: ViewOptions) -> None: ...
+    def set_scene_hz(self, client: Any, hz: Any) -> None: ...
+    def add_box(self, client: Any) -> None: ...
+    def resize_box(self, client: Any, index: Any, w: Any, h: Any) -> None: ...
+    def delete_box(self, client: Any, index: Any) -> None: ...
+    def save_arena(self, client: Any, path: str) -> None: ...
+    def load_arena(self, client: Any, path: str) -> None: ...
+    def download_arena(self, client: Any) -> None: ...
+    def upload_arena(self, client: Any, name: str, content: bytes) -> None: ...
+    def set_recording(self, client: Any, on: bool) -> None: ...
+    def export_recording(self, client: Any) -> None: ...
 
 
 def _swatch(rgb: Any) -> str:
@@ -32,7 +67,7 @@ def legend_markdown() -> str:
     return (f"**Maps** {cls} · own cell in agent colour  \n**Transmission** {tx}  \n"
             "**Scene** dark blocks known, pale blocks not yet known; thin square = comm range, "
             "thick = detection; link colour = network (its lowest agent's colour), "
-            f"{_swatch((255, 215, 0))} thick yellow = maps merged this step")
+            f"{_swatch(MERGE_COLOR)} thick yellow = maps merged this step")
 
 
 _HTML_BOX = '<div style="font-size:0.875em;line-height:1.45;padding:0 0.6em 0.4em">'
@@ -42,14 +77,24 @@ def _pct(v: float) -> str:
     return f"{100.0 * v:.1f} %"
 
 
+def _slider_speed(speed: float) -> int:
+    return int(round(min(max(speed, 1.0), 60.0)))  # the slider offers 1-60; the session allows more
+
+
+def record_text(snap: Snapshot) -> str:
+    where = "in memory" if snap.record_path is None else f"to `{snap.record_path}`"
+    if snap.recording:
+        return f"recording {where} (Export recording downloads it)"
+    return "not recording" if not snap.recorded else f"stopped; last recording {where} can be exported"
+
+
 class Panels:
     """Builds every GUI element once; `update(snap)` pushes readouts, maps and plots."""
 
-    def __init__(self, app: App, snap: Snapshot, worlds: list[str]) -> None:
-        self.app = app
-        gui = app.server.gui
+    def __init__(self, gui: viser.GuiApi, snap: Snapshot, actions: PanelActions, worlds: list[str],
+                 policies: list[str], scene_hz: float, view: ViewOptions) -> None:
         self.gui = gui
-        s = app.session
+        self.actions = actions
         self._last_plot = 0.0
         self._plot_len = -1
         self._readout_cache: dict[str, str] = {}
@@ -62,13 +107,11 @@ class Panels:
             self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
             self.step = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
             self.reset = gui.add_button("Reset", icon=viser.Icon.REFRESH)
-            self.speed = gui.add_slider("Speed (steps/s)", min=1, max=60, step=1, initial_value=int(s.speed))
-            choices = policy_choices()
-            if snap.policy not in choices:
-                choices = [snap.policy, *choices]
+            self.speed = gui.add_slider("Speed (steps/s)", min=1, max=60, step=1, initial_value=_slider_speed(snap.speed))
+            choices = policies if snap.policy in policies else [snap.policy, *policies]
             self.policy = gui.add_dropdown("Policy", choices, initial_value=snap.policy)
             self.world = gui.add_dropdown("World", worlds, initial_value=snap.world)
-            self.case = gui.add_dropdown("Study case", ("1", "2", "3", "4"), initial_value=str(snap.study_case))
+            self.case = gui.add_dropdown("Study case", tuple(map(str, STUDY_CASES)), initial_value=str(snap.study_case))
             self.seed = gui.add_number("Seed", initial_value=snap.seed, min=0, step=1)
             self.new_arena = gui.add_button("New random arena", icon=viser.Icon.DICE)
 
@@ -77,20 +120,20 @@ class Panels:
             self.always = gui.add_checkbox("Always communicate", initial_value=snap.always_comm)
 
         with gui.add_folder("View"):
-            self.overlay = gui.add_dropdown("Ground overlay", OVERLAYS, initial_value=OVERLAYS[0])
-            self.overlay_agent = gui.add_dropdown("Overlay agent", snap.agents, initial_value=snap.agents[0])
-            self.squares = gui.add_checkbox("Show squares", initial_value=True)
+            self.overlay = gui.add_dropdown("Ground overlay", OVERLAYS, initial_value=view.overlay)
+            self.overlay_agent = gui.add_dropdown("Overlay agent", snap.agents, initial_value=snap.agents[view.overlay_agent])
+            self.squares = gui.add_checkbox("Show squares", initial_value=view.show_squares)
             self.scene_hz = gui.add_slider("3-D updates/s", min=SCENE_HZ_RANGE[0], max=SCENE_HZ_RANGE[1], step=1,
-                                           initial_value=round(app.scene_hz),
+                                           initial_value=round(scene_hz),
                                            hint="while playing; readouts and maps update every step. "
                                                 "1-2 if the page lags (a browser without GPU)")
             gui.add_markdown(legend_markdown())
 
         with gui.add_folder("Edit", expand_by_default=False):
-            self.click_edits = gui.add_checkbox("Click toggles obstacles", initial_value=True)
-            self.brush = gui.add_slider("Brush size", min=1, max=7, step=1, initial_value=1)
-            self.drag = gui.add_checkbox("Drag starts", initial_value=False)
-            self.edit_boxes = gui.add_checkbox("Edit boxes", initial_value=False,
+            self.click_edits = gui.add_checkbox("Click toggles obstacles", initial_value=view.click_edits)
+            self.brush = gui.add_slider("Brush size", min=1, max=7, step=1, initial_value=view.brush)
+            self.drag = gui.add_checkbox("Drag starts", initial_value=view.drag_starts)
+            self.edit_boxes = gui.add_checkbox("Edit boxes", initial_value=view.edit_boxes,
                                                hint="TurtleBot3 world: move/rotate boxes with handles")
             self.add_box = gui.add_button("Add box", icon=viser.Icon.PLUS)
             self.box_index = gui.add_number("Box #", initial_value=0, min=0, step=1)
@@ -105,9 +148,9 @@ class Panels:
             self.upload = gui.add_upload_button("Upload arena", icon=viser.Icon.UPLOAD, mime_type="application/json")
 
         with gui.add_folder("Recording", expand_by_default=False):
-            self.record = gui.add_checkbox("Record", initial_value=s.recorder is not None)
+            self.record = gui.add_checkbox("Record", initial_value=snap.recording)
             self.export = gui.add_button("Export recording", icon=viser.Icon.DOWNLOAD)
-            self.record_status = gui.add_markdown(self._record_text())
+            self.record_status = gui.add_markdown(record_text(snap))
 
         with gui.add_folder("Plots"):
             h = snap.history
@@ -131,16 +174,15 @@ class Panels:
         self.map_changes: dict[str, int] = {}  # "agent_k/label" -> times its image was sent changed
         self.start_texts: list[Any] = []
         self.manual: list[Any] = []
-        from explore_viz.env.grid import ACTION_NAMES
-
         self.action_names = list(ACTION_NAMES)
+        self.agent_names = list(snap.agents)
         for i, a in enumerate(snap.agents):
             with gui.add_folder(a, expand_by_default=True):
                 self.agent_readouts.append(gui.add_html(""))
                 b = gui.add_button(f"Force comm {a}", icon=viser.Icon.BROADCAST, color=None)
                 b.on_click(self._force_cb(a))
                 dd = gui.add_dropdown("Manual action", self.action_names,
-                                      initial_value=self.action_names[s.manual_actions[a]],
+                                      initial_value=self.action_names[snap.manual_actions[i]],
                                       hint="used when the policy is 'manual'")
                 dd.on_update(self._manual_cb(a, dd))
                 self.manual.append(dd)
@@ -153,72 +195,61 @@ class Panels:
                 self.map_pngs.append([b""] * len(MAP_LABELS))
         self._wire()
 
-    # ----- callbacks -----
+    # ----- callbacks: each widget calls one action with its value -----
     def _wire(self) -> None:
-        app, s = self.app, self.app.session
-        self.play.on_click(lambda e: app.act(e.client, s.set_playing, True))
-        self.pause.on_click(lambda e: app.act(e.client, s.set_playing, False))
-        self.step.on_click(lambda e: app.act(e.client, app.step_once))
-        self.reset.on_click(lambda e: app.act(e.client, s.reset))
-        self.new_arena.on_click(lambda e: app.act(e.client, s.new_random_arena))
-        self.all_comm.on_click(lambda e: app.act(e.client, app.all_comm_now))
-        self.save.on_click(lambda e: app.act(e.client, app.save_arena, self.arena_path.value))
-        self.load.on_click(lambda e: app.act(e.client, s.load_arena_file, self.arena_path.value))
-        self.download_arena.on_click(lambda e: app.act(e.client, app.download_arena))
-        self.export.on_click(lambda e: app.act(e.client, app.export_recording))
-        self.add_box.on_click(lambda e: app.act(e.client, app.add_box_centre))
-        self.delete_box.on_click(lambda e: app.act(e.client, s.delete_box, int(self.box_index.value)))
-        self.resize_box.on_click(lambda e: app.act(e.client, app.resize_box, int(self.box_index.value),
-                                                   float(self.box_w.value), float(self.box_h.value)))
+        act = self.actions
+        self.play.on_click(lambda e: act.play(e.client, True))
+        self.pause.on_click(lambda e: act.play(e.client, False))
+        self.step.on_click(lambda e: act.step(e.client))
+        self.reset.on_click(lambda e: act.reset(e.client))
+        self.new_arena.on_click(lambda e: act.new_arena(e.client))
+        self.all_comm.on_click(lambda e: act.all_communicate(e.client))
+        self.save.on_click(lambda e: act.save_arena(e.client, self.arena_path.value))
+        self.load.on_click(lambda e: act.load_arena(e.client, self.arena_path.value))
+        self.download_arena.on_click(lambda e: act.download_arena(e.client))
+        self.export.on_click(lambda e: act.export_recording(e.client))
+        self.add_box.on_click(lambda e: act.add_box(e.client))
+        self.delete_box.on_click(lambda e: act.delete_box(e.client, self.box_index.value))
+        self.resize_box.on_click(lambda e: act.resize_box(e.client, self.box_index.value, self.box_w.value,
+                                                          self.box_h.value))
+        self.upload.on_upload(lambda e: act.upload_arena(e.client, self.upload.value.name,
+                                                         self.upload.value.content))
 
         def user(fn: Any) -> Any:
             # Server-side assignments also fire on_update (client None): only act on people.
             return lambda e: None if e.client is None else fn(e)
 
-        self.speed.on_update(user(lambda e: app.act(e.client, s.set_speed, float(self.speed.value))))
-        self.scene_hz.on_update(user(lambda e: setattr(app, "scene_hz", float(self.scene_hz.value))))
-        self.policy.on_update(user(lambda e: app.choose_policy(e.client, self.policy.value)))
-        self.world.on_update(user(lambda e: app.act(e.client, s.set_world, self.world.value)))
-        self.case.on_update(user(lambda e: app.act(e.client, s.set_study_case, int(self.case.value))))
-        self.seed.on_update(user(lambda e: app.act(e.client, s.new_random_arena, int(self.seed.value))))
-        self.always.on_update(user(lambda e: app.act(e.client, s.set_always_comm, self.always.value)))
-        self.record.on_update(user(lambda e: app.act(e.client, app.set_recording, self.record.value)))
-        self.upload.on_upload(lambda e: app.act(e.client, s.load_arena_bytes,
-                                                self.upload.value.name, self.upload.value.content))
+        self.speed.on_update(user(lambda e: act.set_speed(e.client, self.speed.value)))
+        self.scene_hz.on_update(user(lambda e: act.set_scene_hz(e.client, self.scene_hz.value)))
+        self.policy.on_update(user(lambda e: act.choose_policy(e.client, self.policy.value)))
+        self.world.on_update(user(lambda e: act.set_world(e.client, self.world.value)))
+        self.case.on_update(user(lambda e: act.set_study_case(e.client, int(self.case.value))))
+        self.seed.on_update(user(lambda e: act.new_arena(e.client, self.seed.value)))
+        self.always.on_update(user(lambda e: act.set_always_comm(e.client, self.always.value)))
+        self.record.on_update(user(lambda e: act.set_recording(e.client, self.record.value)))
+        for h in (self.overlay, self.overlay_agent, self.squares, self.drag, self.edit_boxes, self.click_edits,
+                  self.brush):
+            h.on_update(user(lambda e: act.set_view(e.client, self.view_options())))
 
-        def view_changed(e: Any) -> None:
-            app.view.set_overlay(self.overlay.value, s.agents.index(self.overlay_agent.value))
-            app.view.show_squares = self.squares.value
-            app.view.drag_starts = self.drag.value
-            app.view.edit_boxes = self.edit_boxes.value
-            app.refresh(force_agents=True)
-
-        for h in (self.overlay, self.overlay_agent, self.squares, self.drag, self.edit_boxes):
-            h.on_update(view_changed)
+    def view_options(self) -> ViewOptions:
+        return ViewOptions(overlay=self.overlay.value, overlay_agent=self.agent_names.index(self.overlay_agent.value),
+                           show_squares=self.squares.value, drag_starts=self.drag.value,
+                           edit_boxes=self.edit_boxes.value, click_edits=self.click_edits.value,
+                           brush=int(self.brush.value))
 
     def _force_cb(self, agent: str) -> Any:
-        return lambda e: self.app.act(e.client, self.app.session.force_comm, agent)
+        return lambda e: self.actions.force_comm(e.client, agent)
 
     def _manual_cb(self, agent: str, dd: Any) -> Any:
         def cb(e: Any) -> None:
             if e.client is not None:
-                self.app.act(e.client, self.app.session.set_manual_action, agent,
-                             self.action_names.index(dd.value))
+                self.actions.set_manual_action(e.client, agent, self.action_names.index(dd.value))
         return cb
 
     def _start_cb(self, agent: str, text: Any) -> Any:
-        def cb(e: Any) -> None:
-            self.app.act(e.client, self.app.set_start_text, agent, text.value)
-        return cb
+        return lambda e: self.actions.set_start_text(e.client, agent, text.value)
 
     # ----- readouts -----
-    def _record_text(self) -> str:
-        s = self.app.session
-        where = "in memory" if s.record_path is None else f"to `{s.record_path}`"
-        if s.recorder is not None:
-            return f"recording {where} (Export recording downloads it)"
-        return "not recording" if s.last_recorder is None else f"stopped; last recording {where} can be exported"
-
     @staticmethod
     def _cov_data(h: dict[str, np.ndarray]) -> tuple[np.ndarray, ...]:
         agents = [k for k in h if k.startswith("agent_")]
@@ -267,15 +298,15 @@ class Panels:
     def sync_inputs(self, snap: Snapshot) -> None:
         """Reflect session state changed elsewhere (another tab, New random arena) in inputs."""
         self.seed.value = snap.seed
-        self.speed.value = int(round(snap.speed)) if snap.speed <= 60 else 60
+        self.speed.value = _slider_speed(snap.speed)
         for i, a in enumerate(snap.agents):
-            self.manual[i].value = self.action_names[self.app.session.manual_actions[a]]
+            self.manual[i].value = self.action_names[snap.manual_actions[i]]
         self.case.value = str(snap.study_case)
         self.always.value = snap.always_comm
         self.world.value = snap.world
         if snap.policy in self.policy.options:
             self.policy.value = snap.policy
-        self.record_status.content = self._record_text()
-        self.record.value = self.app.session.recorder is not None
+        self.record_status.content = record_text(snap)
+        self.record.value = snap.recording
         for i, (y, x) in enumerate(snap.starts):
             self.start_texts[i].value = f"{y}, {x}"

@@ -9,14 +9,17 @@ shape within a node, so the client never sees a half-updated node).
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 import viser
 
-from explore_viz.app.images import AGENT_COLORS, MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color, palette_png, set_png
-from explore_viz.app.session import Snapshot
+from explore_viz.app.images import palette_png
+from explore_viz.app.viser_png import set_png
+from explore_viz.app.snapshot import WORLD_GRID, Snapshot
+from explore_viz.palette import AGENT_COLORS, MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color
 
 BLOCK_HEIGHT = 0.5  # m; one cell tall
 OVERLAY_SCALE = 8  # px per cell on the ground image
@@ -29,6 +32,19 @@ BLOCK_MATERIAL = "toon3"
 LINE_PX = {"trajectory": 2.5, "detection": 3.0, "comm": 1.5, "link": 3.0, "merge": 7.0}
 SCAN_BEAMS = 360  # LDS-01: one beam per degree
 OVERLAYS = ("team knowledge", "agent-specific", "collaborative", "transmission", "none")
+
+
+@dataclasses.dataclass(frozen=True)
+class ViewOptions:
+    """How the scene is drawn and what a click on it does (the View and Edit folders)."""
+
+    overlay: str = OVERLAYS[0]  # ground image
+    overlay_agent: int = 0  # whose map the ground image shows
+    show_squares: bool = True  # detection and comm squares
+    drag_starts: bool = False  # start gizmos shown
+    edit_boxes: bool = False  # box gizmos shown (TurtleBot3 world)
+    click_edits: bool = True  # a click on the arena toggles cells (grid world)...
+    brush: int = 1  # ... in a brush x brush square
 
 
 def box_mesh(sx: float, sy: float, sz: float) -> tuple[np.ndarray, np.ndarray]:
@@ -163,17 +179,13 @@ class SceneView:
                  on_box_drag: Callable[[Any, int, float, float, float], None] | None = None) -> None:
         self.server = server
         self.scene = server.scene
-        self.overlay_kind = "team knowledge"
-        self.overlay_agent = 0
-        self.show_squares = True
-        self.drag_starts = False
+        self.options = ViewOptions()
         self._arena_version = -1
         self._step_version = -1
         self._overlay_key: Any = None
         self._on_cell_click = on_cell_click
         self._on_start_drag = on_start_drag
         self._on_box_drag = on_box_drag
-        self.edit_boxes = False
         self.box_gizmos: list[Any] = []
         self._build_static(snap)
         self.update(snap, force=True)
@@ -276,7 +288,7 @@ class SceneView:
             gz = self.scene.add_transform_controls(
                 f"/box_handles/box_{i}", scale=1.5, active_axes=(True, True, False), disable_sliders=True,
                 position=(x, y, BLOCK_HEIGHT + 0.05), wxyz=(np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)),
-                visible=self.edit_boxes)
+                visible=self.options.edit_boxes)
             gz.on_update(self._make_box_cb(i))
             self.box_gizmos.append(gz)
 
@@ -290,7 +302,7 @@ class SceneView:
         return cb
 
     def _build_blocks(self, snap: Snapshot) -> None:
-        if snap.world != "grid":
+        if snap.world != WORLD_GRID:
             self._build_boxes(snap)
             return
         for gz in self.box_gizmos:
@@ -311,8 +323,9 @@ class SceneView:
             lod="off", flat_shading=True, material=BLOCK_MATERIAL, cast_shadow=False, receive_shadow=False)
 
     # ----- per-update -----
-    def set_overlay(self, kind: str, agent: int) -> None:
-        self.overlay_kind, self.overlay_agent = kind, agent
+    def set_options(self, options: ViewOptions) -> None:
+        """Takes effect at the next `update` (force it to redraw at once)."""
+        self.options = options
 
     def update(self, snap: Snapshot, force: bool = False) -> None:
         self._arena, self._cell = snap.arena, snap.cell_size
@@ -325,10 +338,10 @@ class SceneView:
                 self._arena_version = snap.arena_version
                 self._overlay_key = None
             for gz in self.start_gizmos:
-                gz.visible = self.drag_starts
+                gz.visible = self.options.drag_starts
             for gz in self.box_gizmos:
-                gz.visible = self.edit_boxes
-            key = (snap.step_version, snap.arena_version, self.overlay_kind, self.overlay_agent)
+                gz.visible = self.options.edit_boxes
+            key = (snap.step_version, snap.arena_version, self.options.overlay, self.options.overlay_agent)
             if key == self._overlay_key and not force:
                 return
             self._overlay_key = key
@@ -338,7 +351,7 @@ class SceneView:
                 self._draw_agents(snap)
 
     def _draw_overlay_and_blocks(self, snap: Snapshot) -> None:
-        kind, k = self.overlay_kind, min(self.overlay_agent, len(snap.agents) - 1)
+        kind, k = self.options.overlay, min(self.options.overlay_agent, len(snap.agents) - 1)
         self.overlay.visible = kind != "none"
         if kind != "none":
             idx, pal = overlay_index(snap, kind, k)
@@ -371,7 +384,7 @@ class SceneView:
             else:
                 self.scan_clouds[i].visible = False
             for h in self.squares[i]:
-                h.visible = self.show_squares
+                h.visible = self.options.show_squares
             if snap.pose_trails is not None:
                 xy = snap.pose_trails[i][:, :2].astype(np.float32)
                 pts = np.zeros((max(1, len(xy) - 1), 2, 3), np.float32)

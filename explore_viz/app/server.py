@@ -9,6 +9,8 @@ never show states out of order. Lock order is always render_lock -> session.lock
 from __future__ import annotations
 
 import dataclasses
+import errno
+import socket
 import threading
 import time
 from collections.abc import Callable
@@ -17,15 +19,21 @@ from typing import Any
 
 import viser
 
-from explore_viz.app.panels import SCENE_HZ_RANGE, Panels
-from explore_viz.app.scene import SceneView
-from explore_viz.app.session import WORLD_GRID, WORLD_TURTLEBOT, EditRefused, Session
+from explore_viz.app.layout import EditRefused
+from explore_viz.app.panels import Panels
+from explore_viz.app.policies import policy_choices
+from explore_viz.app.scene import SceneView, ViewOptions
+from explore_viz.app.session import Session
+from explore_viz.app.settings import checked_scene_hz
+from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT
+from explore_viz.env.config import check_study_case
 from explore_viz.errors import UserError
 
 
 DEFAULT_SCENE_HZ = 10.0  # 3-D redraws per second while playing (readouts and maps: every step)
 MAX_DRAW_HZ = 60.0  # at most this many drawn steps per second while playing faster
 SPLIT_WAIT_S = 0.004  # viser's window generator needs a moment to take the GUI window alone
+EPISODE_OVER = "the episode is over: press Reset or New random arena"
 
 
 @dataclasses.dataclass
@@ -49,10 +57,30 @@ class ServeArgs:
     1-2 keeps a browser without a GPU (software WebGL) showing every step."""
 
 
-def check_scene_hz(hz: float) -> None:
-    lo, hi = SCENE_HZ_RANGE
-    if not lo <= hz <= hi:
-        raise UserError(f"--scene-hz {hz:g} is not in {lo:g}..{hi:g} (3-D redraws per second while playing)")
+def check_listen(host: str, port: int) -> None:
+    """UserError naming `host` (or `port`) unless this machine can listen there.
+
+    viser, given an address it cannot bind, retries 1000 ports and then waits forever, so the
+    address is tried here first: a bind sends no traffic. A busy port is fine (viser takes the next).
+    """
+    try:
+        addrs = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as err:
+        raise UserError(f"--host {host}: cannot resolve it ({err})") from None
+    problem: OSError | None = None
+    for family, kind, proto, _, addr in addrs:
+        try:
+            with socket.socket(family, kind, proto) as sock:
+                sock.bind((addr[0], port, *addr[2:]))
+            return
+        except OSError as err:
+            if err.errno == errno.EADDRINUSE:  # the address is ours, the port busy: viser takes the next
+                return
+            problem = problem or err
+    why = problem.strerror if problem is not None else "no address"
+    if problem is not None and problem.errno == errno.EACCES:
+        raise UserError(f"--port {port}: not allowed to listen on it ({why})")
+    raise UserError(f"--host {host}: this machine cannot listen on that address ({why})")
 
 
 def available_worlds() -> list[str]:
@@ -64,11 +92,16 @@ def available_worlds() -> list[str]:
 
 
 class App:
-    """The viser server, scene, panels and simulation thread around one `Session`."""
+    """The viser server, scene, panels and simulation thread around one `Session`.
+
+    Its public methods taking `client` first are the panel's `PanelActions`: each runs through
+    `act`, so a refusal is told to that tab and changes nothing.
+    """
 
     def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 8080,
                  record: str | None = None, scene_hz: float = DEFAULT_SCENE_HZ) -> None:
-        check_scene_hz(scene_hz)
+        self.scene_hz = checked_scene_hz(scene_hz)
+        check_listen(host, port)
         self.session = session
         self.server = viser.ViserServer(host=host, port=port, label="explore-viz", verbose=False)
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_share_button=False)
@@ -77,13 +110,15 @@ class App:
         self._wake = threading.Event()
         self.steps_drawn = 0
         self.scenes_drawn = 0
-        self.scene_hz = float(scene_hz)
         self._last_scene = 0.0
+        self.view_options = ViewOptions()
         if record is not None:
             session.start_recording(record)
         snap = session.snapshot()
-        self.view = SceneView(self.server, snap, self._on_cell_click, self._on_start_drag, self._on_box_drag)
-        self.panels = Panels(self, snap, available_worlds())
+        self.view = SceneView(self.server, snap, self.click_cell, self.drag_start, self.drag_box)
+        self.view.set_options(self.view_options)
+        self.panels = Panels(self.server.gui, snap, self, available_worlds(), policy_choices(), self.scene_hz,
+                             self.view_options)
         self.refresh(sync_inputs=True)
         self._thread = threading.Thread(target=self._loop, name="explore-viz-sim", daemon=True)
         self._thread.start()
@@ -122,7 +157,10 @@ class App:
                 self.scenes_drawn += 1
             self.steps_drawn += 1
 
-    # ----- actions from the GUI (run on viser's callback threads) -----
+    def wake(self) -> None:
+        """Let the simulation thread see a change (playing) at once."""
+        self._wake.set()
+
     def act(self, client: Any, fn: Callable[..., Any], *args: Any) -> Any:
         """Run a session action; on UserError tell that client why (nothing changed)."""
         try:
@@ -135,7 +173,7 @@ class App:
             self.notify(client, "Not possible", str(err))
             self.refresh(sync_inputs=True)  # e.g. the policy dropdown back to the running policy
             return None
-        self._wake.set()
+        self.wake()
         self.refresh(sync_inputs=True)  # every tab's inputs show the shared state
         return out
 
@@ -144,39 +182,26 @@ class App:
         for c in clients:
             c.add_notification(title, body, auto_close_seconds=8.0, color=color)
 
-    def step_once(self) -> None:
-        with self.session.lock:
-            self.session.playing = False
-            if not self.session.step():
-                raise UserError("the episode is over: press Reset or New random arena")
+    # ----- PanelActions (viser's callback threads) -----
+    def play(self, client: Any, on: bool) -> None:
+        self.act(client, self.session.set_playing, on)
 
-    def all_comm_now(self) -> None:
-        if not self.session.all_communicate_now():
-            raise UserError("the episode is over: press Reset or New random arena")
+    def step(self, client: Any) -> None:
+        def step_once() -> None:
+            with self.session.lock:
+                self.session.playing = False
+                if not self.session.step():
+                    raise UserError(EPISODE_OVER)
+        self.act(client, step_once)
 
-    def set_start_text(self, agent: str, text: str) -> None:
-        try:
-            y, x = (int(v) for v in text.replace("(", " ").replace(")", " ").replace(",", " ").split())
-        except ValueError as err:
-            raise EditRefused(f"start must be two integers 'y, x', got {text!r}") from err
-        self.session.set_start(agent, y, x)
+    def reset(self, client: Any) -> None:
+        self.act(client, self.session.reset)
 
-    def save_arena(self, path: str) -> None:
-        p = self.session.save_arena_file(Path(path).expanduser())
-        self.notify(None, "Arena saved", str(p.resolve()), color="green")
+    def new_arena(self, client: Any, seed: Any = None) -> None:
+        self.act(client, self.session.new_random_arena, seed)
 
-    def download_arena(self) -> None:
-        data = self.session.arena_json_bytes()
-        self.server.send_file_download("arena.json", data, save_immediately=True)
-
-    def set_recording(self, on: bool) -> None:
-        if on:
-            try:
-                self.session.start_recording(None)
-            except ImportError as err:
-                raise UserError(f"recording is not available: {err}") from err
-        else:
-            self.session.stop_recording()
+    def set_speed(self, client: Any, steps_per_s: Any) -> None:
+        self.act(client, self.session.set_speed, steps_per_s)
 
     def choose_policy(self, client: Any, spec: str) -> None:
         """The policy dropdown: say so when the policy brings its own study case (the episode restarts)."""
@@ -188,26 +213,97 @@ class App:
                         f"{spec} was trained under study case {after}: its rewards are shown and the "
                         "episode restarted. Pick another case to compare.", color="blue")
 
-    def export_recording(self) -> None:
-        data = self.session.recording_bytes()
-        self.server.send_file_download("explore-viz.rrd", data, save_immediately=True)
+    def set_world(self, client: Any, world: str) -> None:
+        self.act(client, self.session.set_world, world)
 
-    def _on_cell_click(self, client: Any, y: int, x: int) -> None:
-        if not self.panels.click_edits.value or self.session.world != WORLD_GRID:
-            return
-        self.act(client, self.session.toggle_cell, y, x, int(self.panels.brush.value))
+    def set_study_case(self, client: Any, case: int) -> None:
+        self.act(client, self.session.set_study_case, case)
 
-    def add_box_centre(self) -> None:
+    def all_communicate(self, client: Any) -> None:
+        def now() -> None:
+            if not self.session.all_communicate_now():
+                raise UserError(EPISODE_OVER)
+        self.act(client, now)
+
+    def set_always_comm(self, client: Any, on: bool) -> None:
+        self.act(client, self.session.set_always_comm, on)
+
+    def force_comm(self, client: Any, agent: str) -> None:
+        self.act(client, self.session.force_comm, agent)
+
+    def set_manual_action(self, client: Any, agent: str, action: int) -> None:
+        self.act(client, self.session.set_manual_action, agent, action)
+
+    def set_start_text(self, client: Any, agent: str, text: str) -> None:
+        def set_start() -> None:
+            try:
+                y, x = (int(v) for v in text.replace("(", " ").replace(")", " ").replace(",", " ").split())
+            except ValueError as err:
+                raise EditRefused(f"start must be two integers 'y, x', got {text!r}") from err
+            self.session.set_start(agent, y, x)
+        self.act(client, set_start)
+
+    def set_view(self, client: Any, options: ViewOptions) -> None:
+        self.view_options = options
+        self.view.set_options(options)
+        self.refresh(force_agents=True)
+
+    def set_scene_hz(self, client: Any, hz: Any) -> None:
+        def set_hz() -> None:
+            self.scene_hz = checked_scene_hz(hz, "3-D updates/s")
+        self.act(client, set_hz)
+
+    def add_box(self, client: Any) -> None:
         half = self.session.config.grid_size * self.session.config.cell_size / 2
-        self.session.add_box(half, half)
+        self.act(client, self.session.add_box, half, half)
 
-    def resize_box(self, index: int, w: float, h: float) -> None:
-        self.session.set_box(index, None, None, w=w, h=h)
+    def resize_box(self, client: Any, index: Any, w: Any, h: Any) -> None:
+        self.act(client, lambda: self.session.set_box(int(index), None, None, w=float(w), h=float(h)))
 
-    def _on_box_drag(self, client: Any, index: int, x: float, y: float, yaw: float) -> None:
+    def delete_box(self, client: Any, index: Any) -> None:
+        self.act(client, lambda: self.session.delete_box(int(index)))
+
+    def save_arena(self, client: Any, path: str) -> None:
+        p = self.act(client, self.session.save_arena_file, Path(path).expanduser())
+        if p is not None:
+            self.notify(None, "Arena saved", str(p.resolve()), color="green")
+
+    def load_arena(self, client: Any, path: str) -> None:
+        self.act(client, self.session.load_arena_file, Path(path).expanduser())
+
+    def download_arena(self, client: Any) -> None:
+        data = self.act(client, self.session.arena_json_bytes)
+        if data is not None:
+            self.server.send_file_download("arena.json", data, save_immediately=True)
+
+    def upload_arena(self, client: Any, name: str, content: bytes) -> None:
+        self.act(client, self.session.load_arena_bytes, name, content)
+
+    def set_recording(self, client: Any, on: bool) -> None:
+        def switch() -> None:
+            if not on:
+                self.session.stop_recording()
+                return
+            try:
+                self.session.start_recording(None)
+            except ImportError as err:
+                raise UserError(f"recording is not available: {err}") from err
+        self.act(client, switch)
+
+    def export_recording(self, client: Any) -> None:
+        data = self.act(client, self.session.recording_bytes)
+        if data is not None:
+            self.server.send_file_download("explore-viz.rrd", data, save_immediately=True)
+
+    # ----- scene events -----
+    def click_cell(self, client: Any, y: int, x: int) -> None:
+        if self.view_options.click_edits and self.session.world == WORLD_GRID:
+            self.act(client, self.session.toggle_cell, y, x, self.view_options.brush)
+
+    def drag_box(self, client: Any, index: int, x: float, y: float, yaw: float) -> None:
         self.act(client, self.session.set_box, index, x, y, yaw)
 
-    def _on_start_drag(self, client: Any, agent: str, px: float, py: float) -> None:
+    def drag_start(self, client: Any, agent: str, px: float, py: float) -> None:
         l = self.session.config.cell_size
         self.act(client, self.session.set_start, agent, int(py // l), int(px // l))
 
@@ -256,9 +352,10 @@ def run_serve(args: ServeArgs) -> int:
     """Start the app, print its URL, serve until Ctrl-C. Returns the exit code."""
     if not 0 <= args.port <= 65535:
         raise UserError(f"port {args.port} is not in 0..65535")
-    if args.study_case is not None and args.study_case not in (1, 2, 3, 4):
-        raise UserError(f"unknown study case {args.study_case}: use 1, 2, 3 or 4")
-    check_scene_hz(args.scene_hz)
+    if args.study_case is not None:
+        check_study_case(args.study_case, "--study-case")
+    checked_scene_hz(args.scene_hz)
+    check_listen(args.host, args.port)  # before loading anything: viser would hang on a bad one
     if args.record is not None:
         from explore_viz.record import check_writable
 

@@ -213,8 +213,8 @@ def load_arena(path: str | os.PathLike) -> Arena:
     return arena_from_dict(read_json(path, "arena"), source=str(Path(path)))
 
 
-def save_arena(arena: Arena, path: str | os.PathLike) -> None:
-    """Validate, then write atomically (rows top-first, one per line so the file reads like a map)."""
+def arena_json(arena: Arena) -> str:
+    """Validate, then the arena file's text (rows top-first, one per line so it reads like a map)."""
     grid = validate_arena(arena.grid)
     if arena.starts:
         validate_starts(grid, arena.starts, len(arena.starts))
@@ -226,7 +226,13 @@ def save_arena(arena: Arena, path: str | os.PathLike) -> None:
     else:
         lines += ["]"]
     lines += ["}"]
+    return "\n".join(lines) + "\n"
+
+
+def save_arena(arena: Arena, path: str | os.PathLike) -> None:
+    """Validate, then write `arena_json` atomically."""
+    text = arena_json(arena)
     try:
-        atomic_write_text(path, "\n".join(lines) + "\n")
+        atomic_write_text(path, text)
     except OSError as e:
         raise ValueError(f"{path}: cannot write arena ({e.strerror})") from None

@@ -8,11 +8,8 @@ import numpy as np
 
 from explore_viz.env.config import EnvConfig
 from explore_viz.env.core import BatchedExplorationEnv
+from explore_viz.env.grid import random_actions
 from explore_viz.env.pz_env import ExplorationEnv
-
-
-def _masked_random(rng: np.random.Generator, masks: np.ndarray) -> np.ndarray:
-    return (rng.random(masks.shape) * masks).argmax(axis=-1)
 
 
 def single_env_rate(config: EnvConfig, seconds: float = 3.0, seed: int = 0) -> float:
@@ -27,7 +24,7 @@ def single_env_rate(config: EnvConfig, seconds: float = 3.0, seed: int = 0) -> f
         if not env.agents:
             obs, _ = env.reset()
         masks = np.stack([obs[a]["action_mask"] for a in agents])
-        actions = _masked_random(rng, masks).tolist()
+        actions = random_actions(masks, rng).tolist()
         obs, *_ = env.step(dict(zip(agents, actions)))
         steps += 1
     return steps * config.n_agents / (time.perf_counter() - t0)
@@ -40,7 +37,7 @@ def batched_rate(config: EnvConfig, num_envs: int, seconds: float = 2.0, seed: i
     steps = 0
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
-        _, masks, *_ = env.step(_masked_random(rng, masks))
+        _, masks, *_ = env.step(random_actions(masks, rng))
         steps += 1
     return steps * num_envs * config.n_agents / (time.perf_counter() - t0)
 

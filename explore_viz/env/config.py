@@ -7,7 +7,17 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+from explore_viz.errors import UserError
+
 STUDY_CASES = (1, 2, 3, 4)
+
+
+def check_study_case(case: Any, flag: str = "study case") -> int:
+    """``case`` as an int when it is one of STUDY_CASES, else a UserError naming ``flag``."""
+    if isinstance(case, bool) or case not in STUDY_CASES:
+        listed = ", ".join(map(str, STUDY_CASES[:-1])) + f" or {STUDY_CASES[-1]}"
+        raise UserError(f"{flag} must be {listed}, got {case!r}")
+    return int(case)
 
 
 @dataclass(frozen=True)

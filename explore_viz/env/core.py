@@ -22,6 +22,7 @@ import numpy as np
 from explore_viz.env.arena import Start, generate_arena, validate_arena, validate_starts
 from explore_viz.env.config import EnvConfig
 from explore_viz.env import kernels
+from explore_viz.env.metrics import reaches_target
 from explore_viz.env.grid import N_ACTIONS, UNKNOWN, merge_maps
 
 SPECIFIC, COLLABORATIVE, TRANSMISSION = 0, 1, 2
@@ -172,7 +173,7 @@ class BatchedExplorationEnv:
         team_coverage = team_coverage_of(coverage)
         # Checked after each step: a first detection that already reaches the target ends the
         # episode after step 1.
-        terminated = team_coverage >= c.coverage_target - 1e-12
+        terminated = reaches_target(team_coverage, c.coverage_target)
         truncated = (self.step_count >= c.max_steps) & ~terminated
         info: dict[str, Any] = {
             "coverage": coverage,

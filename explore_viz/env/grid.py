@@ -100,3 +100,22 @@ def action_mask_from_map(collaborative: np.ndarray, y: int, x: int) -> np.ndarra
         elif dy and dx and (collaborative[ty, x] == OCCUPIED or collaborative[y, tx] == OCCUPIED):
             mask[a] = 0
     return mask
+
+
+def random_actions(masks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``int64[...]``: uniform over the allowed actions of each agent; masks ``int8[..., 10]``
+    (an all-zero mask allows every action)."""
+    allowed = np.asarray(masks).astype(bool)
+    allowed |= ~allowed.any(axis=-1, keepdims=True)
+    keys = rng.random(allowed.shape)
+    return np.argmax(np.where(allowed, keys, -1.0), axis=-1).astype(np.int64)
+
+
+def random_agent_actions(observations: dict[str, dict[str, np.ndarray]],
+                         rng: np.random.Generator) -> dict[str, int]:
+    """`random_actions` for a PettingZoo observation dict ``{agent: {"action_mask": ...}}``."""
+    agents = list(observations)
+    if not agents:
+        return {}
+    actions = random_actions(np.stack([observations[a]["action_mask"] for a in agents]), rng)
+    return {a: int(v) for a, v in zip(agents, actions)}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
@@ -47,11 +47,17 @@ class EpisodeResult:
     arena: str | None = None
 
 
+def reaches_target(team_coverage: Any, target: float) -> Any:
+    """Whether team coverage (a float or an array) has reached ``target``, up to float
+    rounding (a share summed from cell counts may miss 0.9 by one ulp)."""
+    return team_coverage >= target - 1e-12
+
+
 def steps_to_target(team_coverage_curve: Sequence[float], target: float) -> int | None:
     """First step (1-based; index 0 of the curve is after step 1) whose team coverage reaches
     ``target``, or None."""
     for t, c in enumerate(team_coverage_curve):
-        if c >= target - 1e-12:
+        if reaches_target(c, target):
             return t + 1
     return None
 

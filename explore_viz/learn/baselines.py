@@ -211,11 +211,3 @@ class FrontierBatch:
         self.last_pos = pos
         self.last_action = actions.copy()
         return actions.astype(np.int64)
-
-
-def random_actions(masks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Uniform over the allowed actions of each agent; masks int8[..., 10]."""
-    allowed = masks.astype(bool)
-    allowed |= ~allowed.any(axis=-1, keepdims=True)
-    keys = rng.random(allowed.shape)
-    return np.argmax(np.where(allowed, keys, -1.0), axis=-1).astype(np.int64)

@@ -27,10 +27,11 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from explore_viz.env import EnvConfig
+from explore_viz.env import STUDY_CASES, EnvConfig
+from explore_viz.env.grid import random_actions
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
-from explore_viz.learn.baselines import FrontierBatch, random_actions
+from explore_viz.learn.baselines import FrontierBatch
 from explore_viz.learn.networks import ARCHS, build_actor
 
 POLICY_FORMAT = "explore-viz-policy"
@@ -120,7 +121,7 @@ class NetworkPolicy(_BasePolicy):
         self.gen = torch.Generator().manual_seed(seed)
         self.meta = meta or {}
         case = self.meta.get("study_case")
-        self.study_case = int(case) if case in (1, 2, 3, 4) else None
+        self.study_case = int(case) if case in STUDY_CASES else None
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:

@@ -30,15 +30,8 @@ from typing import Any
 import numpy as np
 
 from explore_viz.env import EnvConfig, ExplorationEnv
+from explore_viz.env.grid import random_agent_actions
 from explore_viz.record.recorder import Recorder
-
-
-def _masked_random(obs: dict[str, dict[str, np.ndarray]], rng: np.random.Generator) -> dict[str, int]:
-    out = {}
-    for a, o in obs.items():
-        allowed = np.flatnonzero(o["action_mask"])
-        out[a] = int(allowed[rng.integers(len(allowed))])
-    return out
 
 
 def _episode(env: ExplorationEnv, seed: int, rec: Recorder | None, close: bool = False,
@@ -52,7 +45,7 @@ def _episode(env: ExplorationEnv, seed: int, rec: Recorder | None, close: bool =
         rec.log_reset(env, infos)
     steps = 0
     while env.agents:
-        actions = _masked_random(obs, rng) if policy is None else policy.act(obs)
+        actions = random_agent_actions(obs, rng) if policy is None else policy.act(obs)
         obs, rewards, terms, truncs, infos = env.step(actions)
         if rec is not None:
             rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs,

@@ -34,6 +34,8 @@ class RecordArgs:
 
 def _masked_random(seed: int) -> Any:
     """Fallback when explore_viz.learn is unavailable: uniform over each agent's allowed actions."""
+    from explore_viz.env.grid import random_agent_actions
+
     rng = np.random.default_rng(seed)
 
     class _Random:
@@ -43,7 +45,7 @@ def _masked_random(seed: int) -> Any:
             pass
 
         def act(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
-            return {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in observations.items()}
+            return random_agent_actions(observations, rng)
 
     return _Random()
 
@@ -67,11 +69,13 @@ def run_record(args: RecordArgs) -> int:
     from tqdm import tqdm
 
     from explore_viz.env import EnvConfig, ExplorationEnv, load_arena
+    from explore_viz.env.config import check_study_case
+    from explore_viz.env.metrics import reaches_target
     from explore_viz.learn.policy import run_study_case
     from explore_viz.record.recorder import Recorder, check_writable
 
-    if args.case is not None and args.case not in (1, 2, 3, 4):
-        raise UserError(f"--case must be 1, 2, 3 or 4, got {args.case}")
+    if args.case is not None:
+        check_study_case(args.case, "--case")
     if args.steps is not None and args.steps < 1:
         raise UserError(f"--steps must be a positive number of steps, got {args.steps}")
     out = check_writable(args.out)  # before anything runs
@@ -113,7 +117,7 @@ def run_record(args: RecordArgs) -> int:
                              observations=obs)
                 steps += 1
                 bar.update(1)
-    reached = env.team_coverage >= config.coverage_target - 1e-12
+    reached = reaches_target(env.team_coverage, config.coverage_target)
     print(f"wrote {out} ({steps} steps, {'target reached' if reached else 'target not reached'}, "
           f"team coverage {env.team_coverage:.3f}, {out.stat().st_size / 1024:.0f} KiB)")
     return 0

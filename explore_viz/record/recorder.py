@@ -52,6 +52,7 @@ import rerun as rr
 import rerun_bindings
 
 from explore_viz.env.grid import ACTION_NAMES, UNKNOWN, network_ids
+from explore_viz.env.metrics import reaches_target
 from explore_viz.errors import UserError
 from explore_viz.record import style
 from explore_viz.record.blueprint import build_blueprint
@@ -1429,7 +1430,7 @@ def _episode_over(env: Any, terminations: Mapping[str, bool] | None,
         return "truncated"
     if terminations is None and truncations is None:  # infer when the caller did not say
         cfg = env.config
-        if float(env.team_coverage) >= float(cfg.coverage_target) - 1e-12:
+        if reaches_target(float(env.team_coverage), float(cfg.coverage_target)):
             return "terminated"
         if int(env.step_count) >= int(cfg.max_steps):
             return "truncated"

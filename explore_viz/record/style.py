@@ -1,32 +1,27 @@
 """Colours, class names and the cell -> scene coordinate rule shared by the recorder and its blueprint.
 
-The palette matches the browser app (explore_viz/app/images.py) so a recording looks like the
-app; it is copied, not imported, because record/ and app/ sit side by side in the layering.
+The palette is the browser app's (explore_viz/palette.py), so a recording looks like the app.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from explore_viz.palette import AGENT_COLORS, MAP_COLORS, MERGE_COLOR, TX_COLORS  # noqa: F401 (style.MERGE_COLOR)
+
 # Map cell classes (DESIGN.md): 0 free, 1 occupied, 2 unknown.
 MAP_CLASSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
-    (0, "free", (238, 240, 244)),
-    (1, "occupied", (52, 56, 68)),
-    (2, "unknown", (150, 156, 172)),
+    (0, "free", tuple(MAP_COLORS[0].tolist())),
+    (1, "occupied", tuple(MAP_COLORS[1].tolist())),
+    (2, "unknown", tuple(MAP_COLORS[2].tolist())),
 )
 # Transmission-map values: 0 outside own comm square, 1 inside, 2 linked agents, 3 own cell.
 TRANSMISSION_CLASSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
-    (0, "outside comm square", (44, 48, 58)),
-    (1, "inside comm square", (118, 168, 222)),
-    (2, "directly linked agent", (250, 204, 64)),
-    (3, "own cell", (232, 80, 80)),
+    (0, "outside comm square", tuple(TX_COLORS[0].tolist())),
+    (1, "inside comm square", tuple(TX_COLORS[1].tolist())),
+    (2, "directly linked agent", tuple(TX_COLORS[2].tolist())),
+    (3, "own cell", tuple(TX_COLORS[3].tolist())),
 )
-AGENT_COLORS = np.array([
-    [31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40],
-    [148, 103, 189], [140, 86, 75], [227, 119, 194], [23, 190, 207],
-], dtype=np.uint8)
-MERGE_COLOR = (255, 215, 0)
-
 MAP_KINDS: tuple[str, ...] = ("specific", "collaborative", "transmission")  # obs channel order
 
 # 2-D draw order (higher on top).

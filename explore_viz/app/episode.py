@@ -1,0 +1,63 @@
+"""What the app shows of the running episode besides the env: last rewards and actions, returns,
+merges, the coverage history (plots) and the robot pose trails (TurtleBot3 world)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from explore_viz.env.grid import ACTION_NAMES, UNKNOWN
+
+
+def collaborative_coverage(env: Any, agent: str) -> float:
+    """Share of the free cells that `agent`'s collaborative map knows."""
+    free = env.arena == 0
+    known = env.collaborative_map(agent) != UNKNOWN
+    return float((known & free).sum() / max(1, free.sum()))
+
+
+def robot_poses(env: Any, agents: list[str]) -> dict[str, tuple[float, float, float]] | None:
+    poses = getattr(env, "robot_poses", None)
+    return None if poses is None else {a: tuple(map(float, poses[a])) for a in agents}
+
+
+class Episode:
+    """Readouts of one episode, from its reset on; `record` adds one step."""
+
+    def __init__(self, env: Any, agents: list[str]) -> None:
+        self.agents = list(agents)
+        n = len(agents)
+        self.done = False
+        self.rewards = np.zeros(n)
+        self.returns = np.zeros(n)
+        self.last_actions = ["-"] * n
+        self.merge_pairs: list[tuple[int, int]] = []
+        self.history: dict[str, list[float]] = {"step": [0.0], "team": [float(env.team_coverage)],
+                                                "d_shared": [float(env.d_shared)]}
+        for a in agents:
+            self.history[a] = [collaborative_coverage(env, a)]
+        poses = robot_poses(env, agents)
+        self.pose_trails = None if poses is None else {a: [p] for a, p in poses.items()}
+
+    def record(self, env: Any, actions: dict[str, int], rewards: dict, terms: dict, truncs: dict,
+               infos: dict) -> None:
+        """The step just taken in `env` with `actions` and what env.step returned."""
+        agents = self.agents
+        self.rewards = np.array([float(rewards.get(a, 0.0)) for a in agents])
+        self.returns += self.rewards
+        self.last_actions = [ACTION_NAMES[int(infos.get(a, {}).get("action", actions[a]))] for a in agents]
+        idx = {a: i for i, a in enumerate(agents)}
+        pairs = {tuple(sorted((idx[a], idx[b]))) for a in agents for b in infos.get(a, {}).get("merged_with", [])}
+        self.merge_pairs = sorted(pairs)
+        self.done = all(terms.get(a, False) or truncs.get(a, False) for a in agents)
+        h = self.history
+        h["step"].append(float(env.step_count))
+        h["team"].append(float(env.team_coverage))
+        h["d_shared"].append(float(env.d_shared))
+        for a in agents:
+            h[a].append(float(infos.get(a, {}).get("coverage", collaborative_coverage(env, a))))
+        poses = robot_poses(env, agents)
+        if poses is not None and self.pose_trails is not None:
+            for a, p in poses.items():
+                self.pose_trails[a].append(p)

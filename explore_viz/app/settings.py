@@ -1,0 +1,49 @@
+"""The ranges of the app's settings, checked on the server whatever the browser sent."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from explore_viz.errors import UserError
+
+SPEED_RANGE = (0.5, 240.0)  # steps per second while playing (the slider offers 1-60)
+SCENE_HZ_RANGE = (1.0, 60.0)  # 3-D scene redraws per second while playing (slider and --scene-hz)
+SEED_LIMIT = 2**32  # seeds are 0 .. SEED_LIMIT - 1 (numpy needs >= 0, torch < 2**64)
+
+
+def _number(value: Any) -> float:
+    if isinstance(value, bool):
+        return math.nan
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def checked_seed(seed: Any) -> int:
+    """`seed` as an int when it is a whole number in 0 .. SEED_LIMIT - 1, else UserError."""
+    v = _number(seed) if isinstance(seed, (int, float, np.integer, np.floating)) else math.nan
+    if not (math.isfinite(v) and v.is_integer() and 0 <= v < SEED_LIMIT):
+        raise UserError(f"seed must be a whole number 0..{SEED_LIMIT - 1}, got {seed!r}")
+    return int(seed)
+
+
+def checked_speed(steps_per_s: Any) -> float:
+    """`steps_per_s` as a float when it is a number in SPEED_RANGE, else UserError."""
+    lo, hi = SPEED_RANGE
+    v = _number(steps_per_s)
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise UserError(f"speed must be {lo:g}..{hi:g} steps per second, got {steps_per_s!r}")
+    return v
+
+
+def checked_scene_hz(hz: Any, flag: str = "--scene-hz") -> float:
+    """`hz` as a float when it is in SCENE_HZ_RANGE, else UserError naming `flag`."""
+    lo, hi = SCENE_HZ_RANGE
+    v = _number(hz)
+    if not (math.isfinite(v) and lo <= v <= hi):
+        raise UserError(f"{flag} {hz!r} is not in {lo:g}..{hi:g} (3-D redraws per second while playing)")
+    return v

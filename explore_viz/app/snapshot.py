@@ -1,0 +1,105 @@
+"""What the view draws: a `Snapshot` of the session, copied under its lock, and the env it reads.
+
+No viser here: the scene and panels take a Snapshot and never touch the env.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Protocol
+
+import numpy as np
+
+from explore_viz.env import metrics
+from explore_viz.env.grid import network_ids
+
+WORLD_GRID = "grid"
+WORLD_TURTLEBOT = "turtlebot"
+
+
+class SimEnv(Protocol):
+    """What the app needs from an env: ExplorationEnv and TurtleBotEnv both provide it."""
+
+    config: Any
+    arena: np.ndarray
+    positions: dict[str, tuple[int, int]]
+    step_count: int
+    links: np.ndarray
+    trajectories: dict[str, list[tuple[int, int]]]
+    d_shared: int
+    team_coverage: float
+    possible_agents: list[str]
+
+    def reset(self, seed: int | None = ..., options: dict | None = ...) -> tuple[dict, dict]: ...
+    def step(self, actions: dict[str, int]) -> tuple[dict, dict, dict, dict, dict]: ...
+    def agent_specific_map(self, agent: str) -> np.ndarray: ...
+    def collaborative_map(self, agent: str) -> np.ndarray: ...
+    def transmission_map(self, agent: str) -> np.ndarray: ...
+
+
+@dataclasses.dataclass
+class Snapshot:
+    """Everything the view draws, copied under the lock."""
+
+    world: str
+    n: int
+    cell_size: float
+    agents: list[str]
+    step: int
+    done: bool
+    arena: np.ndarray  # uint8 [n, n] 0/1
+    arena_version: int
+    step_version: int
+    positions: np.ndarray  # int [N, 2] (y, x)
+    starts: list[tuple[int, int]]
+    maps: np.ndarray  # uint8 [N, 3, n, n] specific, collaborative, transmission
+    links: np.ndarray  # bool [N, N]
+    networks: np.ndarray  # int [N]
+    merge_pairs: list[tuple[int, int]]  # agent index pairs that exchanged maps this step
+    trajectories: list[np.ndarray]  # per agent int [T, 2]
+    coverage: np.ndarray  # float [N] collaborative-map coverage of free cells
+    team_coverage: float
+    jaccard: float
+    d_shared: int
+    rewards: np.ndarray  # float [N] last step
+    returns: np.ndarray  # float [N] since reset
+    last_actions: list[str]
+    history: dict[str, np.ndarray]
+    playing: bool
+    speed: float
+    policy: str
+    study_case: int
+    seed: int
+    always_comm: bool
+    forced: list[str]
+    manual_actions: list[int]  # per agent, used when the policy is 'manual'
+    edits: int
+    detection_pad: int
+    comm_pad: int
+    robot_poses: dict[str, tuple[float, float, float]] | None
+    pose_trails: list[np.ndarray] | None  # per agent float [T, 3] (x, y, yaw), TurtleBot3 world
+    boxes: list[tuple[float, float, float, float, float]]  # (x, y, w, h, yaw), TurtleBot3 world
+    scans: np.ndarray | None  # float32 [N, 360] laser ranges (m), TurtleBot3 world
+    recording: bool  # steps are being recorded now
+    record_path: str | None  # where the current or last recording goes (None: in memory)
+    recorded: bool  # a current or finished recording can be exported
+
+
+def env_fields(env: SimEnv, agents: list[str]) -> dict[str, Any]:
+    """The Snapshot fields read from the env (copies), by name."""
+    maps = np.stack([np.stack([env.agent_specific_map(a), env.collaborative_map(a),
+                               env.transmission_map(a)]) for a in agents]).astype(np.uint8)
+    links = np.asarray(env.links, dtype=bool)
+    poses = getattr(env, "robot_poses", None)
+    scans = getattr(env, "scans", None)
+    return {
+        "step": int(env.step_count),
+        "arena": np.asarray(env.arena, dtype=np.uint8).copy(),
+        "positions": np.array([env.positions[a] for a in agents], dtype=int),
+        "maps": maps, "links": links, "networks": np.asarray(network_ids(links)),
+        "trajectories": [np.array(env.trajectories[a], dtype=int).reshape(-1, 2) for a in agents],
+        "team_coverage": float(env.team_coverage),
+        "jaccard": float(metrics.mean_jaccard(maps[:, 0])), "d_shared": int(env.d_shared),
+        "robot_poses": dict(poses) if poses is not None else None,
+        "scans": None if scans is None else np.stack([np.asarray(scans[a], dtype=np.float32) for a in agents]),
+    }
