@@ -52,7 +52,16 @@ def read_json(path: str | os.PathLike, kind: str = "file") -> Any:
         raise ValueError(f"{p}: not a text file") from None
     except OSError as e:
         raise ValueError(f"{p}: cannot read ({e.strerror})") from None
+    return parse_json(text, str(p))
+
+
+def parse_json(data: str | bytes, source: str) -> Any:
+    """Parse JSON text or UTF-8 bytes (an upload); ``ValueError`` in one line naming ``source``."""
+    try:
+        text = data.decode("utf-8") if isinstance(data, (bytes, bytearray)) else data
+    except UnicodeDecodeError:
+        raise ValueError(f"{source}: not a text file") from None
     try:
         return json.loads(text)
     except json.JSONDecodeError as e:
-        raise ValueError(f"{p}: not valid JSON (line {e.lineno}: {e.msg})") from None
+        raise ValueError(f"{source}: not valid JSON (line {e.lineno}: {e.msg})") from None

@@ -15,19 +15,15 @@ import numpy as np
 
 from explore_viz.env.arena import Arena, arena_from_dict, arena_json, save_arena
 from explore_viz.errors import UserError
-from explore_viz.fileio import read_json
+from explore_viz.fileio import parse_json, read_json
 
 
 def json_from_bytes(content: bytes, source: str) -> Any:
     """Parse uploaded JSON; UserError naming `source` on any problem."""
     try:
-        text = bytes(content).decode("utf-8")
-    except UnicodeDecodeError:
-        raise UserError(f"{source}: not a text file") from None
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise UserError(f"{source}: not valid JSON (line {e.lineno}: {e.msg})") from None
+        return parse_json(bytes(content), source)
+    except ValueError as err:
+        raise UserError(str(err)) from None
 
 
 def json_from_file(path: str | os.PathLike, kind: str) -> Any:

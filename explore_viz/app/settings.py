@@ -14,36 +14,38 @@ SCENE_HZ_RANGE = (1.0, 60.0)  # 3-D scene redraws per second while playing (slid
 SEED_LIMIT = 2**32  # seeds are 0 .. SEED_LIMIT - 1 (numpy needs >= 0, torch < 2**64)
 
 
-def _number(value: Any) -> float:
+def _in_range(value: Any, lo: float, hi: float) -> float | None:
+    """`value` as a float when it is a number in lo..hi, else None."""
     if isinstance(value, bool):
-        return math.nan
+        return None
     try:
-        return float(value)
+        v = float(value)
     except (TypeError, ValueError):
-        return math.nan
+        return None
+    return v if math.isfinite(v) and lo <= v <= hi else None
 
 
 def checked_seed(seed: Any) -> int:
     """`seed` as an int when it is a whole number in 0 .. SEED_LIMIT - 1, else UserError."""
-    v = _number(seed) if isinstance(seed, (int, float, np.integer, np.floating)) else math.nan
-    if not (math.isfinite(v) and v.is_integer() and 0 <= v < SEED_LIMIT):
+    numeric = isinstance(seed, (int, float, np.integer, np.floating))
+    v = _in_range(seed, 0, SEED_LIMIT - 1) if numeric else None
+    if v is None or not v.is_integer():
         raise UserError(f"seed must be a whole number 0..{SEED_LIMIT - 1}, got {seed!r}")
     return int(seed)
 
 
 def checked_speed(steps_per_s: Any) -> float:
     """`steps_per_s` as a float when it is a number in SPEED_RANGE, else UserError."""
-    lo, hi = SPEED_RANGE
-    v = _number(steps_per_s)
-    if not (math.isfinite(v) and lo <= v <= hi):
-        raise UserError(f"speed must be {lo:g}..{hi:g} steps per second, got {steps_per_s!r}")
+    v = _in_range(steps_per_s, *SPEED_RANGE)
+    if v is None:
+        raise UserError(f"speed must be {SPEED_RANGE[0]:g}..{SPEED_RANGE[1]:g} steps per second, got {steps_per_s!r}")
     return v
 
 
 def checked_scene_hz(hz: Any, flag: str = "--scene-hz") -> float:
     """`hz` as a float when it is in SCENE_HZ_RANGE, else UserError naming `flag`."""
-    lo, hi = SCENE_HZ_RANGE
-    v = _number(hz)
-    if not (math.isfinite(v) and lo <= v <= hi):
+    v = _in_range(hz, *SCENE_HZ_RANGE)
+    if v is None:
+        lo, hi = SCENE_HZ_RANGE
         raise UserError(f"{flag} {hz!r} is not in {lo:g}..{hi:g} (3-D redraws per second while playing)")
     return v
