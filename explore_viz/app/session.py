@@ -24,10 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from explore_viz.app import arena_files, layout
+import explore_viz.app.arena_files as arena_files
+import explore_viz.app.layout as layout
+from explore_viz.app.episode import Episode
 from explore_viz.app.layout import EditRefused, check_layout
 from explore_viz.app.policies import default_policy, make_policy
-from explore_viz.app.episode import Episode
 from explore_viz.app.recording import SessionRecording
 from explore_viz.app.settings import checked_seed, checked_speed
 from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT, SimEnv, Snapshot, env_fields
