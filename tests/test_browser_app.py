@@ -320,3 +320,18 @@ def test_drag_start_positions_in_the_browser(live: Live) -> None:
             c.camera.position, c.camera.look_at = cam.position, cam.look_at
         page.wait_for_timeout(1000)
 
+
+
+def test_a_negative_seed_typed_in_is_refused_and_step_still_works(live: Live) -> None:
+    """#20: seed -5 typed into the Seed field used to leave the session stuck (Step, Reset and
+    New random arena all failed). Now the tab is told why and nothing changes."""
+    _restart(live)
+    page = live.page
+    field = page.get_by_label("Seed", exact=True)
+    field.fill("-5")
+    field.press("Enter")
+    _wait_text(page, r"seed must be a whole number")
+    assert live.session.seed == 0
+    _button(page, "Step").click()
+    _wait_text(page, r"Step\s+1\b")
+    assert live.session.snapshot().step == 1
