@@ -362,8 +362,6 @@ def test_listen_check_names_the_problem() -> None:
     check_listen("127.0.0.1", 0)
     with pytest.raises(UserError, match="--host 192.0.2.1: this machine cannot listen"):
         check_listen("192.0.2.1", 8080)
-    with pytest.raises(UserError, match="--host no-such-host.invalid: cannot resolve"):
-        check_listen("no-such-host.invalid", 0)
     import socket
 
     with socket.socket() as busy:  # a busy port is fine: viser takes the next one

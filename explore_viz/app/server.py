@@ -66,7 +66,7 @@ def check_listen(host: str, port: int) -> None:
     try:
         addrs = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
     except (socket.gaierror, UnicodeError) as err:
-        raise UserError(f"--host {host}: cannot resolve it ({err})") from None
+        raise UserError(f"--host {host}: cannot resolve it ({getattr(err, 'strerror', None) or err})") from None
     problem: OSError | None = None
     for family, kind, proto, _, addr in addrs:
         try:
