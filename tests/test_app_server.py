@@ -20,7 +20,8 @@ import pytest
 
 from explore_viz.app.images import MAP_LABELS, decode_png, map_image
 from explore_viz.app.layout import EditRefused
-from explore_viz.app.scene import OVERLAY_SCALE, grid_heading
+from explore_viz.app.geometry import grid_heading
+from explore_viz.app.scene import OVERLAY_SCALE
 from explore_viz.app.session import Session
 from explore_viz.app.viser_png import png_of
 from explore_viz.errors import UserError
@@ -306,7 +307,7 @@ def test_drag_start_snaps_to_cell(app) -> None:
 
 
 def test_path_segments_merge_runs_and_repeats() -> None:
-    from explore_viz.app.scene import path_segments
+    from explore_viz.app.geometry import path_segments
 
     # right, right, stay, back left (a repeat), diagonal down-right... in (y, x)
     path = np.array([[1, 1], [1, 2], [1, 3], [1, 3], [1, 2], [2, 3], [3, 4], [3, 3]])

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from explore_viz.app.scene import ray_to_cell
+from explore_viz.app.geometry import ray_to_cell
 from explore_viz.app.layout import EditRefused, check_layout, free_components
 from explore_viz.app.session import Session
 from explore_viz.errors import UserError
