@@ -327,10 +327,3 @@ class CoordinatedBatch(FrontierBatch):
     def first_move_bits(self, coll: np.ndarray, trans: np.ndarray, py: np.ndarray, px: np.ndarray) -> np.ndarray:
         return _coordinated_moves(coll, np.ascontiguousarray(trans), MOVES, self.cost_per_cell, self.radius)
 
-
-def random_actions(masks: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Uniform over the allowed actions of each agent; masks int8[..., 10]."""
-    allowed = masks.astype(bool)
-    allowed |= ~allowed.any(axis=-1, keepdims=True)
-    keys = rng.random(allowed.shape)
-    return np.argmax(np.where(allowed, keys, -1.0), axis=-1).astype(np.int64)
