@@ -7,8 +7,11 @@ module is imported (so ``explore-viz serve`` does not pay for torch it does not 
 
 from __future__ import annotations
 
+import contextlib
 import importlib
+import io
 import os
+import re
 import sys
 from typing import Callable
 
@@ -81,6 +84,58 @@ def _merge_repeated(argv: list[str], flag: str) -> list[str]:
     return out + ([flag, *values] if values else [])
 
 
+_BOX_EDGE = re.compile(r"^[\s│╭╮╰╯─]*$")
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+
+
+def parse_error_line(box: str) -> str:
+    """tyro's parse-error box (5-9 lines) as one line: its first section, plus the option it
+    suggests ("Perhaps you meant: ...") when there is one."""
+    sections: list[list[str]] = [[]]
+    for raw in _ANSI.sub("", box).splitlines():
+        line = raw.strip().strip("│").strip()
+        if line.startswith("╭") or line.startswith("╰"):
+            continue
+        if not line or _BOX_EDGE.match(line):  # a rule between sections
+            if sections[-1]:
+                sections.append([])
+            continue
+        sections[-1].append(line)
+    sections = [sec for sec in sections if sec]
+    if not sections:
+        return "bad arguments"
+    message = " ".join(sections[0])
+    message = re.sub(r"^Error parsing (\S+): ", r"\1: ", message).rstrip(".")
+    for sec in sections[1:]:
+        if sec[0].startswith("Perhaps you meant") and len(sec) > 1:
+            message += f" (did you mean {sec[1].split()[0]}?)"
+    return message
+
+
+def _parse_args(args_cls: type, argv: list[str], prog: str) -> object:
+    """tyro.cli with its box kept for --help but a bad value reported as one line."""
+    import tyro
+
+    if any(a in ("-h", "--help") for a in argv):
+        return tyro.cli(args_cls, args=argv, prog=prog)
+    captured = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(captured):
+            return tyro.cli(args_cls, args=argv, prog=prog)
+    except SystemExit as exit_:
+        if exit_.code in (0, None):
+            sys.stderr.write(captured.getvalue())
+            raise
+        raise UserError(f"{parse_error_line(captured.getvalue())}; see {prog} --help") from None
+
+
+def _check_seed(args: object) -> None:
+    # numpy's own message ("expected non-negative integer") names no flag
+    seed = getattr(args, "seed", None)
+    if isinstance(seed, int) and seed < 0:
+        raise UserError(f"--seed must be a non-negative integer, got {seed}")
+
+
 def _bench(argv: list[str]) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print("usage: explore-viz bench [" + "|".join(BENCHES) + "]\n")
@@ -115,11 +170,10 @@ def main(argv: list[str] | None = None) -> int:
         module, args_name, run_name, _ = COMMANDS[command]
         args_cls = _load(module, args_name, command)
         run = _load(module, run_name, command)
-        import tyro
-
         if command == "evaluate":
             rest = _merge_repeated(rest, "--policy")
-        args = tyro.cli(args_cls, args=rest, prog=f"explore-viz {command}")
+        args = _parse_args(args_cls, rest, f"explore-viz {command}")
+        _check_seed(args)
         if command == "simulate":  # the robots layer is below the recorder: hand it in from here
             from explore_viz.record import Recorder
 

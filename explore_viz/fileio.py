@@ -56,3 +56,41 @@ def read_json(path: str | os.PathLike, kind: str = "file") -> Any:
         return json.loads(text)
     except json.JSONDecodeError as e:
         raise ValueError(f"{p}: not valid JSON (line {e.lineno}: {e.msg})") from None
+    except RecursionError:
+        raise ValueError(f"{p}: JSON nested too deeply") from None
+
+
+def check_writable_output(path: str | os.PathLike, flag: str, kind: str = "folder") -> Path:
+    """Raise ``ValueError`` (one line naming ``flag``) unless ``path`` can be written: call it
+    before the work whose results go there, so bad output paths lose nothing.
+
+    ``kind="folder"``: ``path`` is an existing folder or can be created (its nearest existing
+    ancestor is a writable folder). ``kind="file"``: ``path`` is not a folder and its folder is
+    (or can be created) writable. Writability is tried by creating and removing a temp file:
+    permission bits alone lie for root and on some mounts.
+    """
+    if kind not in ("folder", "file"):
+        raise ValueError(f"kind must be 'folder' or 'file', got {kind!r}")
+    p = Path(path).expanduser()
+    if kind == "folder":
+        if p.exists() and not p.is_dir():
+            raise ValueError(f"{flag} {p}: is a file, expected a folder")
+        folder = p
+    else:
+        if p.is_dir():
+            raise ValueError(f"{flag} {p}: is a folder, expected a file path")
+        folder = p.parent
+    existing = folder
+    while not existing.exists():
+        if existing.parent == existing:
+            break
+        existing = existing.parent
+    if not existing.is_dir():
+        raise ValueError(f"{flag} {p}: {existing} is a file, not a folder")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=".explore-viz-", suffix=".tmp", dir=existing)
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as e:
+        raise ValueError(f"{flag} {p}: cannot write in {existing} ({e.strerror or e})") from None
+    return p  # an existing read-only file is fine: atomic writes replace it

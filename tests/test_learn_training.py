@@ -12,7 +12,7 @@ import torch
 
 from explore_viz.env import BatchedExplorationEnv, EnvConfig
 from explore_viz.errors import UserError
-from explore_viz.learn.checkpoint import load_tensors
+from explore_viz.learn.checkpoint import load_tensors, read_checkpoint_state
 from explore_viz.learn.evaluate import EvaluateArgs, mean_episode_return, run_evaluate
 from explore_viz.learn.happo import Happo, HappoConfig
 from explore_viz.learn.policy import FrontierPolicy, NetworkPolicy, RandomPolicy, load_policy
@@ -163,7 +163,7 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path) -> None:
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.time() + 60
-        while not (out / "checkpoint" / "state.json").is_file() and time.time() < deadline:
+        while not (out / "checkpoint" / "state.safetensors").is_file() and time.time() < deadline:
             time.sleep(0.2)
         time.sleep(1.0)  # a few updates
         proc.send_signal(signal.SIGINT)
@@ -173,7 +173,7 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path) -> None:
             proc.kill()
     assert proc.returncode == 0, output
     assert "interrupted" in output
-    state = json.loads((out / "checkpoint" / "state.json").read_text())
+    state = read_checkpoint_state(out / "checkpoint")
     assert state["update_idx"] >= 1  # saved at the interruption, not only at the start
     rows = list(csv.DictReader(open(out / "train.csv")))
     assert len(rows) == state["update_idx"]

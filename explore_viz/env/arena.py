@@ -7,6 +7,7 @@ Arena JSON (DESIGN.md): ``{"name", "cell_size", "rows": [...], "starts": [[y, x]
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -60,12 +61,28 @@ def validate_arena(grid: np.ndarray, n: int | None = None, n_agents: int = 1) ->
     return a
 
 
+def _cell_index(v: object) -> int:
+    """A whole number as an int; 1.5, True, NaN or "3" raise (int() would quietly truncate)."""
+    if isinstance(v, (bool, np.bool_)):
+        raise TypeError(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)) and float(v).is_integer():
+        return int(v)
+    raise ValueError(v)
+
+
 def validate_starts(grid: np.ndarray, starts: Sequence[Sequence[int]], n_agents: int) -> list[Start]:
     """Return starts as a list of ``(y, x)`` or raise ``ValueError`` naming the problem."""
     n = grid.shape[0]
+    pts = []
     try:
-        pts = [tuple(int(v) for v in s) for s in starts]
-    except (TypeError, ValueError):
+        for k, s in enumerate(starts):
+            try:
+                pts.append(tuple(_cell_index(v) for v in s))
+            except (TypeError, ValueError):
+                raise ValueError(f"start of agent_{k} {s!r} must be a (y, x) pair of whole numbers") from None
+    except TypeError:
         raise ValueError("starts must be a list of (y, x) integer pairs") from None
     if len(pts) != n_agents:
         raise ValueError(f"expected {n_agents} starts (one per agent), got {len(pts)}")
@@ -187,8 +204,9 @@ def arena_from_dict(d: object, source: str = "arena") -> Arena:
         raise ValueError(f"{source}: rows may only hold '#' and '.', found {sorted(chars - {'#', '.'})}")
     grid = np.flipud(np.array([[c == "#" for c in r] for r in rows], dtype=np.uint8)).copy()
     cell_size = d.get("cell_size", 0.5)
-    if not isinstance(cell_size, (int, float)) or cell_size <= 0:
-        raise ValueError(f"{source}: 'cell_size' must be a positive number")
+    if isinstance(cell_size, bool) or not isinstance(cell_size, (int, float)) or not (
+            math.isfinite(cell_size) and cell_size > 0):
+        raise ValueError(f"{source}: 'cell_size' must be a positive number, got {json.dumps(cell_size)}")
     name = d.get("name", "arena")
     if not isinstance(name, str):
         raise ValueError(f"{source}: 'name' must be a string")

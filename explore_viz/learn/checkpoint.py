@@ -14,7 +14,7 @@ import torch
 from safetensors.torch import load_file, save
 
 from explore_viz.errors import UserError
-from explore_viz.fileio import atomic_write_bytes, atomic_write_text
+from explore_viz.fileio import atomic_write_bytes, atomic_write_text, read_json
 
 
 def save_tensors_atomic(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str] | None = None) -> None:
@@ -42,13 +42,69 @@ def load_tensors(path: str | Path) -> dict[str, torch.Tensor]:
 
 
 def load_json(path: str | Path) -> Any:
+    """Parse a JSON file; a UserError naming the file if it is missing, binary or malformed."""
     path = Path(path)
     if not path.is_file():
         raise UserError(f"missing file: {path}")
     try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise UserError(f"{path} is not valid JSON: {exc}") from None
+        return read_json(path)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+
+
+# --- training checkpoints ----------------------------------------------------------------------
+# One file, ``<folder>/state.safetensors``: the tensors, with the JSON state in its header. It is
+# written atomically, so a kill at any instant leaves the previous checkpoint or the new one.
+# Checkpoints of the earlier two-file layout (the JSON state in ``state.json`` next to it) still load.
+
+CHECKPOINT_FILE = "state.safetensors"
+LEGACY_STATE_FILE = "state.json"
+
+
+def has_checkpoint(folder: str | Path) -> bool:
+    folder = Path(folder)
+    return (folder / CHECKPOINT_FILE).is_file() or (folder / LEGACY_STATE_FILE).is_file()
+
+
+def save_checkpoint(folder: str | Path, tensors: dict[str, torch.Tensor], state: dict[str, Any]) -> None:
+    folder = Path(folder)
+    header = {"update": str(state.get("update_idx", -1)), "state": json.dumps(state)}
+    save_tensors_atomic(folder / CHECKPOINT_FILE, tensors, metadata=header)
+    (folder / LEGACY_STATE_FILE).unlink(missing_ok=True)  # stale once the new file is in place
+
+
+def read_checkpoint_state(folder: str | Path) -> dict[str, Any]:
+    """The JSON state of the checkpoint in ``folder`` (UserError naming the problem)."""
+    from safetensors import safe_open
+
+    folder = Path(folder)
+    path = folder / CHECKPOINT_FILE
+    if not path.is_file():
+        raise UserError(f"missing checkpoint file: {path}")
+    try:
+        with safe_open(str(path), "pt") as f:
+            header = f.metadata() or {}
+    except Exception as exc:  # corrupt / not a safetensors file
+        raise UserError(f"cannot read checkpoint {path}: {exc}") from None
+    if "state" in header:
+        try:
+            state = json.loads(header["state"])
+        except json.JSONDecodeError as exc:
+            raise UserError(f"checkpoint {path}: bad state ({exc})") from None
+    else:  # the two-file layout
+        state = load_json(folder / LEGACY_STATE_FILE)
+    if not isinstance(state, dict) or "update_idx" not in state:
+        raise UserError(f"checkpoint {path}: no training state in it")
+    saved_update = int(header.get("update", -1))
+    if saved_update != int(state["update_idx"]):
+        raise UserError(f"checkpoint {folder} is inconsistent (weights of update {saved_update}, "
+                        f"state of update {state['update_idx']}); delete it to start over")
+    return state
+
+
+def load_checkpoint(folder: str | Path) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    state = read_checkpoint_state(folder)
+    return load_tensors(Path(folder) / CHECKPOINT_FILE), state
 
 
 # --- module weights -------------------------------------------------------------------------

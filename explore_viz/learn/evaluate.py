@@ -15,6 +15,8 @@ takes the argmax).
 from __future__ import annotations
 
 import csv
+import io
+import json
 import math
 import os
 import time
@@ -29,8 +31,7 @@ from tqdm import tqdm
 
 from explore_viz.env import BatchedExplorationEnv, EnvConfig, load_arena, metrics
 from explore_viz.errors import UserError
-from explore_viz.fileio import atomic_write_text
-from explore_viz.learn import checkpoint as ckpt
+from explore_viz.fileio import atomic_write_bytes, atomic_write_text, check_writable_output
 from explore_viz.learn.paper import markdown_table
 
 EVAL_SEED_OFFSET = 10**6
@@ -61,6 +62,7 @@ class Task:
     arena: np.ndarray | None = None
     starts: list[tuple[int, int]] | None = None
     name: str | None = None
+    source: str | None = None  # the arena file
 
 
 def eval_seed(seed: int, j: int) -> int:
@@ -84,14 +86,25 @@ def make_tasks(episodes: int, seed: int, arenas: Path | None) -> list[Task]:
     loaded = []
     for f in files:
         try:
-            loaded.append(load_arena(f))
+            loaded.append((load_arena(f), str(f)))
         except ValueError as e:
             raise UserError(str(e)) from None
     tasks = []
     for j in range(episodes):
-        a = loaded[j % len(loaded)]
-        tasks.append(Task(j, eval_seed(seed, j), a.grid, a.starts, a.name))
+        a, source = loaded[j % len(loaded)]
+        tasks.append(Task(j, eval_seed(seed, j), a.grid, a.starts, a.name, source))
     return tasks
+
+
+def check_tasks(tasks: Sequence[Task], config: EnvConfig) -> None:
+    """Arena files that do not fit the environment fail here, before the first episode."""
+    n = config.grid_size
+    for t in tasks:
+        if t.arena is not None and t.arena.shape != (n, n):
+            raise UserError(f"--arenas {t.source}: the arena is {t.arena.shape[0]}x{t.arena.shape[1]}, "
+                            f"the environment is {n}x{n}")
+        if t.starts is not None and len(t.starts) != config.n_agents:
+            raise UserError(f"--arenas {t.source}: {len(t.starts)} starts for {config.n_agents} agents")
 
 
 def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs: int = 10,
@@ -114,7 +127,7 @@ def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs
             else:
                 env.reset_env(b, arena=task.arena, starts=task.starts, seed=task.seed)
         except ValueError as e:
-            raise UserError(f"arena {task.name if task else ''}: {e}") from None
+            raise UserError(f"arena {(task.source or task.name) if task else ''}: {e}") from None
         policy.reset(np.array([b]))
 
     policy.reset()
@@ -233,24 +246,100 @@ def _nan_to_none(x: Any) -> Any:
     return x
 
 
+RESULTS_FORMAT = "explore-viz-results"
+RESULTS_VERSION = 2  # 1: coverage curves inline in results.json; 2: in curves.npz
+CURVE_SCALE = 10_000  # curves are rounded to 4 decimals: stored exactly as integers of 1e-4
+
+
+def save_results(out: Path, config: EnvConfig, args_dict: dict[str, Any],
+                 results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, Any]]) -> None:
+    """``results.json`` (arguments, summaries, one line per episode) and ``curves.npz`` (every
+    episode's per-step team coverage, compressed): small enough to commit, re-evaluations diff by
+    line. The curves are written first; ``read_results`` checks that the two agree."""
+    out.mkdir(parents=True, exist_ok=True)
+    names = list(results)
+    arrays: dict[str, np.ndarray] = {"policies": np.array(names, dtype=str)}
+    for i, name in enumerate(names):
+        parts = []
+        for r in results[name]:
+            units = np.rint(np.asarray(r.coverage_curve, dtype=np.float64) * CURVE_SCALE).astype(np.int64)
+            parts.append(np.diff(units, prepend=0))  # steady curves: mostly zeros, they compress well
+        arrays[f"coverage_delta_{i}"] = (np.concatenate(parts) if parts else np.zeros(0)).astype(np.int32)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(out / "curves.npz", buf.getvalue())
+    head = {"format": RESULTS_FORMAT, "version": RESULTS_VERSION, "args": args_dict, "env_config": config.to_dict(),
+            "summary": summaries,
+            "curves": "curves.npz: coverage_delta_<i> (policy i of 'policies'), per episode in order, "
+                      f"steps_run steps each, int differences of coverage x {CURVE_SCALE}"}
+    text = json.dumps(_nan_to_none(head), indent=2)[:-2] + ',\n  "episodes": {'
+    blocks = []
+    for name in names:
+        lines = [json.dumps(_nan_to_none({k: v for k, v in asdict(r).items() if k != "coverage_curve"}))
+                 for r in results[name]]
+        blocks.append(f"\n    {json.dumps(name)}: [\n      " + ",\n      ".join(lines) + "\n    ]")
+    atomic_write_text(out / "results.json", text + ",".join(blocks) + "\n  }\n}\n")
+
+
+def read_results(out: Path) -> tuple[EnvConfig, dict[str, Any], dict[str, list[metrics.EpisodeResult]],
+                                       dict[str, dict[str, Any]]]:
+    """(env config, arguments, episodes, summaries) of an evaluation folder, either version."""
+    from explore_viz.fileio import read_json
+
+    out = Path(out)
+    data = read_json(out / "results.json", "results")
+    if not isinstance(data, dict) or not isinstance(data.get("episodes"), dict):
+        raise UserError(f"{out / 'results.json'}: not an explore-viz results file")
+    fields = {f for f in metrics.EpisodeResult.__dataclass_fields__}
+    results = {name: [metrics.EpisodeResult(**{k: v for k, v in e.items() if k in fields}) for e in eps]
+               for name, eps in data["episodes"].items()}
+    if data.get("version", 1) >= 2:
+        try:
+            with np.load(out / "curves.npz", allow_pickle=False) as z:
+                stored = [str(n) for n in z["policies"]]
+                deltas = [z[f"coverage_delta_{i}"] for i in range(len(stored))]
+        except (OSError, KeyError, ValueError) as e:
+            raise UserError(f"{out / 'curves.npz'}: cannot read ({e})") from None
+        if stored != list(results):
+            raise UserError(f"{out / 'curves.npz'} does not match results.json (policies {stored})")
+        for (name, rs), delta in zip(results.items(), deltas):
+            lengths = [r.steps_run for r in rs]
+            if sum(lengths) != len(delta):
+                raise UserError(f"{out / 'curves.npz'} does not match results.json ({name}: {len(delta)} steps, "
+                                f"the episodes ran {sum(lengths)})")
+            for r, part in zip(rs, np.split(delta.astype(np.int64), np.cumsum(lengths)[:-1])):
+                r.coverage_curve = (np.cumsum(part) / CURVE_SCALE).tolist()
+    try:
+        config = EnvConfig.from_dict(data["env_config"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise UserError(f"{out / 'results.json'}: bad env_config ({e})") from None
+    return config, data.get("args", {}), results, data.get("summary", {})
+
+
+def compact_results(out: Path) -> None:
+    """Rewrite an evaluation folder's results in the current format (plots and CSV untouched)."""
+    config, args_dict, results, summaries = read_results(Path(out))
+    save_results(Path(out), config, args_dict, results, summaries)
+
+
 def write_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
                   results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]]) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    data = {"args": args_dict, "env_config": config.to_dict(), "summary": summaries,
-            "episodes": {name: [asdict(r) for r in rs] for name, rs in results.items()}}
-    ckpt.save_json_atomic(out / "results.json", _nan_to_none(data))
-    tmp = out / ".episodes.csv.tmp"
-    with open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["policy", "episode", "seed", "arena", "reached", "n_steps", "steps_run", "final_coverage",
-                    "jaccard", "d_shared"])
-        for name, rs in results.items():
-            for j, r in enumerate(rs):
-                w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
-                            r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
-    os.replace(tmp, out / "episodes.csv")
-    atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
-    plot_results(out, config, results)
+    try:
+        save_results(out, config, args_dict, results, summaries)
+        tmp = out / ".episodes.csv.tmp"
+        with open(tmp, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["policy", "episode", "seed", "arena", "reached", "n_steps", "steps_run", "final_coverage",
+                        "jaccard", "d_shared"])
+            for name, rs in results.items():
+                for j, r in enumerate(rs):
+                    w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
+                                r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
+        os.replace(tmp, out / "episodes.csv")
+        atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
+        plot_results(out, config, results)
+    except OSError as e:
+        raise UserError(f"--out {out}: cannot write ({e.strerror or e})") from None
 
 
 def plot_results(out: Path, config: EnvConfig, results: dict[str, list[metrics.EpisodeResult]]) -> None:
@@ -323,6 +412,9 @@ def run_evaluate(args: EvaluateArgs) -> int:
         raise UserError("--workers and --num-envs must be positive")
     config = resolve_config(args)
     tasks = make_tasks(args.episodes, args.seed, args.arenas)
+    check_tasks(tasks, config)
+    if args.out is not None:  # before the first episode: a bad --out must not cost the run
+        check_writable_output(args.out, "--out")
     results: dict[str, list[metrics.EpisodeResult]] = {}
     summaries: dict[str, dict[str, float]] = {}
     t0 = time.perf_counter()
@@ -338,7 +430,7 @@ def run_evaluate(args: EvaluateArgs) -> int:
     if args.out is not None:
         args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
         write_outputs(Path(args.out), config, args_dict, results, summaries)
-        print(f"wrote {Path(args.out) / 'results.json'}, results.md, episodes.csv, steps.png, coverage.png")
+        print(f"wrote {Path(args.out) / 'results.json'}, curves.npz, results.md, episodes.csv, steps.png, coverage.png")
     return 0
 
 
@@ -347,4 +439,5 @@ def quick_summary(results: Sequence[metrics.EpisodeResult]) -> dict[str, Any]:
 
 
 __all__ = ["EvaluateArgs", "run_evaluate", "run_episodes", "evaluate_policy", "make_tasks", "eval_seed",
-           "EVAL_SEED_OFFSET", "format_table", "quick_summary", "mean_episode_return"]
+           "EVAL_SEED_OFFSET", "format_table", "quick_summary", "mean_episode_return", "read_results",
+           "save_results", "compact_results", "check_tasks"]

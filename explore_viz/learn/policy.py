@@ -19,6 +19,7 @@ or float16 — loading restores float32) and ``policy.json``::
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 from typing import Any, Protocol, Sequence
@@ -28,6 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from explore_viz.env import EnvConfig
+from explore_viz.env.config import STUDY_CASES
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.baselines import FrontierBatch, random_actions
@@ -163,13 +165,33 @@ def read_policy_meta(path: str | Path) -> dict[str, Any]:
     if not path.is_dir():
         raise UserError(f"policy {path}: no such folder (or use 'frontier' / 'random')")
     meta = ckpt.load_json(path / "policy.json")
+    where = path / "policy.json"
     if not isinstance(meta, dict) or meta.get("format") != POLICY_FORMAT:
-        raise UserError(f"policy {path}: policy.json is not an explore-viz policy file")
+        raise UserError(f"{where}: not an explore-viz policy file")
     for key in ("arch", "grid_size", "n_agents"):
         if key not in meta:
-            raise UserError(f"policy {path}: policy.json lacks '{key}'")
+            raise UserError(f"{where}: lacks '{key}'")
     if meta["arch"] not in ARCHS:
-        raise UserError(f"policy {path}: unknown architecture {meta['arch']!r} (known: {', '.join(ARCHS)})")
+        raise UserError(f"{where}: unknown architecture {meta['arch']!r} (known: {', '.join(ARCHS)})")
+    for key in ("grid_size", "n_agents"):
+        value = meta[key]
+        if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
+            raise UserError(f"{where}: '{key}' must be a positive integer, got {json.dumps(value)}")
+    case = meta.get("study_case")
+    if case is not None and (isinstance(case, bool) or case not in STUDY_CASES):
+        raise UserError(f"{where}: 'study_case' must be one of {', '.join(map(str, STUDY_CASES))}, "
+                        f"got {json.dumps(case)}")
+    env_config = meta.get("env_config")
+    if env_config is not None:
+        if not isinstance(env_config, dict):
+            raise UserError(f"{where}: 'env_config' must be an object")
+        try:
+            config = EnvConfig.from_dict(env_config)
+        except (TypeError, ValueError) as e:
+            raise UserError(f"{where}: bad env_config ({e})") from None
+        for key, field in (("grid_size", "grid_size"), ("n_agents", "n_agents"), ("study_case", "study_case")):
+            if key in meta and meta[key] != getattr(config, field):
+                raise UserError(f"{where}: '{key}' is {meta[key]} but env_config says {getattr(config, field)}")
     return meta
 
 

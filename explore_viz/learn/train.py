@@ -2,10 +2,14 @@
 
 Output folder ``OUT`` (it is itself a policy folder, usable as ``--policy OUT`` at any time):
 
-    OUT/agent_<k>.safetensors, OUT/policy.json   the policy (updated at every checkpoint)
-    OUT/checkpoint/state.safetensors             weights, Adam state, torch RNG states
-    OUT/checkpoint/state.json                    run arguments, numpy RNG state, value norm, counters
+    OUT/agent_<k>.safetensors, OUT/policy.json   the policy (written at the start, updated at every checkpoint)
+    OUT/checkpoint/state.safetensors             one atomic file: weights, Adam state, torch RNG states and,
+                                                 in its header, run arguments, numpy RNG state, value norm, counters
     OUT/train.csv, OUT/train.png                 training curve (one row per update)
+
+A folder that already holds a policy or a run is refused unless ``--resume`` (continue it) or
+``--overwrite`` (start over in it). A kill at any instant leaves the last complete checkpoint
+resumable: the checkpoint file is written last and atomically, after the policy and the curve.
 
 Budget: ``--episodes N`` is the paper's unit (N × max_steps env steps); each update collects
 ``num_envs`` episode slots, so it runs ceil(N / num_envs) updates. ``--minutes`` stops earlier on
@@ -19,6 +23,7 @@ from __future__ import annotations
 import csv
 import math
 import shlex
+import shutil
 import signal
 import time
 from dataclasses import dataclass
@@ -30,6 +35,7 @@ from tqdm import tqdm
 
 from explore_viz.env import EnvConfig
 from explore_viz.errors import UserError
+from explore_viz.fileio import check_writable_output
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.happo import Happo, HappoConfig
 from explore_viz.learn.imitation import ImitationConfig, behaviour_clone
@@ -51,6 +57,7 @@ class TrainArgs:
     episodes: int = 10_000  # budget in episodes of max_steps steps (paper: 10,000)
     seed: int = 0
     resume: bool = False
+    overwrite: bool = False  # start a fresh run in an --out folder that holds a policy or another run
     num_envs: int = 8  # envs per rollout
     minutes: float | None = None  # wall-clock budget of the HAPPO phase; stops (and saves) when spent
     grid_size: int = 50
@@ -115,13 +122,11 @@ class Run:
 
     def save(self, trainer: Happo, wall_s: float, extra: dict[str, Any]) -> None:
         tensors, meta = trainer.state_tensors()
-        update = trainer.update_idx
-        ckpt.save_tensors_atomic(self.ckpt_dir / "state.safetensors", tensors, metadata={"update": str(update)})
         meta.update({"identity": _identity(self.args), "wall_s": wall_s, "extra": extra})
-        ckpt.save_json_atomic(self.ckpt_dir / "state.json", meta)
+        ckpt.save_checkpoint(self.ckpt_dir, tensors, meta)
 
     def load(self, trainer: Happo) -> dict[str, Any]:
-        meta = ckpt.load_json(self.ckpt_dir / "state.json")
+        meta = ckpt.read_checkpoint_state(self.ckpt_dir)
         ident = _identity(self.args)
         saved = meta.get("identity", {})
         defaults = _identity(TrainArgs())
@@ -131,16 +136,16 @@ class Run:
             k = diff[0]
             raise UserError(f"--resume: {k} is {ident[k]!r} but the checkpoint in {self.ckpt_dir} used "
                             f"{saved.get(k, defaults[k])!r}")
-        from safetensors import safe_open
-
-        path = self.ckpt_dir / "state.safetensors"
-        with safe_open(str(path), "pt") as f:
-            saved_update = int((f.metadata() or {}).get("update", -1))
-        if saved_update != int(meta["update_idx"]):
-            raise UserError(f"--resume: {self.ckpt_dir} is inconsistent (weights of update {saved_update}, "
-                            f"state of update {meta['update_idx']}); delete it to start over")
-        trainer.load_state_tensors(ckpt.load_tensors(path), meta)
+        trainer.load_state_tensors(ckpt.load_tensors(self.ckpt_dir / ckpt.CHECKPOINT_FILE), meta)
         return meta
+
+    def holds(self) -> list[str]:
+        """What of a policy or a run ``out`` already holds (files this run would replace)."""
+        if not self.out.is_dir():
+            return []
+        found = ["checkpoint"] if ckpt.has_checkpoint(self.ckpt_dir) else []  # not a half-written first one
+        found += [n for n in ("policy.json", "train.csv", "train.png") if (self.out / n).exists()]
+        return found + sorted(p.name for p in self.out.glob("agent_*.safetensors"))
 
     def csv_rows(self) -> list[dict[str, str]]:
         if not self.csv_path.is_file():
@@ -197,6 +202,42 @@ def _final_eval(out: Path, config: EnvConfig, episodes: int, seed: int) -> dict[
 
 
 def run_train(args: TrainArgs) -> int:
+    # A run that fails leaves no empty --out folders behind (only those it created).
+    created = [p for p in (Path(args.out), *Path(args.out).parents) if not p.exists()]
+    try:
+        return _run_train(args)
+    except BaseException:
+        for p in created:  # deepest first
+            try:
+                p.rmdir()
+            except OSError:  # not empty (a checkpoint, a policy): keep it
+                break
+        raise
+
+
+def _check_out(run: Run, args: TrainArgs) -> None:
+    """Refuse an --out that cannot be written, or whose policy or run this one would destroy."""
+    try:
+        check_writable_output(run.out, "--out")
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if args.resume and args.overwrite:
+        raise UserError("--resume continues the run in --out, --overwrite starts over: pass one of them")
+    has_ckpt = ckpt.has_checkpoint(run.ckpt_dir)
+    if args.resume:
+        if not has_ckpt:
+            raise UserError(f"--resume: no checkpoint in {run.ckpt_dir}")
+        return
+    held = run.holds()
+    if held and not args.overwrite:
+        if has_ckpt:
+            raise UserError(f"{run.out} already holds a training run: pass --resume to continue it, "
+                            "--overwrite to start over, or choose another --out")
+        raise UserError(f"{run.out} already holds a policy ({', '.join(held)}): pass --overwrite to replace it "
+                        "or choose another --out")
+
+
+def _run_train(args: TrainArgs) -> int:
     if args.episodes <= 0:
         raise UserError(f"--episodes must be positive, got {args.episodes}")
     if args.checkpoint_every < 1 or args.snapshot_every < 0:
@@ -206,18 +247,16 @@ def run_train(args: TrainArgs) -> int:
     cfg = happo_config_of(args)
     run = Run(args)
     out = run.out
-    if out.exists() and not out.is_dir():
-        raise UserError(f"--out {out} is a file")
+    _check_out(run, args)
     init_actors = None
     if args.init_from is not None and not args.resume:  # check it before creating anything
         init_actors, _ = load_actors(args.init_from, env_config, arch=cfg.arch)
-    has_ckpt = (run.ckpt_dir / "state.json").is_file()
-    if has_ckpt and not args.resume:
-        raise UserError(f"{out} already holds a training run: pass --resume to continue it or choose another --out")
-    if args.resume and not has_ckpt:
-        raise UserError(f"--resume: no checkpoint in {run.ckpt_dir}")
     try:
         out.mkdir(parents=True, exist_ok=True)
+        if args.overwrite:  # the old run's state and curve must not mix with this one's
+            shutil.rmtree(run.ckpt_dir, ignore_errors=True)
+            for name in ("train.csv", "train.png"):
+                (out / name).unlink(missing_ok=True)
     except OSError as e:
         raise UserError(f"--out {out}: cannot create ({e.strerror})") from None
 
@@ -231,6 +270,8 @@ def run_train(args: TrainArgs) -> int:
         wall_before = float(meta.get("wall_s", 0.0))
         extra = meta.get("extra", {})
         rows = [r for r in run.csv_rows() if int(r["update"]) <= trainer.update_idx]
+        if not (out / "policy.json").is_file():  # killed before its first policy was written
+            _write_policy(run, trainer, env_config, args, wall_before, extra)
     else:
         if init_actors is not None:
             for a, src in zip(trainer.actors, init_actors):
@@ -255,6 +296,7 @@ def run_train(args: TrainArgs) -> int:
                                 "of the frontier baseline", "imitation": bc})
         # The RNG streams of the HAPPO phase start from here in both fresh and resumed runs.
         run.save(trainer, 0.0, extra)
+        _write_policy(run, trainer, env_config, args, 0.0, extra)  # --policy OUT works from the start
 
     stop = {"requested": False}
 
@@ -317,10 +359,12 @@ def _write_policy(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainAr
 
 def _checkpoint(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainArgs, rows: list[dict[str, Any]],
                 wall: float, extra: dict[str, Any]) -> None:
-    run.save(trainer, wall, extra)
+    # The checkpoint last: a kill before it leaves the previous one, whose resume redoes this
+    # update exactly and rewrites the rest.
     _write_policy(run, trainer, env_config, args, wall, extra)
     run.write_csv(rows)
     run.plot(rows)
+    run.save(trainer, wall, extra)
 
 
 __all__ = ["TrainArgs", "run_train", "command_line"]

@@ -17,7 +17,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from explore_viz.fileio import atomic_write_text
+from explore_viz.fileio import atomic_write_text, check_writable_output
 from explore_viz.env.config import EnvConfig
 from explore_viz.env.grid import UNKNOWN
 from explore_viz.env.metrics import jaccard_matrix
@@ -220,12 +220,11 @@ def format_table6(m: dict[str, Any]) -> str:
 
 def run_simulate(args: SimulateArgs, recorder_factory: Callable[[Path], Any] | None = None) -> int:
     """CLI entry: run, print Table 6, write the JSON (``--out``) and the Fig. 11 PNG."""
-    if args.out is not None:
-        out = Path(args.out)
-        if out.is_dir():
-            raise UserError(f"--out {out} is a folder; give a .json file path")
-        if not out.parent.exists():
-            raise UserError(f"--out {out}: folder {out.parent} does not exist")
+    if args.out is not None:  # before the run: a bad --out must not cost it
+        try:
+            check_writable_output(args.out, "--out", kind="file")
+        except ValueError as e:
+            raise UserError(str(e)) from None
     result = simulate(args, recorder_factory=recorder_factory)
     m = result.metrics
     print(format_table6(m))
@@ -235,6 +234,7 @@ def run_simulate(args: SimulateArgs, recorder_factory: Callable[[Path], Any] | N
     m["png"] = str(png)
     if args.out is not None:
         try:
+            Path(args.out).parent.mkdir(parents=True, exist_ok=True)
             atomic_write_text(args.out, json.dumps(m, indent=2) + "\n")
         except OSError as e:
             raise UserError(f"--out {args.out}: cannot write ({e.strerror})") from None
