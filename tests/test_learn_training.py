@@ -194,3 +194,176 @@ def test_imitation_warm_start_and_init_from(tmp_path) -> None:
     bad.agents = 3
     with pytest.raises(UserError, match="controls 2 agents"):
         run_train(bad)
+
+
+class _Killed(BaseException):
+    """Stands for a kill: nothing of the run's own error handling catches it."""
+
+
+@pytest.fixture
+def quick_plots(monkeypatch):
+    """train.png as a placeholder, still committed like the real one (matplotlib takes ~1 s a plot)."""
+    from explore_viz.fileio import atomic_write_bytes
+    from explore_viz.learn import train
+
+    monkeypatch.setattr(train.Run, "plot", lambda self, rows: atomic_write_bytes(self.out / "train.png", b"png"))
+
+
+def _final_state(out: Path) -> tuple[dict[str, torch.Tensor], list[dict[str, str]]]:
+    return load_tensors(out / "checkpoint" / "state.safetensors"), list(csv.DictReader(open(out / "train.csv")))
+
+
+def test_a_kill_between_any_two_file_writes_leaves_a_resumable_run(tmp_path, monkeypatch, quick_plots) -> None:
+    # Every file of a run is committed by one os.replace (temp file -> name). Killing the run
+    # just before its k-th commit, for every k of a checkpoint, must leave a run that resumes
+    # to exactly the weights and curve of an uninterrupted one.
+    import os
+    import shutil
+
+    assert run_train(_small_args(tmp_path / "full", 4)) == 0  # 2 updates
+    want_tensors, want_rows = _final_state(tmp_path / "full")
+    assert run_train(_small_args(tmp_path / "base", 2)) == 0  # 1 update ...
+    real_replace = os.replace
+    commits: list[str] = []
+
+    def counting(src, dst, *a, **kw):
+        commits.append(str(dst))
+        return real_replace(src, dst, *a, **kw)
+
+    shutil.copytree(tmp_path / "base", tmp_path / "probe")
+    monkeypatch.setattr(os, "replace", counting)
+    assert run_train(_small_args(tmp_path / "probe", 4, resume=True)) == 0  # ... then 1 more
+    monkeypatch.setattr(os, "replace", real_replace)
+    # One checkpoint's commits: those before the first name written twice (the rest repeat them).
+    first_checkpoint = commits[:next(i for i, c in enumerate(commits) if c in commits[:i])]
+    assert any(c.endswith("state.safetensors") for c in first_checkpoint) and len(first_checkpoint) >= 5
+    for k in range(len(first_checkpoint)):
+        run = tmp_path / f"killed_before_commit_{k}"
+        shutil.copytree(tmp_path / "base", run)
+        calls = [0]
+
+        def dying(src, dst, *a, **kw):
+            if calls[0] == k:
+                raise _Killed
+            calls[0] += 1
+            return real_replace(src, dst, *a, **kw)
+
+        monkeypatch.setattr(os, "replace", dying)
+        with pytest.raises(_Killed):
+            run_train(_small_args(run, 4, resume=True))
+        monkeypatch.setattr(os, "replace", real_replace)
+        assert run_train(_small_args(run, 4, resume=True)) == 0, commits[k]
+        got_tensors, got_rows = _final_state(run)
+        assert all(torch.equal(got_tensors[key], want_tensors[key]) for key in want_tensors), commits[k]
+        assert [r["ep_return"] for r in got_rows] == [r["ep_return"] for r in want_rows], commits[k]
+
+
+def test_a_process_killed_right_after_the_weights_are_written_resumes(tmp_path, quick_plots) -> None:
+    # The issue's case with a real kill (os._exit): the old two-file checkpoint died between its
+    # weights and its state and could neither resume nor start over.
+    import subprocess
+    import sys
+
+    assert run_train(_small_args(tmp_path / "full", 4)) == 0
+    want_tensors, _ = _final_state(tmp_path / "full")
+    run = tmp_path / "run"
+    assert run_train(_small_args(run, 2)) == 0
+    code = f"""
+import os, sys
+from pathlib import Path
+import matplotlib.figure
+matplotlib.figure.Figure.savefig = lambda self, path, **kw: open(path, "wb").write(b"png")  # fast
+real = os.replace
+def replace(src, dst, *a, **kw):
+    real(src, dst, *a, **kw)
+    if str(dst).endswith("state.safetensors"):
+        os._exit(9)
+os.replace = replace
+from explore_viz.learn.train import TrainArgs, run_train
+run_train(TrainArgs(case=4, out=Path({str(run)!r}), episodes=4, seed=7, resume=True, num_envs=2, grid_size=12,
+                    agents=2, max_steps=20, checkpoint_every=1, eval_episodes=0, threads=1, progress=False))
+"""
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 9, proc.stderr
+    assert run_train(_small_args(run, 4, resume=True)) == 0
+    got_tensors, _ = _final_state(run)
+    assert all(torch.equal(got_tensors[key], want_tensors[key]) for key in want_tensors)
+
+
+def test_legacy_two_file_checkpoint_still_resumes(tmp_path, quick_plots) -> None:
+    from safetensors.torch import load_file, save_file
+
+    from explore_viz.learn.checkpoint import CHECKPOINT_FILE, read_checkpoint_state
+
+    assert run_train(_small_args(tmp_path / "full", 4)) == 0
+    want_tensors, _ = _final_state(tmp_path / "full")
+    run = tmp_path / "old"
+    assert run_train(_small_args(run, 2)) == 0
+    # Rewrite the checkpoint in the earlier layout: state.json beside a header without the state.
+    folder = run / "checkpoint"
+    state = read_checkpoint_state(folder)
+    (folder / "state.json").write_text(json.dumps(state))
+    save_file(load_file(str(folder / CHECKPOINT_FILE)), str(folder / CHECKPOINT_FILE),
+              metadata={"update": str(state["update_idx"])})
+    assert run_train(_small_args(run, 4, resume=True)) == 0
+    got_tensors, _ = _final_state(run)
+    assert all(torch.equal(got_tensors[key], want_tensors[key]) for key in want_tensors)
+    assert not (folder / "state.json").exists()  # replaced by the one-file checkpoint
+
+
+def _synthetic_results(policies: int, episodes: int, steps: int) -> dict:
+    from explore_viz.env import metrics
+
+    rng = np.random.default_rng(0)
+    results = {}
+    for p in range(policies):
+        rs = []
+        for j in range(episodes):
+            # a realistic curve: up to 9 of ~2000 free cells a step, fewer as the arena fills up
+            gains = rng.integers(0, 10, steps) * (rng.random(steps) < np.linspace(1.0, 0.2, steps))
+            curve = np.round(np.minimum(np.cumsum(gains) / 2000, 1.0), 4).tolist()
+            n = metrics.steps_to_target(curve, 0.9)
+            rs.append(metrics.EpisodeResult(reached=n is not None, n_steps=n, steps_run=steps,
+                                            final_coverage=curve[-1], jaccard=float(rng.random()),
+                                            d_shared=int(rng.integers(0, 9000)),
+                                            jaccard_pairs=rng.random((4, 4)).round(4).tolist(), coverage_curve=curve,
+                                            seed=10**6 + j))
+        results[f"policies/case{p}"] = rs
+    return results
+
+
+def test_results_files_stay_small_and_exact(tmp_path) -> None:
+    # 6 policies x 100 episodes x 1000 steps (the README's evaluation, no episode ending early):
+    # results.json and curves.npz each stay under 500 kB, and everything reads back exactly.
+    from explore_viz.env import metrics
+    from explore_viz.learn.evaluate import plot_results, quick_summary, read_results, save_results
+
+    results = _synthetic_results(6, 100, 1000)
+    summaries = {name: quick_summary(rs) for name, rs in results.items()}
+    config = EnvConfig(max_steps=1000)
+    save_results(tmp_path, config, {"episodes": 100}, results, summaries)
+    for name in ("results.json", "curves.npz"):
+        assert (tmp_path / name).stat().st_size <= 500_000, name
+    config2, args2, results2, summaries2 = read_results(tmp_path)
+    assert config2 == config and args2 == {"episodes": 100} and summaries2 == summaries
+    assert results2 == results  # every curve, every figure
+    assert {n: quick_summary(rs) for n, rs in results2.items()} == summaries
+    assert summaries["policies/case0"]["episodes"] == 100 and metrics.summarize(results2["policies/case0"])
+    plot_results(tmp_path, config2, results2)
+    assert (tmp_path / "coverage.png").stat().st_size > 0 and (tmp_path / "steps.png").stat().st_size > 0
+
+
+@pytest.mark.parametrize("folder", ["results", "results/explore-bench"])
+def test_committed_results_are_small_and_match_their_summaries(folder) -> None:
+    from explore_viz.learn.evaluate import quick_summary, read_results
+
+    out = Path(__file__).resolve().parents[1] / "policies" / folder
+    for name in ("results.json", "curves.npz"):
+        assert (out / name).stat().st_size <= 500_000, name
+    config, args, results, summaries = read_results(out)
+    assert list(results) == args["policy"] and config.max_steps == 1000
+    for name, rs in results.items():
+        assert len(rs) == args["episodes"]
+        assert quick_summary(rs) == summaries[name], name  # the figures the README table shows
+        assert all(len(r.coverage_curve) == r.steps_run for r in rs)
+        assert all(r.coverage_curve[-1] == pytest.approx(r.final_coverage, abs=5e-5) for r in rs)
