@@ -145,7 +145,7 @@ class Run:
             return []
         found = ["checkpoint"] if ckpt.has_checkpoint(self.ckpt_dir) else []  # not a half-written first one
         found += [n for n in ("policy.json", "train.csv", "train.png") if (self.out / n).exists()]
-        return found + sorted(p.name for p in self.out.glob("agent_*.safetensors"))
+        return found + (["agent_<k>.safetensors"] if any(self.out.glob("agent_*.safetensors")) else [])
 
     def csv_rows(self) -> list[dict[str, str]]:
         if not self.csv_path.is_file():
