@@ -284,3 +284,20 @@ def test_run_folder_is_a_policy_before_the_first_update(tmp_path, monkeypatch) -
     with pytest.raises(_Stop):
         train.run_train(_tiny_train(out))
     assert seen == [2]
+
+
+@pytest.mark.parametrize("flag, value, message", [
+    ("--threads", "0", "--threads must be >= 1, got 0"),
+    ("--imitate-frontier", "-5", "--imitate-frontier must be >= 0, got -5"),
+    ("--critic-warmup", "-1", "--critic-warmup must be >= 0, got -1"),
+    ("--eval-episodes", "-1", "--eval-episodes must be >= 0, got -1"),
+    ("--minutes", "-1", "--minutes must be positive, got -1.0"),
+    ("--actor-lr", "-1", "--actor-lr must be a positive number, got -1.0"),
+    ("--critic-lr", "nan", "--critic-lr must be a positive number, got nan"),
+])
+def test_train_numbers_that_were_accepted_silently(tmp_path, capsys, flag, value, message) -> None:
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), "--episodes", "2", "--num-envs", "2", "--max-steps", "10", "--no-progress",
+            *TINY, flag, value]
+    assert _one_line_error(capsys, main(argv)) == f"explore-viz: error: {message}"
+    assert not out.exists()

@@ -215,6 +215,22 @@ def run_train(args: TrainArgs) -> int:
         raise
 
 
+def _check_numbers(args: TrainArgs) -> None:
+    """Values the run would otherwise take silently (or fail on later, naming no flag)."""
+    if args.threads < 1:
+        raise UserError(f"--threads must be >= 1, got {args.threads}")
+    for name in ("imitate_frontier", "critic_warmup", "eval_episodes"):
+        if getattr(args, name) < 0:
+            raise UserError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
+    for name in ("actor_lr", "critic_lr"):
+        if not (math.isfinite(getattr(args, name)) and getattr(args, name) > 0):
+            raise UserError(f"--{name.replace('_', '-')} must be a positive number, got {getattr(args, name)}")
+    if not (math.isfinite(args.entropy_coef) and args.entropy_coef >= 0):
+        raise UserError(f"--entropy-coef must be >= 0, got {args.entropy_coef}")
+    if args.minutes is not None and not (args.minutes > 0):
+        raise UserError(f"--minutes must be positive, got {args.minutes}")
+
+
 def _check_out(run: Run, args: TrainArgs) -> None:
     """Refuse an --out that cannot be written, or whose policy or run this one would destroy."""
     try:
@@ -243,6 +259,7 @@ def _run_train(args: TrainArgs) -> int:
     if args.checkpoint_every < 1 or args.snapshot_every < 0:
         raise UserError(f"--checkpoint-every must be >= 1 and --snapshot-every >= 0, got "
                         f"{args.checkpoint_every} and {args.snapshot_every}")
+    _check_numbers(args)
     env_config = env_config_of(args)
     cfg = happo_config_of(args)
     run = Run(args)
