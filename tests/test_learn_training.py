@@ -336,7 +336,8 @@ def test_results_files_stay_small_and_exact(tmp_path) -> None:
     # 6 policies x 100 episodes x 1000 steps (the README's evaluation, no episode ending early):
     # results.json and curves.npz each stay under 500 kB, and everything reads back exactly.
     from explore_viz.env import metrics
-    from explore_viz.learn.evaluate import plot_results, quick_summary, read_results, save_results
+    from explore_viz.learn.evaluate import plot_results, quick_summary
+    from explore_viz.learn.results import read_results, save_results
 
     results = _synthetic_results(6, 100, 1000)
     summaries = {name: quick_summary(rs) for name, rs in results.items()}
@@ -355,7 +356,8 @@ def test_results_files_stay_small_and_exact(tmp_path) -> None:
 
 @pytest.mark.parametrize("folder", ["results", "results/explore-bench"])
 def test_committed_results_are_small_and_match_their_summaries(folder) -> None:
-    from explore_viz.learn.evaluate import quick_summary, read_results
+    from explore_viz.learn.evaluate import quick_summary
+    from explore_viz.learn.results import read_results
 
     out = Path(__file__).resolve().parents[1] / "policies" / folder
     for name in ("results.json", "curves.npz"):
