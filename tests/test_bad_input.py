@@ -301,3 +301,15 @@ def test_train_numbers_that_were_accepted_silently(tmp_path, capsys, flag, value
             *TINY, flag, value]
     assert _one_line_error(capsys, main(argv)) == f"explore-viz: error: {message}"
     assert not out.exists()
+
+
+@pytest.mark.parametrize("flag, value, message", [
+    ("--case", "7", "--case must be one of (1, 2, 3, 4), got 7"),
+    ("--grid-size", "2", "--grid-size must be at least 3, got 2"),
+    ("--max-steps", "0", "--max-steps must be a positive integer, got 0"),
+])
+def test_train_env_errors_name_the_flag(tmp_path, capsys, flag, value, message) -> None:
+    out = tmp_path / "run"
+    argv = ["train", "--out", str(out), "--episodes", "2", "--no-progress", flag, value]
+    assert _one_line_error(capsys, main(argv)) == f"explore-viz: error: {message}"
+    assert not out.exists()

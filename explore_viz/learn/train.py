@@ -79,11 +79,19 @@ class TrainArgs:
     progress: bool = True
 
 
+# EnvConfig's messages name its fields; the user typed these flags.
+FLAG_OF_FIELD = {"study_case": "--case", "grid_size": "--grid-size", "n_agents": "--agents", "max_steps": "--max-steps"}
+
+
 def env_config_of(args: TrainArgs) -> EnvConfig:
     try:
         return EnvConfig(grid_size=args.grid_size, n_agents=args.agents, study_case=args.case, max_steps=args.max_steps)
     except ValueError as e:
-        raise UserError(str(e)) from None
+        message = str(e)
+        for field, flag in FLAG_OF_FIELD.items():
+            if message.startswith(field + " "):
+                message = flag + message[len(field):]
+        raise UserError(message) from None
 
 
 def happo_config_of(args: TrainArgs) -> HappoConfig:
