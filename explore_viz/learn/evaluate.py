@@ -30,10 +30,10 @@ from tqdm import tqdm
 from explore_viz.env import BatchedExplorationEnv, EnvConfig, load_arena, metrics
 from explore_viz.env.grid import COMM
 from explore_viz.errors import UserError
-from explore_viz.fileio import atomic_write_text
-from explore_viz.learn import checkpoint as ckpt
+from explore_viz.fileio import atomic_write_text, check_writable_output
 from explore_viz.learn.paper import markdown_table
 from explore_viz.learn.pareto import format_pareto_table, pareto_baseline_specs, write_pareto
+from explore_viz.learn.results import nan_to_none, save_results
 
 EVAL_SEED_OFFSET = 10**6
 
@@ -69,6 +69,7 @@ class Task:
     arena: np.ndarray | None = None
     starts: list[tuple[int, int]] | None = None
     name: str | None = None
+    source: str | None = None  # the arena file
 
 
 def eval_seed(seed: int, j: int) -> int:
@@ -92,14 +93,25 @@ def make_tasks(episodes: int, seed: int, arenas: Path | None) -> list[Task]:
     loaded = []
     for f in files:
         try:
-            loaded.append(load_arena(f))
+            loaded.append((load_arena(f), str(f)))
         except ValueError as e:
             raise UserError(str(e)) from None
     tasks = []
     for j in range(episodes):
-        a = loaded[j % len(loaded)]
-        tasks.append(Task(j, eval_seed(seed, j), a.grid, a.starts, a.name))
+        a, source = loaded[j % len(loaded)]
+        tasks.append(Task(j, eval_seed(seed, j), a.grid, a.starts, a.name, source))
     return tasks
+
+
+def check_tasks(tasks: Sequence[Task], config: EnvConfig) -> None:
+    """Arena files that do not fit the environment fail here, before the first episode."""
+    n = config.grid_size
+    for t in tasks:
+        if t.arena is not None and t.arena.shape != (n, n):
+            raise UserError(f"--arenas {t.source}: the arena is {t.arena.shape[0]}x{t.arena.shape[1]}, "
+                            f"the environment is {n}x{n}")
+        if t.starts is not None and len(t.starts) != config.n_agents:
+            raise UserError(f"--arenas {t.source}: {len(t.starts)} starts for {config.n_agents} agents")
 
 
 def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs: int = 10,
@@ -124,7 +136,7 @@ def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs
             else:
                 env.reset_env(b, arena=task.arena, starts=task.starts, seed=task.seed)
         except ValueError as e:
-            raise UserError(f"arena {task.name if task else ''}: {e}") from None
+            raise UserError(f"arena {(task.source or task.name) if task else ''}: {e}") from None
         policy.reset(np.array([b]))
 
     policy.reset()
@@ -235,34 +247,24 @@ def format_table(rows: dict[str, dict[str, float]]) -> str:
     return "\n".join(lines)
 
 
-def _nan_to_none(x: Any) -> Any:
-    if isinstance(x, float) and math.isnan(x):
-        return None
-    if isinstance(x, dict):
-        return {k: _nan_to_none(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_nan_to_none(v) for v in x]
-    return x
-
-
 def write_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
                   results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]]) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    data = {"args": args_dict, "env_config": config.to_dict(), "summary": summaries,
-            "episodes": {name: [asdict(r) for r in rs] for name, rs in results.items()}}
-    ckpt.save_json_atomic(out / "results.json", _nan_to_none(data))
-    tmp = out / ".episodes.csv.tmp"
-    with open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["policy", "episode", "seed", "arena", "reached", "n_steps", "steps_run", "final_coverage",
-                    "jaccard", "d_shared"])
-        for name, rs in results.items():
-            for j, r in enumerate(rs):
-                w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
-                            r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
-    os.replace(tmp, out / "episodes.csv")
-    atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
-    plot_results(out, config, results)
+    try:
+        save_results(out, config, args_dict, results, summaries)
+        tmp = out / ".episodes.csv.tmp"
+        with open(tmp, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["policy", "episode", "seed", "arena", "reached", "n_steps", "steps_run", "final_coverage",
+                        "jaccard", "d_shared"])
+            for name, rs in results.items():
+                for j, r in enumerate(rs):
+                    w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
+                                r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
+        os.replace(tmp, out / "episodes.csv")
+        atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
+        plot_results(out, config, results)
+    except OSError as e:
+        raise UserError(f"--out {out}: cannot write ({e.strerror or e})") from None
 
 
 def plot_results(out: Path, config: EnvConfig, results: dict[str, list[metrics.EpisodeResult]]) -> None:
@@ -352,6 +354,9 @@ def run_evaluate(args: EvaluateArgs) -> int:
         fixed, swept = split_env_items(args.env)
         config = with_env(config, fixed)
     tasks = make_tasks(args.episodes, args.seed, args.arenas)
+    check_tasks(tasks, config)
+    if args.out is not None:  # before the first episode: a bad --out must not cost the run
+        check_writable_output(args.out, "--out")
     if swept:
         return run_env_sweep(args, config, tasks, swept)
     results: dict[str, list[metrics.EpisodeResult]] = {}
@@ -372,7 +377,7 @@ def run_evaluate(args: EvaluateArgs) -> int:
         args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
         write_outputs(Path(args.out), config, args_dict, results, summaries)
         write_pareto(Path(args.out), summaries, curve)
-        print(f"wrote {Path(args.out) / 'results.json'}, results.md, episodes.csv, steps.png, coverage.png, "
+        print(f"wrote {Path(args.out) / 'results.json'}, curves.npz, results.md, episodes.csv, steps.png, coverage.png, "
               "pareto.png, pareto.csv")
     return 0
 
@@ -398,9 +403,9 @@ def run_env_sweep(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], 
 
 
 def quick_summary(results: Sequence[metrics.EpisodeResult]) -> dict[str, Any]:
-    return _nan_to_none(metrics.summarize(results))
+    return nan_to_none(metrics.summarize(results))
 
 
 __all__ = ["EvaluateArgs", "run_evaluate", "run_episodes", "evaluate_policy", "make_tasks", "eval_seed",
-           "EVAL_SEED_OFFSET", "format_table", "quick_summary", "mean_episode_return",
-           "evaluate_pareto_baselines"]
+           "EVAL_SEED_OFFSET", "format_table", "quick_summary", "mean_episode_return", "check_tasks",
+           "write_outputs", "plot_results", "evaluate_pareto_baselines"]
