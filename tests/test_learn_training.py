@@ -366,6 +366,8 @@ def test_committed_results_are_small_and_match_their_summaries(folder) -> None:
     assert list(results) == args["policy"] and config.max_steps == 1000
     for name, rs in results.items():
         assert len(rs) == args["episodes"]
-        assert quick_summary(rs) == summaries[name], name  # the figures the README table shows
+        # the figures the README table shows (files written before the comm counter lack its mean)
+        summary = quick_summary(rs)
+        assert {k: summary[k] for k in summaries[name]} == summaries[name], name
         assert all(len(r.coverage_curve) == r.steps_run for r in rs)
         assert all(r.coverage_curve[-1] == pytest.approx(r.final_coverage, abs=5e-5) for r in rs)
