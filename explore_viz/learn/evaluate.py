@@ -7,8 +7,10 @@ values below 10**6 (happo.TRAIN_SEED_SPACE), so test arenas are disjoint from tr
 With ``--arenas DIR|FILE`` episode j uses arena file j mod k (its starts if it has them, else
 starts drawn from the same seed).
 
-Episodes run ``num_envs`` at a time in a batched env (``--workers`` processes share them); results are
-reproducible for the same seed, num_envs and workers. Stochastic policies sample (``--deterministic``
+Episodes run in blocks of EVAL_BLOCK consecutive indices, each block in its own batched env with the
+policy seeded from (seed, block index): an episode's result depends only on the seed and its index,
+bit for bit, however the blocks are spread (``--workers`` processes, or ``--ray``: one Ray task per
+block, embedded Ray or ``--address`` of a cluster). Stochastic policies sample (``--deterministic``
 takes the argmax).
 """
 
@@ -34,6 +36,7 @@ from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.paper import markdown_table
 
 EVAL_SEED_OFFSET = 10**6
+EVAL_BLOCK = 10  # episodes per evaluation block (one batched env, one policy seed)
 
 
 @dataclass
@@ -46,9 +49,11 @@ class EvaluateArgs:
     out: Path | None = None  # folder for results.json, episodes.csv, steps.png, coverage.png
     arenas: Path | None = None  # arena JSON file or folder of them instead of generated arenas
     max_steps: int = 1000
-    workers: int = 1
+    workers: int = 1  # local processes the evaluation blocks are spread over (results do not change)
+    ray: bool = False  # one Ray task per evaluation block (embedded Ray, or the cluster at --address)
+    address: str | None = None  # with --ray: auto | HOST:PORT | ray://HOST:PORT (default: start Ray here)
     deterministic: bool = False
-    num_envs: int = 10  # episodes stepped together per worker
+    num_envs: int = 10  # accepted for old command lines; episodes run in blocks of EVAL_BLOCK, results do not change
     case: int | None = None  # study case of the env (default: the first policy folder's, else 4)
     grid_size: int | None = None  # only for baselines without a policy folder (default 50)
     agents: int | None = None  # only for baselines without a policy folder (default 4)
@@ -94,20 +99,33 @@ def make_tasks(episodes: int, seed: int, arenas: Path | None) -> list[Task]:
     return tasks
 
 
-def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs: int = 10,
-                 progress: Any = None) -> list[metrics.EpisodeResult]:
-    """Run every task to termination or max_steps with ``policy.act_batch``; ordered results."""
-    B = max(1, min(num_envs, len(tasks)))
-    env = BatchedExplorationEnv(config, num_envs=B, autoreset=False)
-    results: dict[int, metrics.EpisodeResult] = {}
-    slot_task: list[Task | None] = [None] * B
-    curves: list[list[float]] = [[] for _ in range(B)]
-    queue = list(tasks)
+def blocks_of(tasks: Sequence[Task]) -> dict[int, list[Task]]:
+    """Tasks grouped by evaluation block (episode index // EVAL_BLOCK), in order."""
+    out: dict[int, list[Task]] = {}
+    for t in tasks:
+        out.setdefault(t.index // EVAL_BLOCK, []).append(t)
+    return out
 
-    def start(b: int) -> None:
-        task = queue.pop(0) if queue else None
-        slot_task[b] = task
-        curves[b] = []
+
+def block_seed(seed: int, block: int) -> int:
+    """The policy's seed in one evaluation block: a function of (seed, block) only."""
+    return int(np.random.SeedSequence([seed, block]).generate_state(1)[0])
+
+
+def run_block(policy: Any, config: EnvConfig, tasks: Sequence[Task], progress: Any = None) -> list[metrics.EpisodeResult]:
+    """Run the tasks of one evaluation block to termination or max_steps with ``policy.act_batch``.
+
+    The batched env always has EVAL_BLOCK slots and episode j sits in slot j mod EVAL_BLOCK (absent
+    episodes keep an idle slot stepping): the shapes the policy sees and the random numbers it draws
+    per slot do not depend on which other episodes of the block are run."""
+    env = BatchedExplorationEnv(config, num_envs=EVAL_BLOCK, autoreset=False)
+    results: dict[int, metrics.EpisodeResult] = {}
+    slot_task: list[Task | None] = [None] * EVAL_BLOCK
+    curves: list[list[float]] = [[] for _ in range(EVAL_BLOCK)]
+    for t in tasks:
+        slot_task[t.index % EVAL_BLOCK] = t
+    policy.reset()
+    for b, task in enumerate(slot_task):
         try:
             if task is None:
                 env.reset_env(b, seed=0)  # idle slot: keeps the batch stepping, results ignored
@@ -115,15 +133,10 @@ def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs
                 env.reset_env(b, arena=task.arena, starts=task.starts, seed=task.seed)
         except ValueError as e:
             raise UserError(f"arena {task.name if task else ''}: {e}") from None
-        policy.reset(np.array([b]))
-
-    policy.reset()
-    for b in range(B):
-        start(b)
     while any(t is not None for t in slot_task):
         actions = policy.act_batch(env.maps, env.action_masks)
         _, _, _, term, trunc, info = env.step(actions)
-        for b in range(B):
+        for b in range(EVAL_BLOCK):
             if slot_task[b] is not None:
                 curves[b].append(float(info["team_coverage"][b]))
         for b in np.flatnonzero(term | trunc):
@@ -139,7 +152,23 @@ def run_episodes(policy: Any, config: EnvConfig, tasks: Sequence[Task], num_envs
                     coverage_curve=[round(c, 4) for c in curves[b]], seed=task.seed, arena=task.name)
                 if progress is not None:
                     progress(1)
-            start(int(b))
+                slot_task[b] = None
+            env.reset_env(int(b), seed=0)
+            policy.reset(np.array([b]))
+    return [results[t.index] for t in tasks]
+
+
+def run_episodes(spec: str, config: EnvConfig, tasks: Sequence[Task], seed: int = 0, deterministic: bool = False,
+                 progress: Any = None) -> list[metrics.EpisodeResult]:
+    """Run the tasks block by block in this process, each block with the policy seeded
+    block_seed(seed, block); ordered results."""
+    from explore_viz.learn.policy import load_policy
+
+    results: dict[int, metrics.EpisodeResult] = {}
+    for block, block_tasks in blocks_of(tasks).items():
+        policy = load_policy(spec, config, seed=block_seed(seed, block), deterministic=deterministic)
+        for t, r in zip(block_tasks, run_block(policy, config, block_tasks, progress)):
+            results[t.index] = r
     return [results[t.index] for t in tasks]
 
 
@@ -166,35 +195,77 @@ def mean_episode_return(policy: Any, config: EnvConfig, episodes: int, seed: int
     return float(np.mean(returns))
 
 
-def _worker(spec: str, config_dict: dict[str, Any], tasks: list[Task], num_envs: int, seed: int,
+def _worker(spec: str, config_dict: dict[str, Any], tasks: list[Task], seed: int,
             deterministic: bool) -> list[metrics.EpisodeResult]:
     import torch
 
-    from explore_viz.learn.policy import load_policy
+    torch.set_num_threads(1)
+    return run_episodes(spec, EnvConfig.from_dict(config_dict), tasks, seed, deterministic)
+
+
+def _ray_block(files: dict[str, bytes] | str, config_dict: dict[str, Any], tasks: list[Task], seed: int,
+               deterministic: bool) -> list[metrics.EpisodeResult]:
+    """One evaluation block as a Ray task; a policy folder travels as its files' bytes (the node
+    running the task need not see the driver's disk)."""
+    import tempfile
+
+    import torch
 
     torch.set_num_threads(1)
     config = EnvConfig.from_dict(config_dict)
-    policy = load_policy(spec, config, seed=seed, deterministic=deterministic)
-    return run_episodes(policy, config, tasks, num_envs)
+    if isinstance(files, str):  # a built-in baseline
+        return run_episodes(files, config, tasks, seed, deterministic)
+    with tempfile.TemporaryDirectory(prefix="explore-viz-policy-") as d:
+        for name, data in files.items():
+            (Path(d) / name).write_bytes(data)
+        return run_episodes(d, config, tasks, seed, deterministic)
+
+
+def policy_files(spec: str) -> dict[str, bytes] | str:
+    """What a remote evaluation needs of a policy: the baseline's name, or the folder's files."""
+    from explore_viz.learn.policy import BUILTIN
+
+    if spec in BUILTIN:
+        return spec
+    p = Path(spec)
+    return {f.name: f.read_bytes() for f in sorted(p.iterdir())
+            if f.is_file() and (f.name == "policy.json" or f.suffix == ".safetensors")}
 
 
 def evaluate_policy(spec: str, config: EnvConfig, tasks: Sequence[Task], seed: int = 0, num_envs: int = 10,
                     workers: int = 1, deterministic: bool = False, desc: str | None = None,
-                    show_progress: bool = True) -> list[metrics.EpisodeResult]:
+                    show_progress: bool = True, use_ray: bool = False) -> list[metrics.EpisodeResult]:
+    """Results of ``spec`` on the tasks. Episodes run in blocks of EVAL_BLOCK (see run_block), so
+    each result depends only on the seed and the episode index: not on ``workers`` (processes the
+    blocks are spread over), ``use_ray`` (one Ray task per block, on the running Ray instance) or
+    ``num_envs`` (kept for callers; it no longer changes anything)."""
     from explore_viz.learn.policy import load_policy
 
+    del num_envs
     tasks = list(tasks)
     bar = tqdm(total=len(tasks), desc=desc or spec, unit="ep", disable=not show_progress, leave=False)
     try:
-        if workers <= 1:
-            policy = load_policy(spec, config, seed=seed, deterministic=deterministic)
-            return run_episodes(policy, config, tasks, num_envs, progress=bar.update)
+        if workers <= 1 and not use_ray:
+            return run_episodes(spec, config, tasks, seed, deterministic, progress=bar.update)
         load_policy(spec, config)  # fail fast, in this process, on a bad folder
-        chunks = [tasks[w::workers] for w in range(workers) if tasks[w::workers]]
+        blocks = list(blocks_of(tasks).values())
         out: dict[int, metrics.EpisodeResult] = {}
+        if use_ray:
+            import ray
+
+            remote = ray.remote(num_cpus=1)(_ray_block)
+            files = ray.put(policy_files(spec))
+            pending = {remote.remote(files, config.to_dict(), b, seed, deterministic): b for b in blocks}
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                block = pending.pop(done[0])
+                for t, r in zip(block, ray.get(done[0])):
+                    out[t.index] = r
+                bar.update(len(block))
+            return [out[t.index] for t in tasks]
+        chunks = [sum(blocks[w::workers], []) for w in range(workers) if blocks[w::workers]]
         with ProcessPoolExecutor(len(chunks), mp_context=get_context("spawn")) as pool:
-            futs = [(c, pool.submit(_worker, spec, config.to_dict(), c, num_envs, seed + w, deterministic))
-                    for w, c in enumerate(chunks)]
+            futs = [(c, pool.submit(_worker, spec, config.to_dict(), c, seed, deterministic)) for c in chunks]
             for c, f in futs:
                 for t, r in zip(c, f.result()):
                     out[t.index] = r
@@ -321,15 +392,21 @@ def run_evaluate(args: EvaluateArgs) -> int:
         raise UserError("give at least one --policy")
     if args.workers < 1 or args.num_envs < 1:
         raise UserError("--workers and --num-envs must be positive")
+    if args.address is not None and not args.ray:
+        raise UserError("--address needs --ray")
     config = resolve_config(args)
     tasks = make_tasks(args.episodes, args.seed, args.arenas)
+    if args.ray:
+        from explore_viz.learn import ray_cluster
+
+        ray_cluster.connect(args.address, num_cpus=args.workers if args.workers > 1 else None)
     results: dict[str, list[metrics.EpisodeResult]] = {}
     summaries: dict[str, dict[str, float]] = {}
     t0 = time.perf_counter()
     for spec in args.policy:
         key = spec if spec not in results else f"{spec}#{len(results)}"
-        rs = evaluate_policy(spec, config, tasks, seed=args.seed, num_envs=args.num_envs, workers=args.workers,
-                             deterministic=args.deterministic)
+        rs = evaluate_policy(spec, config, tasks, seed=args.seed, workers=args.workers,
+                             deterministic=args.deterministic, use_ray=args.ray)
         results[key] = rs
         summaries[key] = metrics.summarize(rs)
     print(f"{len(tasks)} test arenas ({'files ' + str(args.arenas) if args.arenas else 'seeds from ' + str(eval_seed(args.seed, 0))}), "
@@ -346,5 +423,5 @@ def quick_summary(results: Sequence[metrics.EpisodeResult]) -> dict[str, Any]:
     return _nan_to_none(metrics.summarize(results))
 
 
-__all__ = ["EvaluateArgs", "run_evaluate", "run_episodes", "evaluate_policy", "make_tasks", "eval_seed",
-           "EVAL_SEED_OFFSET", "format_table", "quick_summary", "mean_episode_return"]
+__all__ = ["EvaluateArgs", "run_evaluate", "run_episodes", "run_block", "evaluate_policy", "make_tasks", "eval_seed",
+           "EVAL_SEED_OFFSET", "EVAL_BLOCK", "block_seed", "format_table", "quick_summary", "mean_episode_return"]

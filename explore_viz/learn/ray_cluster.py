@@ -1,0 +1,70 @@
+"""Joining Ray: embedded (a local instance inside the command) or an existing cluster.
+
+``connect(None)`` starts Ray inside this process, nothing to set up. On a cluster: ``ray start
+--head --port 6379`` on one machine, ``ray start --address HEAD:6379`` on the others, then
+``--address auto`` (or ``HOST:PORT``) from a driver on a cluster node; ``ray://HOST:PORT`` goes
+through Ray Client (``pip install "ray[client]"``). An address that answers nothing is a
+UserError before anything starts.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+
+from explore_viz.errors import UserError
+
+CONNECT_TIMEOUT_S = 5.0
+
+
+def host_port(address: str) -> tuple[str, int] | None:
+    """(host, port) of ``HOST:PORT`` / ``ray://HOST:PORT``; None for ``auto``."""
+    if address == "auto":
+        return None
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = rest.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise UserError(f"--address {address!r}: expected auto, HOST:PORT or ray://HOST:PORT")
+    return host, int(port)
+
+
+def check_address(address: str) -> None:
+    """Fail with one line if nothing listens at the address (before Ray tries for a minute)."""
+    hp = host_port(address)
+    if hp is None:
+        return
+    try:
+        with socket.create_connection(hp, timeout=CONNECT_TIMEOUT_S):
+            pass
+    except OSError as e:
+        raise UserError(f"--address {address}: cannot reach a Ray head there ({e.strerror or e})") from None
+
+
+def connect(address: str | None, num_cpus: int | None = None) -> None:
+    """Start embedded Ray (address None) or join the cluster at ``address``; idempotent."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    if address is not None:
+        check_address(address)
+    # Driver-side Ray warnings about the dashboard and metrics are noise for a CLI run.
+    os.environ.setdefault("RAY_DEDUP_LOGS", "1")
+    try:
+        if address is None:
+            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
+                     configure_logging=True, logging_level="ERROR")
+        else:
+            ray.init(address=address, log_to_driver=False, logging_level="ERROR")
+    except (ConnectionError, RuntimeError, TimeoutError, ValueError) as e:
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise UserError(f"--address {address}: cannot join Ray ({first})") from None
+    except ImportError as e:  # ray:// without ray[client]
+        raise UserError(f"--address {address}: {e}; install ray[client] for ray:// addresses") from None
+
+
+def disconnect() -> None:
+    import ray
+
+    if ray.is_initialized():
+        ray.shutdown()
