@@ -20,6 +20,8 @@ COMMANDS: dict[str, tuple[str, str, str, str]] = {
     "train": ("explore_viz.learn.train", "TrainArgs", "run_train", "train HAPPO policies for a study case"),
     "evaluate": ("explore_viz.learn.evaluate", "EvaluateArgs", "run_evaluate",
                  "evaluate policies / baselines on seeded test arenas (paper Table 5)"),
+    "sweep": ("explore_viz.learn.sweep", "SweepArgs", "run_sweep",
+              "train a grid of cases / seeds / options as Ray Tune trials, validate each (local or cluster)"),
     "simulate": ("explore_viz.robots.simulate", "SimulateArgs", "run_simulate",
                  "TurtleBot3 physics simulation of a setup (paper Table 6)"),
     "record": ("explore_viz.record.cli", "RecordArgs", "run_record", "headless run to a rerun .rrd recording"),

@@ -20,10 +20,11 @@ import csv
 import math
 import shlex
 import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from tqdm import tqdm
@@ -196,7 +197,9 @@ def _final_eval(out: Path, config: EnvConfig, episodes: int, seed: int) -> dict[
             "summary": quick_summary(rs)}
 
 
-def run_train(args: TrainArgs) -> int:
+def run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None], None] | None = None) -> int:
+    """Train; ``on_update(stats, folder)`` (a sweep's trial) hears of every update, with the policy
+    folder OUT after a checkpoint (else None)."""
     if args.episodes <= 0:
         raise UserError(f"--episodes must be positive, got {args.episodes}")
     if args.checkpoint_every < 1 or args.snapshot_every < 0:
@@ -264,7 +267,8 @@ def run_train(args: TrainArgs) -> int:
         stop["requested"] = True
         tqdm.write("Ctrl-C: finishing this update, saving, exiting (Ctrl-C again to abort)")
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
+    in_main = threading.current_thread() is threading.main_thread()  # a Ray trial runs in a thread
+    previous = signal.signal(signal.SIGINT, on_sigint) if in_main else None
     t_start = time.perf_counter()
     bar = tqdm(total=n_updates, initial=min(trainer.update_idx, n_updates), desc=f"HAPPO case {args.case}",
                unit="update", disable=not args.progress)
@@ -284,15 +288,19 @@ def run_train(args: TrainArgs) -> int:
             bar.update(1)
             bar.set_postfix(ret=f"{stats['ep_return']:.2f}", cov=f"{stats['ep_coverage']:.2f}",
                             succ=f"{stats['ep_success']:.2f}")
-            if trainer.update_idx % args.checkpoint_every == 0 or trainer.update_idx == n_updates:
+            checkpointed = trainer.update_idx % args.checkpoint_every == 0 or trainer.update_idx == n_updates
+            if checkpointed:
                 _checkpoint(run, trainer, env_config, args, rows, wall_before + time.perf_counter() - t_start, extra)
             if args.snapshot_every > 0 and trainer.update_idx % args.snapshot_every == 0:
                 # policy folders along the way, to pick one by validation (explore-viz evaluate --seed 1)
                 _write_policy(run, trainer, env_config, args, wall_before + time.perf_counter() - t_start, extra,
                               folder=out / "snapshots" / f"update_{trainer.update_idx:04d}")
+            if on_update is not None:
+                on_update(stats, out if checkpointed else None)
     finally:
         bar.close()
-        signal.signal(signal.SIGINT, previous)
+        if in_main:
+            signal.signal(signal.SIGINT, previous)
     wall = wall_before + time.perf_counter() - t_start
     _checkpoint(run, trainer, env_config, args, rows, wall, extra)
     if reason != "interrupted" and args.eval_episodes > 0:

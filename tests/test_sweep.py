@@ -1,0 +1,130 @@
+"""explore-viz sweep: Ray Tune trials of the train loop, the table, --resume, bad input."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from explore_viz.cli import main
+from explore_viz.learn.sweep import SweepArgs, parse_sets, plan
+
+pytest.importorskip("ray")
+ROOT = Path(__file__).resolve().parents[1]
+TINY = ["--set", "grid_size=12", "--set", "agents=2", "--set", "num_envs=2", "--set", "max_steps=20",
+        "--val-episodes", "2", "--val-max-steps", "30", "--num-cpus", "2"]
+
+
+def sweep_cli(*args: str, timeout: float = 280) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.Popen([sys.executable, "-m", "explore_viz.cli", "sweep", *args], env=env, cwd=ROOT,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def finish(p: subprocess.Popen, timeout: float = 280) -> str:
+    out, _ = p.communicate(timeout=timeout)
+    assert p.returncode == 0, out
+    return out
+
+
+def closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]  # closed once the socket is
+
+
+def test_plan_types_and_names() -> None:
+    sets = parse_sets(["actor_lr=2e-4,5e-5", "max_steps=400,600", "init_from=none,runs/a"])
+    assert sets == {"actor_lr": [2e-4, 5e-5], "max_steps": [400, 600], "init_from": [None, Path("runs/a")]}
+    trials = plan(SweepArgs(case=[1, 4], seed=[0], set=["actor_lr=2e-4,5e-5", "arch=compact"]))
+    assert [t["name"] for t in trials] == ["case1_seed0_actor_lr=0.0002", "case1_seed0_actor_lr=5e-05",
+                                          "case4_seed0_actor_lr=0.0002", "case4_seed0_actor_lr=5e-05"]
+    assert trials[3]["train"]["case"] == 4 and trials[3]["train"]["actor_lr"] == 5e-5
+    assert trials[3]["train"]["arch"] == "compact" and trials[3]["train"]["eval_episodes"] == 0
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--set", "colour=red,blue"], "--set colour: unknown key"),
+    (["--set", "max_steps=400,lots"], "--set max_steps: 'lots' is not an integer"),
+    (["--set", "arch=compact,bogus"], "arch"),
+    (["--set", "out=a"], "--set out: not a sweep key"),
+])
+def test_bad_set_is_one_line_and_starts_nothing(tmp_path, capsys, argv, message) -> None:
+    out = tmp_path / "sw"
+    assert main(["sweep", "--out", str(out), *argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+    assert not out.exists()
+
+
+def test_unreachable_address_and_taken_out(tmp_path, capsys) -> None:
+    out = tmp_path / "sw"
+    assert main(["sweep", "--out", str(out), "--address", f"127.0.0.1:{closed_port()}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--address 127.0.0.1:" in err[0] and "cannot reach" in err[0]
+    assert not out.exists()
+    out.mkdir()
+    (out / "sweep.json").write_text(json.dumps({"spec": {"trials": []}}))
+    assert main(["sweep", "--out", str(out)]) == 2
+    assert "already holds a sweep" in capsys.readouterr().err
+    (out / ".tune" / "sweep").mkdir(parents=True)
+    assert main(["sweep", "--out", str(out), "--resume"]) == 2
+    assert "holds another sweep" in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == [".tune", "sweep.json"]
+
+
+@pytest.mark.slow
+def test_tiny_sweep_table_folders_and_a_crashing_trial(tmp_path) -> None:
+    out = tmp_path / "sw"
+    missing = tmp_path / "missing"
+    text = finish(sweep_cli("--case", "4", "--seed", "0", "--out", str(out), "--set", "episodes=2",
+                            "--set", f"init_from=none,{missing}", *TINY))
+    data = json.loads((out / "sweep.json").read_text())
+    rows = {r["trial"]: r for r in data["trials"]}
+    assert list(rows) == ["case4_seed0_init_from=None", f"case4_seed0_init_from={str(missing).replace('/', '-')}"]
+    good, bad = rows.values()
+    assert good["status"] == "done" and good["updates"] == 1 and good["error"] is None  # 2 episodes / 2 envs
+    assert 0.0 <= good["val_robustness"] <= 1.0 and 0.0 <= good["val_jaccard"] <= 1.0
+    assert bad["status"] == "error" and "missing" in bad["error"]
+    assert data["best"] == {"4": good["trial"]} and data["state"] == "done"
+    folder = out / good["trial"]  # an ordinary policy folder, validated on seed 1
+    meta = json.loads((folder / "policy.json").read_text())
+    assert meta["training"]["updates"] == 1 and meta["evaluation"]["seed"] == 1
+    assert meta["evaluation"]["split"] == "validation" and meta["evaluation"]["episodes"] == 2
+    assert (folder / "train.csv").read_text().count("\n") == 2 and (folder / "train.png").is_file()
+    md = (out / "sweep.md").read_text()
+    assert good["trial"] in md and "error:" in md and "case 4: " + good["trial"] in md
+    assert "1 done" in text
+
+
+@pytest.mark.slow
+def test_resume_after_interruption_reaches_the_uninterrupted_weights(tmp_path) -> None:
+    from explore_viz.learn.train import TrainArgs, run_train
+
+    out = tmp_path / "sw"
+    args = ["--case", "4", "--seed", "0", "--out", str(out), "--set", "episodes=6", "--set", "checkpoint_every=1",
+            *TINY]
+    p = sweep_cli(*args)
+    deadline = time.monotonic() + 240
+    while p.poll() is None and time.monotonic() < deadline and not list(out.glob(".tune/sweep/*/checkpoint_*")):
+        time.sleep(0.2)
+    if p.poll() is None:
+        p.send_signal(signal.SIGINT)  # Tune stops the trials and saves the experiment
+    p.communicate(timeout=240)
+    text = finish(sweep_cli(*args, "--resume"))
+    data = json.loads((out / "sweep.json").read_text())
+    (row,) = data["trials"]
+    assert row["status"] == "done" and row["updates"] == 3, text
+    # the trial ran train's own loop: its weights are those of `train` with the same options
+    ref = tmp_path / "ref"
+    run_train(TrainArgs(case=4, seed=0, out=ref, episodes=6, grid_size=12, agents=2, num_envs=2, max_steps=20,
+                        eval_episodes=0, progress=False))
+    for k in range(2):
+        assert (out / row["trial"] / f"agent_{k}.safetensors").read_bytes() == (ref / f"agent_{k}.safetensors").read_bytes()
