@@ -30,6 +30,7 @@ BENCHES: dict[str, tuple[str, str, str]] = {
     "env": ("explore_viz.env.bench", "bench_env", "environment agent-steps/s vs pursuit_v5"),
     "policy": ("explore_viz.learn.bench", "bench_policy", "network parameters and inference speed"),
     "train": ("explore_viz.learn.bench", "bench_train", "training throughput"),
+    "sweep": ("explore_viz.learn.bench_sweep", "bench_sweep", "4 short trials serially vs a Ray Tune sweep, cluster projection"),
     "robots": ("explore_viz.robots.bench", "bench_robots", "TurtleBot3 simulation real-time factor"),
     "app": ("explore_viz.app.bench", "bench_app", "server cost per displayed step, browser steps/s"),
     "record": ("explore_viz.record.bench", "bench_record", "recording overhead and bytes per step"),

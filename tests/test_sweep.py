@@ -101,7 +101,7 @@ def test_tiny_sweep_table_folders_and_a_crashing_trial(tmp_path) -> None:
     assert (folder / "train.csv").read_text().count("\n") == 2 and (folder / "train.png").is_file()
     md = (out / "sweep.md").read_text()
     assert good["trial"] in md and "error:" in md and "case 4: " + good["trial"] in md
-    assert "1 done" in text
+    assert "1 done" in text and "1 failed" in text  # the live progress lines
 
 
 @pytest.mark.slow

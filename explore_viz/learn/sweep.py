@@ -242,16 +242,18 @@ def _progress_callback(n_trials: int) -> Any:
         def __init__(self) -> None:
             self.last_print = 0.0
             self.best: tuple[float, str] | None = None
+            self.ended: dict[str, str] = {}  # trial id -> done | failed (Tune updates its status later)
 
         def _line(self, trials: list[Any], force: bool = False) -> None:
             if not force and time.monotonic() - self.last_print < 5:
                 return
             self.last_print = time.monotonic()
-            st = [t.status for t in trials]
+            state = [self.ended.get(t.trial_id) or {"TERMINATED": "done", "ERROR": "failed", "RUNNING": "running"}
+                     .get(t.status, "pending") for t in trials]
             best = f" | best so far: {self.best[1]}" if self.best else ""
-            print(f"sweep: {st.count('RUNNING')} running, {st.count('TERMINATED')} done, {st.count('ERROR')} failed, "
-                  f"{n_trials - len(trials) + st.count('PENDING')} pending of {n_trials}{best}", file=sys.stderr,
-                  flush=True)
+            print(f"sweep: {state.count('running')} running, {state.count('done')} done, {state.count('failed')} "
+                  f"failed, {n_trials - len(trials) + state.count('pending')} pending of {n_trials}{best}",
+                  file=sys.stderr, flush=True)
 
         def on_trial_result(self, iteration: int, trials: list[Any], trial: Any, result: dict, **info: Any) -> None:
             if "val_robustness" in result:
@@ -263,9 +265,12 @@ def _progress_callback(n_trials: int) -> Any:
             self._line(trials)
 
         def on_trial_complete(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
-            self._line(trials, force=True)
+            if trial.error_file is None:  # a failing trial gets on_trial_error next
+                self.ended[trial.trial_id] = "done"
+                self._line(trials, force=True)
 
         def on_trial_error(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
+            self.ended[trial.trial_id] = "failed"
             print(f"sweep: trial {trial.config['trial']['name']} failed", file=sys.stderr, flush=True)
             self._line(trials, force=True)
 
