@@ -48,6 +48,8 @@ def bench_sweep() -> dict[str, float]:
     print(f"Ray Tune, {RAY_CPUS} trials at a time: {on_ray:.1f} s + {startup:.1f} s to start Ray "
           f"({per_trial_ray:.1f} s per trial as Tune counts it) -> speed-up {sum(serial) / on_ray:.2f}x, "
           f"{sum(serial) / (on_ray + startup):.2f}x with the start-up")
+    print(f"Ray's cost per trial (a fresh worker process: imports, numba compilation, Tune's reports and "
+          f"checkpoint copies): about {per_trial_ray - per_trial:.1f} s, against a trial of {per_trial:.1f} s here")
     print(f"projection: the {STUDY_RUNS}-run study ({STUDY_RUN_MIN:.0f} min a run) takes {study_serial_h:.1f} h "
           f"serially here; on {CLUSTER_NODES} nodes x {CLUSTER_CORES} cores (1 CPU a trial, {slots} slots, "
           f"{waves} wave) about {study_cluster_h * 60:.0f} min ({study_serial_h / study_cluster_h:.1f}x)")
