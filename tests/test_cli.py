@@ -23,7 +23,7 @@ def test_help_succeeds(capsys):
 def test_unknown_command_is_one_line(capsys):
     assert main(["fly"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["explore-viz: error: unknown command 'fly'; choose one of serve, train, evaluate, simulate, record, bench"]
+    assert err == ["explore-viz: error: unknown command 'fly'; choose one of serve, train, evaluate, sweep, simulate, record, bench"]
 
 
 def test_unknown_benchmark_is_one_line(capsys):
