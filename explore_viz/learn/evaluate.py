@@ -49,7 +49,7 @@ class EvaluateArgs:
     out: Path | None = None  # folder for results.json, episodes.csv, steps.png, coverage.png
     arenas: Path | None = None  # arena JSON file or folder of them instead of generated arenas
     max_steps: int = 1000
-    workers: int = 1  # local processes the evaluation blocks are spread over (results do not change)
+    workers: int = 1  # local processes the evaluation blocks are spread over; with --ray, embedded Ray's CPUs (results do not change)
     ray: bool = False  # one Ray task per evaluation block (embedded Ray, or the cluster at --address)
     address: str | None = None  # with --ray: auto | HOST:PORT | ray://HOST:PORT (default: start Ray here)
     deterministic: bool = False
