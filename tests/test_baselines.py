@@ -134,10 +134,10 @@ class CommOnlyAgent0:
 
 
 def test_episodes_count_comm_actions_per_agent() -> None:
-    from explore_viz.learn.evaluate import Task, run_episodes
+    from explore_viz.learn.evaluate import Task, run_block
 
     c = EnvConfig(grid_size=20, max_steps=7)
-    rs = run_episodes(CommOnlyAgent0(), c, [Task(0, 5), Task(1, 6), Task(2, 7)], num_envs=2)
+    rs = run_block(CommOnlyAgent0(), c, [Task(0, 5), Task(1, 6), Task(2, 7)])
     assert [r.steps_run for r in rs] == [7, 7, 7] and not any(r.reached for r in rs)
     assert [r.comm_per_agent for r in rs] == [7 / 4] * 3
     from explore_viz.env.metrics import summarize

@@ -25,10 +25,11 @@ import math
 import shlex
 import shutil
 import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from tqdm import tqdm
@@ -219,11 +220,13 @@ def _final_eval(out: Path, config: EnvConfig, episodes: int, seed: int) -> dict[
             "summary": quick_summary(rs)}
 
 
-def run_train(args: TrainArgs) -> int:
+def run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None], None] | None = None) -> int:
+    """Train; ``on_update(stats, folder)`` (a sweep's trial) hears of every update, with the policy
+    folder OUT after a checkpoint (else None)."""
     # A run that fails leaves no empty --out folders behind (only those it created).
     created = [p for p in (Path(args.out), *Path(args.out).parents) if not p.exists()]
     try:
-        return _run_train(args)
+        return _run_train(args, on_update)
     except BaseException:
         for p in created:  # deepest first
             try:
@@ -271,7 +274,7 @@ def _check_out(run: Run, args: TrainArgs) -> None:
                         "or choose another --out")
 
 
-def _run_train(args: TrainArgs) -> int:
+def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None], None] | None) -> int:
     if args.episodes <= 0:
         raise UserError(f"--episodes must be positive, got {args.episodes}")
     if args.checkpoint_every < 1 or args.snapshot_every < 0:
@@ -341,7 +344,8 @@ def _run_train(args: TrainArgs) -> int:
         stop["requested"] = True
         tqdm.write("Ctrl-C: finishing this update, saving, exiting (Ctrl-C again to abort)")
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
+    in_main = threading.current_thread() is threading.main_thread()  # a Ray trial runs in a thread
+    previous = signal.signal(signal.SIGINT, on_sigint) if in_main else None
     t_start = time.perf_counter()
     bar = tqdm(total=n_updates, initial=min(trainer.update_idx, n_updates), desc=f"HAPPO case {args.case}",
                unit="update", disable=not args.progress)
@@ -361,15 +365,19 @@ def _run_train(args: TrainArgs) -> int:
             bar.update(1)
             bar.set_postfix(ret=f"{stats['ep_return']:.2f}", cov=f"{stats['ep_coverage']:.2f}",
                             succ=f"{stats['ep_success']:.2f}")
-            if trainer.update_idx % args.checkpoint_every == 0 or trainer.update_idx == n_updates:
+            checkpointed = trainer.update_idx % args.checkpoint_every == 0 or trainer.update_idx == n_updates
+            if checkpointed:
                 _checkpoint(run, trainer, env_config, args, rows, wall_before + time.perf_counter() - t_start, extra)
             if args.snapshot_every > 0 and trainer.update_idx % args.snapshot_every == 0:
                 # policy folders along the way, to pick one by validation (explore-viz evaluate --seed 1)
                 _write_policy(run, trainer, env_config, args, wall_before + time.perf_counter() - t_start, extra,
                               folder=out / "snapshots" / f"update_{trainer.update_idx:04d}")
+            if on_update is not None:
+                on_update(stats, out if checkpointed else None)
     finally:
         bar.close()
-        signal.signal(signal.SIGINT, previous)
+        if in_main:
+            signal.signal(signal.SIGINT, previous)
     wall = wall_before + time.perf_counter() - t_start
     _checkpoint(run, trainer, env_config, args, rows, wall, extra)
     if reason != "interrupted" and args.eval_episodes > 0:
