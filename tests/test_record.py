@@ -435,7 +435,6 @@ def test_background_writer_writes_what_the_inline_writer_writes(tmp_path):
         assert rec.background is background
         for seed in (1, 2):
             _run(path, 30, forced=seed == 1, seed=seed, rec=rec)
-            assert rec._replaying is background  # the writer process replays maps, positions, links
         rec.close()
         files[background] = _rows_by_entity(read_recording(path))
     assert files[True].keys() == files[False].keys()
@@ -500,13 +499,77 @@ def test_crash_or_forgotten_close_keeps_the_recording(tmp_path, how, expected):
         assert steps == list(range(expected))
 
 
+_SIGNAL_SCRIPT = """
+import sys, time
+from explore_viz.env import EnvConfig, ExplorationEnv
+from explore_viz.record import Recorder
+env = ExplorationEnv(EnvConfig(max_steps=1_000_000))
+rec = Recorder(sys.argv[1], flush_steps=10)
+obs, infos = env.reset(seed=0)
+rec.log_reset(env, infos)
+def step(t):
+    obs, r, te, tr, infos = env.step({a: 9 if t % 3 else 8 for a in env.agents})
+    rec.log_step(env, None, r, infos, terminations=te, truncations=tr)
+for t in range(25):
+    step(t)
+print("ready", flush=True)
+if sys.argv[2] == "idle":
+    time.sleep(300)
+else:
+    t = 25
+    while True:
+        step(t)
+        t += 1
+"""
+
+
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP"])
+@pytest.mark.parametrize("when", ["idle", "stepping"])
+def test_sigterm_or_sighup_to_the_process_group_finishes_the_recording(tmp_path, sig, when):
+    """kill -TERM / a closed terminal's SIGHUP to the recording's whole process group: the
+    recording process closes its recording (every step logged, footer) and then ends by that
+    signal; the file verifies and holds a gap-free prefix of the steps, all 26 rows (reset + 25
+    steps, 5 of them not yet handed over) when the signal came between steps."""
+    import os
+    import signal
+    import time
+
+    signum = getattr(signal, sig)
+    path = tmp_path / f"{sig}-{when}.rrd"
+    proc = subprocess.Popen([sys.executable, "-c", _SIGNAL_SCRIPT, str(path), when], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        line = proc.stdout.readline()
+        assert line.strip() == "ready", proc.stderr.read()[-500:] if proc.poll() is not None else line
+        os.killpg(proc.pid, signum)
+        rc = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert rc == -signum, proc.stderr.read()[-500:]
+    deadline = time.monotonic() + 60  # the writer process may still be writing the footer
+    while time.monotonic() < deadline:
+        if subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True).returncode == 0:
+            break
+        time.sleep(0.2)
+    verify = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr[-500:]
+    steps = [s for s, _ in read_recording(path)["/metrics/team_coverage"].rows_with(SCALARS)]
+    assert steps == list(range(len(steps))), "a gap-free prefix"
+    if when == "idle":
+        assert len(steps) == 26
+    else:
+        assert len(steps) >= 26
+
+
 def test_writer_process_death_is_a_clear_error(tmp_path):
     env = ExplorationEnv(EnvConfig(max_steps=50))
     rec = Recorder(tmp_path / "dead.rrd", flush_steps=4)
     obs, infos = env.reset(seed=0)
     rec.log_reset(env, infos)
-    rec._sink._proc.kill()
-    rec._sink._proc.wait()
+    rec._sink.proc.kill()
+    rec._sink.proc.wait()
     with pytest.raises(RuntimeError, match="recording failed .*writer process exited with code -9"):
         for _ in range(20):
             obs, r, te, tr, infos = env.step({a: 9 for a in env.agents})
@@ -556,9 +619,8 @@ def test_fast_capture_equals_the_generic_capture(tmp_path):
             assert files[True][path] == files[False][path], path
 
 
-def test_a_step_not_logged_ends_the_replay_and_maps_stay_right(tmp_path):
-    """The writer process replays logged actions; after a step the recorder did not see, it can't,
-    so the recording process copies maps again for the rest of the episode."""
+def test_a_step_not_logged_leaves_the_logged_steps_right(tmp_path):
+    """A step the recorder is not shown is simply missing: every logged step's maps are the env's."""
     path = tmp_path / "skip.rrd"
     env = ExplorationEnv(EnvConfig(max_steps=20))
     rec = Recorder(path, flush_steps=6)
@@ -570,39 +632,43 @@ def test_a_step_not_logged_ends_the_replay_and_maps_stay_right(tmp_path):
         actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
         obs, rewards, terms, truncs, infos = env.step(actions)
         if t == 9:
-            assert rec._replaying
             continue  # not logged
         rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
         truth[t] = env.collaborative_map("agent_0").copy()
-    assert not rec._replaying
     rec.close()
     ent = read_recording(path)["/agents/agent_0/collaborative"]
+    assert 9 not in [s for s, _ in ent.rows_with(BUF)]
     for t, m in truth.items():
         np.testing.assert_array_equal(decode_map(ent.latest_at(t, BUF)[0], 50), m, err_msg=f"step {t}")
 
 
-def test_env_changed_between_steps_is_a_clear_error(tmp_path):
-    """A replay that disagrees with what the env reported (its state changed outside env.step and
-    no log_reset said so) stops the recording with a one-line error, not a wrong file."""
+def test_state_changed_between_steps_is_recorded_as_it_is(tmp_path):
+    """The env's state edited outside env.step (no log_reset) is recorded as the env holds it:
+    the recorder copies the maps it is shown, it does not derive them from the actions."""
     env = ExplorationEnv(EnvConfig(max_steps=50))
-    rec = Recorder(tmp_path / "changed.rrd", flush_steps=4)
-    obs, infos = env.reset(seed=0)
+    path = tmp_path / "changed.rrd"
+    rec = Recorder(path, flush_steps=4)
+    obs, infos = env.reset(seed=0, options={"starts": STARTS})
     rec.log_reset(env, infos)
-    with pytest.raises(RuntimeError, match="replaying steps up to 3 gave another state than the env.s"):
-        for t in range(1, 12):
-            if t == 3:
-                env.core.known_free[0, 0] += 7  # an edit the recorder is not told about
-            obs, r, te, tr, infos = env.step({a: 8 for a in env.agents})
-            rec.log_step(env, None, r, infos, terminations=te, truncations=tr)
-        rec.flush()
-    with pytest.raises(RuntimeError, match="recording failed"):
-        rec.close()
+    truth = {}
+    for t in range(1, 12):
+        if t == 3:  # an edit the recorder is not told about: agent_0 "knows" a far corner
+            assert (env.core.maps[0, 0, 1, 45:49, 45:49] == 2).all()
+            env.core.maps[0, 0, 1, 45:49, 45:49] = 0
+        obs, r, te, tr, infos = env.step({a: STAY for a in env.agents})
+        rec.log_step(env, None, r, infos, terminations=te, truncations=tr)
+        truth[t] = env.collaborative_map("agent_0").copy()
+    rec.close()
+    ent = read_recording(path)["/agents/agent_0/collaborative"]
+    assert [s for s, _ in ent.rows_with(BUF)] == [0, 3]  # staying agents: only the edit changed it
+    for t, m in truth.items():
+        np.testing.assert_array_equal(decode_map(ent.latest_at(t, BUF)[0], 50), m, err_msg=f"step {t}")
 
 
 def test_no_shared_memory_room_keeps_the_writer_in_process(tmp_path, monkeypatch):
     import explore_viz.record.recorder as recorder_module
 
-    monkeypatch.setattr(recorder_module, "_shared_memory_room", lambda: 1 << 20)
+    monkeypatch.setattr(recorder_module, "shared_memory_room", lambda: 1 << 20)
     rec, history, env = _run(tmp_path / "inline.rrd", 5, forced=False)
     assert rec.background is False
     rec.close()

@@ -64,19 +64,22 @@ at the episode's first step. The default blueprint (``build_blueprint``, embedde
 lays out the arena, the time series, the event log and a row of per-agent map tabs
 (collaborative / specific / transmission) on the ``step`` timeline.
 
-Streaming: ``log_step`` copies the step's state into a buffer; every ``flush_steps`` (256) steps
-or ``flush_seconds`` (1 s), and at ``flush()`` / ``close()`` / ``drain_bytes()`` / the next
-``log_reset``, the buffered steps go to the writer, which turns them into rows and streams them
-to the file. File recordings run the writer in a process of its own (``python -m
-explore_viz.record.worker``, fed through shared memory; ``Recorder(..., background=False)``
-keeps it in-process; memory recordings always are). A crash of the recording process loses at
-most the steps since the last flush: the writer then finishes the file itself. ``close()``
-(also run at interpreter exit) writes the footer (``rerun rrd verify``).
+Streaming: ``log_step`` copies the step's state (maps, positions, links; the env's infos and
+rewards by reference) into a buffer; every ``flush_steps`` (256) steps or ``flush_seconds`` (1 s),
+and at ``flush()`` / ``close()`` / ``drain_bytes()`` / the next ``log_reset``, the buffered steps
+go to the writer, which turns them into rows (one ``rr.send_columns`` call per entity) and
+streams them to the file. File recordings run the writer in a process of its own (``python -m
+explore_viz.record.worker``, in a session of its own, fed through shared memory;
+``Recorder(..., background=False)`` keeps it in-process; memory recordings always are). A crash
+of the recording process loses at most the steps since the last hand-off: the writer then
+finishes the file itself. ``close()`` (also run at interpreter exit and on SIGTERM / SIGHUP)
+writes the footer (``rerun rrd verify``).
 Reading back: ``explore_viz.record.readback.read_recording(path)`` (rerun's ``RrdReader``).
 """
 
 from explore_viz.record.blueprint import build_blueprint
-from explore_viz.record.recorder import APP_ID, Recorder, check_writable
+from explore_viz.record._files import check_writable
+from explore_viz.record.recorder import APP_ID, Recorder
 
 __all__ = ["APP_ID", "RecordArgs", "Recorder", "bench_record", "build_blueprint", "check_writable", "run_record"]
 

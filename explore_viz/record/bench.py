@@ -87,7 +87,7 @@ def _phase(env: ExplorationEnv, path: Path, mode: str, episodes: int, seed: int,
     if rec is not None:
         rec.flush()
         if rec.background:
-            writer_pid = rec._sink._proc.pid
+            writer_pid = rec.writer_pid
     c_writer = _process_cpu(writer_pid) if writer_pid else 0.0
     n = 0
     t0, c0 = time.perf_counter(), time.process_time()

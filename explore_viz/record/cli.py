@@ -68,7 +68,7 @@ def run_record(args: RecordArgs) -> int:
 
     from explore_viz.env import EnvConfig, ExplorationEnv, load_arena
     from explore_viz.learn.policy import run_study_case
-    from explore_viz.record.recorder import Recorder, check_writable
+    from explore_viz.record import Recorder, check_writable
 
     if args.case is not None and args.case not in (1, 2, 3, 4):
         raise UserError(f"--case must be 1, 2, 3 or 4, got {args.case}")

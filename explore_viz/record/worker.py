@@ -1,6 +1,6 @@
 """The writer process of a file recording: ``python -m explore_viz.record.worker FD``.
 
-Started by ``Recorder`` (``_ProcessSink``) with one end of a socket pair as FD. It receives
+Started by ``Recorder`` (``_transport.ProcessSink``) with one end of a socket pair as FD. It receives
 plain-data messages (``multiprocessing.connection`` framing, pickles built by the recorder
 only) and reads the captured steps from the recorder's shared-memory blocks:
 
@@ -13,9 +13,11 @@ only) and reads the captured steps from the recorder's shared-memory blocks:
 - ``("sync",)``: wait until written; answers ``("synced",)``;
 - ``("close",)``: footer, answers ``("closed",)``, exits.
 
-End of input (the recording process exited or crashed) closes the file the same way. Any
-error is answered as ``("error", one line)`` and ends the process. Ctrl-C is left to the
-recording process, which then closes the recording.
+End of input (the recording process exited, crashed or was killed) closes the file the same
+way. Any error is answered as ``("error", one line)`` and ends the process. SIGINT (Ctrl-C),
+SIGTERM and SIGHUP (a closed terminal) are ignored: sent to the whole process group, they are
+the recording process's to handle (it closes the recording, or dies), and this process then
+drains what it was handed and writes the footer; only SIGKILL cuts a file short here.
 """
 
 from __future__ import annotations
@@ -26,12 +28,13 @@ import sys
 from multiprocessing.connection import Connection
 from typing import Any
 
-from explore_viz.record.recorder import _Block, _Replica, _Writer
+from explore_viz.record._block import Block
+from explore_viz.record._writer import Writer
 
 
 def serve(conn: Connection) -> int:
-    writer: _Writer | None = None
-    blocks: dict[str, _Block] = {}
+    writer: Writer | None = None
+    blocks: dict[str, Block] = {}
     code = 0
     try:
         while True:
@@ -56,11 +59,10 @@ def serve(conn: Connection) -> int:
                 writer.reset(msg[1])
             elif kind == "block":
                 _, name, key = msg
-                blocks[name] = _Block(*key, shm_name=name)
+                blocks[name] = Block(*key, shm_name=name)
             elif kind == "open":
                 _, path, app_id, name, recording_id = msg
-                writer = _Writer(path, app_id, name, recording_id)
-                _Replica.warm_up()
+                writer = Writer(path, app_id, name, recording_id)
             elif kind == "sync":
                 if writer is not None:
                     writer.sync()
@@ -108,7 +110,9 @@ def main(argv: list[str] | None = None) -> int:
         print("usage: python -m explore_viz.record.worker FD (started by explore_viz.record.Recorder)",
               file=sys.stderr)
         return 2
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for name in ("SIGINT", "SIGTERM", "SIGHUP"):  # see the module docstring
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
     _keep_to_one_cpu()
     return serve(Connection(int(args[0])))
 
