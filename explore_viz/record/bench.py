@@ -32,6 +32,9 @@ import numpy as np
 from explore_viz.env import EnvConfig, ExplorationEnv
 from explore_viz.record.recorder import Recorder
 
+# per-step overhead targets (wall, writer process), by what chooses the actions
+TARGET_OVERHEAD_PCT = {"masked_random": 35.0, "frontier": 15.0, "case4": 3.0}
+
 
 def _masked_random(obs: dict[str, dict[str, np.ndarray]], rng: np.random.Generator) -> dict[str, int]:
     out = {}
@@ -175,7 +178,8 @@ def bench_record(episodes: int = 40, repeats: int = 3, seed: int = 0, verbose: b
             ("step_alone_us", p["alone"] * 1e6),
             ("overhead_pct", 100.0 * (p["steady"] - p["alone"]) / p["alone"]),
             ("inline_overhead_pct", 100.0 * (p["inline"] - p["alone"]) / p["alone"]))},
-        "target_overhead_pct": 25.0,
+        "target_overhead_pct": TARGET_OVERHEAD_PCT["masked_random"],
+        "target_overhead_pct_by_driver": dict(TARGET_OVERHEAD_PCT),
     }
     if verbose:
         print(f"bench record: paper defaults, masked-random actions; best of {repeats} rounds x {episodes} episodes "
@@ -184,13 +188,13 @@ def bench_record(episodes: int = 40, repeats: int = 3, seed: int = 0, verbose: b
         print(f"  step + record (writer process){out['step_recorded_us']:7.1f} µs wall   {out['cpu_step_recorded_us']:7.1f} µs CPU"
               f" + writer {out['writer_cpu_us_per_step']:.1f} µs CPU")
         print(f"  overhead                      {out['overhead_pct']:7.1f} % wall     {out['cpu_overhead_pct']:7.1f} % CPU"
-              f" of this process   (target <= 25 %)")
+              f" of this process   (target <= {TARGET_OVERHEAD_PCT['masked_random']:.0f} %)")
         print(f"  writer in this process        {out['step_recorded_inline_us']:7.1f} µs wall   "
               f"({out['inline_overhead_pct']:.1f} % overhead)")
         for k, label in (("frontier", "frontier actions"), ("case4", "policies/case4 actions")):
             if f"{k}_step_alone_us" in out:
                 print(f"  with {label:<24} {out[f'{k}_step_alone_us']:7.1f} µs/step alone: "
-                      f"+{out[f'{k}_overhead_pct']:.1f} % (writer process), "
+                      f"+{out[f'{k}_overhead_pct']:.1f} % (writer process; target <= {TARGET_OVERHEAD_PCT[k]:.0f} %), "
                       f"+{out[f'{k}_inline_overhead_pct']:.1f} % (in this process)")
         print(f"  per file: open+reset+close    {out['file_open_close_ms']:7.1f} ms (writer process start included)")
         print(f"  size                          {out['bytes_per_step']:7.0f} B/step")

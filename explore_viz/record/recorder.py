@@ -220,6 +220,8 @@ class Recorder:
                 finally:
                     release_blocks(self._blocks)
                     self._block = None
+        if _exit.pending is not None:
+            _exit.deliver()
 
     def drain_bytes(self) -> bytes:
         """The whole recording so far as ``.rrd`` bytes (for a browser download).
