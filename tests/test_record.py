@@ -563,6 +563,30 @@ def test_sigterm_or_sighup_to_the_process_group_finishes_the_recording(tmp_path,
         assert len(steps) >= 26
 
 
+@pytest.mark.parametrize("sig", ["SIGTERM", "SIGHUP", "SIGINT"])
+def test_writer_process_ignores_termination_signals(tmp_path, sig):
+    """A SIGTERM / SIGHUP / SIGINT sent to the writer process itself does not cut the file short:
+    it keeps writing until the recording is closed (or its recording process is gone)."""
+    import os
+    import signal
+
+    env = ExplorationEnv(EnvConfig(max_steps=30))
+    path = tmp_path / "ignored.rrd"
+    rec = Recorder(path, flush_steps=4)
+    obs, infos = env.reset(seed=0)
+    rec.log_reset(env, infos)
+    rec.flush()  # the writer process is up and has written the first row
+    os.kill(rec.writer_pid, getattr(signal, sig))
+    while env.agents:
+        obs, r, te, tr, infos = env.step({a: 9 for a in env.agents})
+        rec.log_step(env, None, r, infos, terminations=te, truncations=tr)
+    rec.close()
+    steps = [s for s, _ in read_recording(path)["/metrics/team_coverage"].rows_with(SCALARS)]
+    assert steps == list(range(31))
+    verify = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True)
+    assert verify.returncode == 0, verify.stderr[-500:]
+
+
 def test_writer_process_death_is_a_clear_error(tmp_path):
     env = ExplorationEnv(EnvConfig(max_steps=50))
     rec = Recorder(tmp_path / "dead.rrd", flush_steps=4)

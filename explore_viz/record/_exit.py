@@ -6,7 +6,7 @@ otherwise end the process at once and leave the file without the steps not yet h
 On SIGTERM/SIGHUP every open recorder is closed (all steps, footer), then the signal is
 delivered again with its default action, so the process still ends the way its parent expects
 (killed by that signal). A signal that arrives while this process is inside the recorder waits
-until that call returns. Handlers are installed only where the default action is in effect
+until that call returns (a second one does not wait). Handlers are installed only where the default action is in effect
 (an application's own handler is left alone) and only from the main thread, which is where
 Python runs them.
 """
@@ -70,10 +70,10 @@ def _in_recorder(frame: FrameType | None) -> bool:
 
 def _on_signal(signum: int, frame: FrameType | None) -> None:
     global pending
-    if _in_recorder(frame):  # a block half-written: finish the call first (see deliver)
+    if pending is None and _in_recorder(frame):  # a block half-written: finish the call first (deliver)
         pending = signum
         return
-    _finish(signum)
+    _finish(signum)  # (a second signal while one waits: the call may be stuck, end now)
 
 
 def deliver() -> None:

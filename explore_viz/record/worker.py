@@ -14,10 +14,11 @@ only) and reads the captured steps from the recorder's shared-memory blocks:
 - ``("close",)``: footer, answers ``("closed",)``, exits.
 
 End of input (the recording process exited, crashed or was killed) closes the file the same
-way. Any error is answered as ``("error", one line)`` and ends the process. SIGINT (Ctrl-C),
-SIGTERM and SIGHUP (a closed terminal) are ignored: sent to the whole process group, they are
-the recording process's to handle (it closes the recording, or dies), and this process then
-drains what it was handed and writes the footer; only SIGKILL cuts a file short here.
+way. Any error is answered as ``("error", one line)`` and ends the process. It runs in a
+session of its own, so Ctrl-C, a closed terminal's SIGHUP or a SIGTERM to the recording's
+process group do not reach it, and it ignores SIGINT, SIGTERM and SIGHUP sent to it directly:
+those are the recording process's to handle (it closes the recording, or dies), and this
+process then writes what it was handed and the footer; only SIGKILL cuts a file short here.
 """
 
 from __future__ import annotations
