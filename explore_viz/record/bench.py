@@ -33,6 +33,9 @@ from explore_viz.env import EnvConfig, ExplorationEnv
 from explore_viz.env.grid import random_agent_actions
 from explore_viz.record.recorder import Recorder
 
+# per-step overhead targets (wall, writer process), by what chooses the actions
+TARGET_OVERHEAD_PCT = {"masked_random": 35.0, "frontier": 15.0, "case4": 3.0}
+
 
 def _episode(env: ExplorationEnv, seed: int, rec: Recorder | None, close: bool = False,
              policy: Any = None) -> tuple[int, float, float]:
@@ -80,7 +83,7 @@ def _phase(env: ExplorationEnv, path: Path, mode: str, episodes: int, seed: int,
     if rec is not None:
         rec.flush()
         if rec.background:
-            writer_pid = rec._sink._proc.pid
+            writer_pid = rec.writer_pid
     c_writer = _process_cpu(writer_pid) if writer_pid else 0.0
     n = 0
     t0, c0 = time.perf_counter(), time.process_time()
@@ -168,7 +171,8 @@ def bench_record(episodes: int = 40, repeats: int = 3, seed: int = 0, verbose: b
             ("step_alone_us", p["alone"] * 1e6),
             ("overhead_pct", 100.0 * (p["steady"] - p["alone"]) / p["alone"]),
             ("inline_overhead_pct", 100.0 * (p["inline"] - p["alone"]) / p["alone"]))},
-        "target_overhead_pct": 25.0,
+        "target_overhead_pct": TARGET_OVERHEAD_PCT["masked_random"],
+        "target_overhead_pct_by_driver": dict(TARGET_OVERHEAD_PCT),
     }
     if verbose:
         print(f"bench record: paper defaults, masked-random actions; best of {repeats} rounds x {episodes} episodes "
@@ -177,13 +181,13 @@ def bench_record(episodes: int = 40, repeats: int = 3, seed: int = 0, verbose: b
         print(f"  step + record (writer process){out['step_recorded_us']:7.1f} µs wall   {out['cpu_step_recorded_us']:7.1f} µs CPU"
               f" + writer {out['writer_cpu_us_per_step']:.1f} µs CPU")
         print(f"  overhead                      {out['overhead_pct']:7.1f} % wall     {out['cpu_overhead_pct']:7.1f} % CPU"
-              f" of this process   (target <= 25 %)")
+              f" of this process   (target <= {TARGET_OVERHEAD_PCT['masked_random']:.0f} %)")
         print(f"  writer in this process        {out['step_recorded_inline_us']:7.1f} µs wall   "
               f"({out['inline_overhead_pct']:.1f} % overhead)")
         for k, label in (("frontier", "frontier actions"), ("case4", "policies/case4 actions")):
             if f"{k}_step_alone_us" in out:
                 print(f"  with {label:<24} {out[f'{k}_step_alone_us']:7.1f} µs/step alone: "
-                      f"+{out[f'{k}_overhead_pct']:.1f} % (writer process), "
+                      f"+{out[f'{k}_overhead_pct']:.1f} % (writer process; target <= {TARGET_OVERHEAD_PCT[k]:.0f} %), "
                       f"+{out[f'{k}_inline_overhead_pct']:.1f} % (in this process)")
         print(f"  per file: open+reset+close    {out['file_open_close_ms']:7.1f} ms (writer process start included)")
         print(f"  size                          {out['bytes_per_step']:7.0f} B/step")

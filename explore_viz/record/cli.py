@@ -72,7 +72,7 @@ def run_record(args: RecordArgs) -> int:
     from explore_viz.env.config import check_study_case
     from explore_viz.env.metrics import reaches_target
     from explore_viz.learn.policy import run_study_case
-    from explore_viz.record.recorder import Recorder, check_writable
+    from explore_viz.record import Recorder, check_writable
 
     if args.case is not None:
         check_study_case(args.case, "--case")
