@@ -272,3 +272,101 @@ def test_frontier_kernel_matches_numpy_reference() -> None:
                 expect |= 1 << a
         assert bits[m] == expect, m
     assert (bits > 0).sum() > M // 2  # the case is not vacuous
+
+
+# --- the compact networks' batched encoding (equal to the per-sample reference) ----------------
+
+
+def _reference_compact_logits(actor: CompactActor, obs: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The compact actor's forward as first written: a Python loop of slices per sample for the
+    egocentric crop, one comparison per plane."""
+    n, w = obs.shape[-1], actor.spec.window
+    half = w // 2
+    flat = (obs[:, 2] == 3).flatten(1).to(torch.uint8).argmax(dim=1)
+    padded = torch.nn.functional.pad(obs, (half, half, half, half), value=4)
+    crop = torch.stack([padded[b, :, y:y + w, x:x + w] for b, (y, x) in enumerate(zip((flat // n).tolist(),
+                                                                                      (flat % n).tolist()))])
+    spec, coll, trans = crop[:, 0], crop[:, 1], crop[:, 2]
+    planes = torch.stack([coll == 0, coll == 1, coll == 2, spec < 2, trans == 1, trans == 2, trans == 3, coll == 4],
+                         1).float()
+    spec, coll, trans = obs[:, 0], obs[:, 1], obs[:, 2]
+    cp = torch.stack([coll == 1, coll == 2, spec < 2, trans == 3], dim=1).float()
+    c = actor.spec.coarse
+    pooled = (torch.nn.functional.avg_pool2d(cp, n // c) if n % c == 0
+              else torch.nn.functional.adaptive_avg_pool2d(cp, c)).flatten(1)
+    h = torch.relu(actor.fc1(torch.cat([actor.local(planes), pooled], 1)))
+    return actor.head(torch.relu(actor.fc2(h))).masked_fill(mask == 0, MASKED_LOGIT)
+
+
+def _random_observations(batch: int, n: int, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    obs = torch.randint(0, 3, (batch, 3, n, n), generator=g).to(torch.uint8)
+    obs[:, 2] = torch.randint(0, 3, (batch, n, n), generator=g).to(torch.uint8)
+    own = torch.randint(0, n * n, (batch,), generator=g)
+    own[:4] = torch.tensor([0, n - 1, n * n - n, n * n - 1])  # the four corners: most of the window off-map
+    obs[:, 2].reshape(batch, -1)[torch.arange(batch), own] = 3
+    mask = torch.ones(batch, 10, dtype=torch.int8)
+    mask[:, 3] = 0
+    return obs, mask
+
+
+@pytest.mark.parametrize("n", [12, 13, 50])
+def test_compact_actor_equals_the_per_sample_reference(n: int) -> None:
+    torch.manual_seed(n)
+    actor = CompactActor(n)
+    obs, mask = _random_observations(48, n, seed=n)
+    with torch.no_grad():
+        ref = _reference_compact_logits(actor, obs, mask)
+        new = actor(obs, mask)
+        split = actor.forward_encoded(actor.encode(obs), mask)  # what the trainer runs per minibatch
+    assert torch.allclose(new, ref, rtol=1e-5, atol=1e-6)
+    assert torch.equal(new, split)
+
+
+def test_shipped_actor_outputs_are_unchanged() -> None:
+    from pathlib import Path
+
+    folder = Path(__file__).resolve().parents[1] / "policies" / "case4"
+    actors, _ = load_actors(folder, EnvConfig())
+    obs, mask = _random_observations(32, 50, seed=1)
+    with torch.no_grad():
+        for actor in actors:
+            ref, new = _reference_compact_logits(actor, obs, mask), actor(obs, mask)
+            assert torch.allclose(new, ref, rtol=1e-5, atol=1e-4)
+            assert torch.equal(new.argmax(-1), ref.argmax(-1))
+
+
+def test_compact_critic_one_hot_by_table_equals_one_hot() -> None:
+    from explore_viz.learn.networks import CompactCritic
+
+    torch.manual_seed(0)
+    critic = CompactCritic(12, 1, 4)
+    state = torch.randint(0, 8, (16, 3, 12, 12), dtype=torch.uint8)  # values above 4 clamp to 4
+    v = critic.n_state_values
+    onehot = torch.nn.functional.one_hot(state.long().clamp(max=v - 1), v).permute(0, 1, 4, 2, 3).flatten(1, 2).float()
+    with torch.no_grad():
+        ref = critic.head(torch.relu(critic.fc2(torch.relu(critic.fc1(critic.conv(onehot))))))
+        assert torch.allclose(critic(state), ref, rtol=1e-5, atol=1e-6)
+
+
+def test_device_names() -> None:
+    from explore_viz.learn.encoding import resolve_device
+
+    assert resolve_device("cpu") == torch.device("cpu")
+    assert resolve_device("auto") == torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(ValueError, match="--device must be one of auto, cpu, cuda"):
+        resolve_device("gpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="--device cuda: no CUDA device"):
+            resolve_device("cuda")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device (not exercised here)")
+def test_trainer_on_cuda_matches_its_own_rerun() -> None:
+    runs = []
+    for _ in range(2):
+        h = Happo(HappoConfig(num_envs=2), SMALL, seed=3, threads=1, device="cuda")
+        h.iteration()
+        assert all(p.device.type == "cuda" for p in h.actors[0].parameters())
+        runs.append(h.iteration()["ep_return"])
+    assert runs[0] == runs[1] or (math.isnan(runs[0]) and math.isnan(runs[1]))

@@ -194,3 +194,58 @@ def test_imitation_warm_start_and_init_from(tmp_path) -> None:
     bad.agents = 3
     with pytest.raises(UserError, match="controls 2 agents"):
         run_train(bad)
+
+
+# --- one source for the hyper-parameters: HappoConfig -> TrainArgs -> flags ----------------------
+
+
+def test_every_happo_hyper_parameter_is_a_train_flag_with_its_default() -> None:
+    import dataclasses
+
+    import tyro
+
+    from explore_viz.learn.train import command_line, happo_config_of
+
+    defaults = TrainArgs()
+    for f in dataclasses.fields(HappoConfig):
+        assert getattr(defaults, f.name) == getattr(HappoConfig(), f.name), f.name
+    argv = ["--case", "2", "--ppo-epochs", "3", "--no-random-order", "--gamma", "0.9", "--actor-lr", "1e-4",
+            "--num-envs", "16", "--actor-minibatches", "1"]
+    args = tyro.cli(TrainArgs, args=argv)
+    cfg = happo_config_of(args)
+    assert (cfg.ppo_epochs, cfg.random_order, cfg.gamma, cfg.actor_lr, cfg.num_envs, cfg.actor_minibatches) == \
+        (3, False, 0.9, 1e-4, 16, 1)
+    # The command a run records reproduces its arguments.
+    again = tyro.cli(TrainArgs, args=__import__("shlex").split(command_line(args))[2:])
+    assert happo_config_of(again) == cfg and again.case == 2
+
+
+def test_shipped_commands_still_parse_to_themselves() -> None:
+    import shlex
+
+    import tyro
+
+    from explore_viz.learn.train import command_line
+
+    root = Path(__file__).resolve().parents[1] / "policies"
+    for folder in sorted(root.glob("case*")):
+        command = json.loads((folder / "policy.json").read_text())["training"]["command"]
+        args = tyro.cli(TrainArgs, args=shlex.split(command)[2:])
+        assert command_line(args) == command
+
+
+def test_resume_refuses_another_hyper_parameter(tmp_path) -> None:
+    assert run_train(_small_args(tmp_path / "run", 2)) == 0
+    again = _small_args(tmp_path / "run", 4, resume=True)
+    again.ppo_epochs = 2
+    with pytest.raises(UserError, match="ppo_epochs"):
+        run_train(again)
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="checks the message on a machine without CUDA")
+def test_device_cuda_without_gpu_is_a_clear_error(tmp_path) -> None:
+    args = _small_args(tmp_path / "gpu", 2)
+    args.device = "cuda"
+    with pytest.raises(UserError, match="--device cuda: no CUDA device"):
+        run_train(args)
+    assert not (tmp_path / "gpu").exists()

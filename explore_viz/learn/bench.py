@@ -88,23 +88,31 @@ def bench_policy(grid_size: int = 50, n_agents: int = 4, batch: int = 256, threa
     return out
 
 
-def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = 4, max_steps: int = 50,
-                updates: int = 2, arch: str = "compact", threads: int = 1) -> dict[str, Any]:
-    """Print and return HAPPO throughput: agent-steps/s of collection, of the update, end to end."""
+def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = 8, max_steps: int = 400,
+                updates: int = 1, arch: str = "compact", threads: int = 1, device: str = "cpu") -> dict[str, Any]:
+    """Print and return HAPPO throughput: agent-steps/s of collection, of the update, end to end.
+
+    Defaults: the configuration the shipped case-4 policy trained with (8 envs x 400 steps per
+    update, every other hyper-parameter HappoConfig's default: 5 epochs, 4 actor minibatches)."""
     from explore_viz.learn.happo import Happo, HappoConfig
 
     config = EnvConfig(grid_size=grid_size, n_agents=n_agents, max_steps=max_steps)
-    h = Happo(HappoConfig(arch=arch, num_envs=num_envs, actor_minibatches=4), config, seed=0, threads=threads)
+    cfg = HappoConfig(arch=arch, num_envs=num_envs)
+    h = Happo(cfg, config, seed=0, threads=threads, device=device)
+    h.env.reset(seed=0)  # load the env's compiled kernels before timing (every rollout resets anyway)
+    h.env.step(np.full((num_envs, n_agents), 8, dtype=np.int64))
     collect = train = 0.0
     for _ in range(updates):
         s = h.iteration()
         collect += s["collect_s"]
         train += s["train_s"]
     steps = updates * num_envs * max_steps * n_agents
-    out = {"arch": arch, "grid_size": grid_size, "agents": n_agents, "num_envs": num_envs, "agent_steps": steps,
-           "collect_agent_steps_per_s": steps / collect, "update_agent_steps_per_s": steps / train,
-           "end_to_end_agent_steps_per_s": steps / (collect + train)}
-    print(f"HAPPO ({arch}, {grid_size}x{grid_size}, {n_agents} agents, {num_envs} envs, {threads} thread(s)): "
-          f"collection {out['collect_agent_steps_per_s']:,.0f}, update {out['update_agent_steps_per_s']:,.0f}, "
+    out = {"arch": arch, "grid_size": grid_size, "agents": n_agents, "num_envs": num_envs, "max_steps": max_steps,
+           "ppo_epochs": cfg.ppo_epochs, "actor_minibatches": cfg.actor_minibatches, "device": str(h.device),
+           "agent_steps": steps, "collect_agent_steps_per_s": steps / collect,
+           "update_agent_steps_per_s": steps / train, "end_to_end_agent_steps_per_s": steps / (collect + train)}
+    print(f"HAPPO ({arch}, {grid_size}x{grid_size}, {n_agents} agents, {num_envs} envs x {max_steps} steps per update, "
+          f"{cfg.ppo_epochs} epochs x {cfg.actor_minibatches} actor minibatches, {updates} update(s), {threads} thread(s), "
+          f"{h.device}): collection {out['collect_agent_steps_per_s']:,.0f}, update {out['update_agent_steps_per_s']:,.0f}, "
           f"end to end {out['end_to_end_agent_steps_per_s']:,.0f} agent-steps/s")
     return out

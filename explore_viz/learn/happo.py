@@ -38,6 +38,7 @@ from torch import nn
 
 from explore_viz.env import BatchedExplorationEnv, EnvConfig
 from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn import encoding as enc
 from explore_viz.learn.networks import build_actor, build_critic
 
 TRAIN_SEED_SPACE = 10**6  # training env seeds are < this; evaluation seeds start here
@@ -45,19 +46,21 @@ TRAIN_SEED_SPACE = 10**6  # training env seeds are < this; evaluation seeds star
 
 @dataclass
 class HappoConfig:
-    """Every HAPPO hyper-parameter (defaults: paper Table 3 / HARL happo.yaml)."""
+    """Every HAPPO hyper-parameter and its default: the single source (``explore-viz train``'s
+    TrainArgs derives from it). Defaults: paper Table 3 / HARL happo.yaml, except
+    ``actor_minibatches`` 4 (HARL: 1), what every shipped policy was trained with."""
 
-    arch: str = "compact"
+    arch: str = "compact"  # network architecture (networks.ARCHS: compact, paper, ...)
     num_envs: int = 8  # parallel envs per rollout (each rollout = num_envs x max_steps steps)
     gamma: float = 0.99
     gae_lambda: float = 0.95
     clip: float = 0.2
-    actor_lr: float = 5e-4
+    actor_lr: float = 5e-4  # paper; a warm-started policy may prefer less (e.g. 1e-4)
     critic_lr: float = 5e-4
     adam_eps: float = 1e-5
     ppo_epochs: int = 5
     critic_epochs: int = 5
-    actor_minibatches: int = 1
+    actor_minibatches: int = 4  # minibatches per PPO epoch (HARL: 1)
     critic_minibatches: int = 1
     entropy_coef: float = 0.01
     value_loss_coef: float = 1.0
@@ -66,7 +69,7 @@ class HappoConfig:
     use_value_norm: bool = True
     use_clipped_value_loss: bool = True
     use_proper_time_limits: bool = True
-    advantage: str = "team"  # "team" (joint advantage, HAPPO theory) or "agent"
+    advantage: str = "team"  # team (joint advantage, HAPPO theory) | agent (per-agent rewards and critic heads)
     random_order: bool = True  # HAPPO's random agent permutation per update
     chunk: int = 1024  # forward-pass chunk for no-grad evaluation
 
@@ -75,9 +78,12 @@ class HappoConfig:
             raise ValueError(f"advantage must be 'team' or 'agent', got {self.advantage!r}")
         if self.num_envs <= 0:
             raise ValueError(f"num_envs must be positive, got {self.num_envs}")
+        for name in ("ppo_epochs", "critic_epochs", "actor_minibatches", "critic_minibatches", "chunk"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return {f.name: getattr(self, f.name) for f in dataclasses.fields(HappoConfig)}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> "HappoConfig":
@@ -175,15 +181,18 @@ def huber(x: torch.Tensor, delta: float) -> torch.Tensor:
 
 def sequential_actor_update(
     actors: Sequence[nn.Module], optimizers: Sequence[torch.optim.Optimizer], order: Sequence[int],
-    obs: Sequence[torch.Tensor], masks: Sequence[torch.Tensor], actions: Sequence[torch.Tensor],
+    obs: Sequence[enc.Encoded], masks: Sequence[torch.Tensor], actions: Sequence[torch.Tensor],
     logp_old: Sequence[torch.Tensor], adv: Sequence[torch.Tensor], cfg: HappoConfig,
     rng: np.random.Generator,
 ) -> tuple[dict[str, float], list[torch.Tensor]]:
     """HAPPO's sequential actor update (Alg. 1 inner loop). Per-agent tensors are indexed by agent
-    id; ``adv[k]`` is agent k's advantage (the same tensor for all in team mode). Returns stats and
-    the factor each agent saw (``factors[i]`` for the i-th agent in ``order``)."""
-    n = obs[0].shape[0]
-    factor = torch.ones(n)
+    id; ``obs[k]`` is agent k's observations or their encoding (encoding.py), on the actors'
+    device like every other tensor; ``adv[k]`` is agent k's advantage (the same tensor for all in
+    team mode). Returns stats and the factor each agent saw (``factors[i]`` for the i-th agent in
+    ``order``)."""
+    n = masks[0].shape[0]
+    device = masks[0].device
+    factor = torch.ones(n, device=device)
     factors: list[torch.Tensor] = []
     stats = {"policy_loss": 0.0, "entropy": 0.0, "clip_frac": 0.0, "approx_kl": 0.0}
     count = 0
@@ -193,8 +202,8 @@ def sequential_actor_update(
         for _ in range(cfg.ppo_epochs):
             perm = rng.permutation(n)
             for mb in np.array_split(perm, cfg.actor_minibatches):
-                idx = torch.from_numpy(mb)
-                logits = actor(obs[k][idx], masks[k][idx])
+                idx = torch.from_numpy(mb).to(device)
+                logits = enc.forward_encoded(actor, enc.take(obs[k], idx), masks[k][idx])
                 logp, ent = masked_log_probs(logits, actions[k][idx])
                 loss, ratio = happo_surrogate(logp, logp_old[k][idx], adv[k][idx], factor[idx], cfg.clip)
                 total = loss - cfg.entropy_coef * ent.mean()
@@ -215,12 +224,13 @@ def sequential_actor_update(
 
 
 @torch.no_grad()
-def evaluate_log_probs(actor: nn.Module, obs: torch.Tensor, masks: torch.Tensor, actions: torch.Tensor,
+def evaluate_log_probs(actor: nn.Module, obs: enc.Encoded, masks: torch.Tensor, actions: torch.Tensor,
                        chunk: int) -> torch.Tensor:
     out = []
-    for i in range(0, obs.shape[0], chunk):
-        logp, _ = masked_log_probs(actor(obs[i:i + chunk], masks[i:i + chunk]), actions[i:i + chunk])
-        out.append(logp)
+    for i in range(0, masks.shape[0], chunk):
+        part = slice(i, i + chunk)
+        logits = enc.forward_encoded(actor, enc.take(obs, part), masks[part])
+        out.append(masked_log_probs(logits, actions[part])[0])
     return torch.cat(out)
 
 
@@ -237,20 +247,22 @@ def rollout_seed(seed: int, update: int, num_envs: int) -> int:
 class Happo:
     """Actors, critic, optimisers, value normaliser, RNGs and the batched env of one run."""
 
-    def __init__(self, cfg: HappoConfig, env_config: EnvConfig, seed: int = 0, threads: int = 1) -> None:
+    def __init__(self, cfg: HappoConfig, env_config: EnvConfig, seed: int = 0, threads: int = 1,
+                 device: str | torch.device = "cpu") -> None:
         torch.set_num_threads(max(1, threads))
         self.cfg, self.env_config, self.seed = cfg, env_config, seed
+        self.device = enc.resolve_device(device) if isinstance(device, str) else torch.device(device)
         n, N = env_config.grid_size, env_config.n_agents
         self.n_agents = N
         self.n_values = 1 if cfg.advantage == "team" else N
-        torch.manual_seed(seed)  # weight init
-        self.actors = [build_actor(cfg.arch, n) for _ in range(N)]
-        self.critic = build_critic(cfg.arch, n, self.n_values, N)
+        torch.manual_seed(seed)  # weight init (on the CPU: the same initial weights on every device)
+        self.actors = [build_actor(cfg.arch, n).to(self.device) for _ in range(N)]
+        self.critic = build_critic(cfg.arch, n, self.n_values, N).to(self.device)
         self.actor_opts = [torch.optim.Adam(a.parameters(), lr=cfg.actor_lr, eps=cfg.adam_eps) for a in self.actors]
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
         self.value_norm = ValueNorm(self.n_values)
         self.rng = np.random.Generator(np.random.PCG64(seed))
-        self.gen = torch.Generator().manual_seed(seed)
+        self.gen = torch.Generator(device=self.device).manual_seed(seed)  # action sampling
         self.env = BatchedExplorationEnv(env_config, num_envs=cfg.num_envs, seed=seed, autoreset=True)
         self.update_idx = 0
         self.agent_steps = 0
@@ -261,8 +273,8 @@ class Happo:
     @torch.no_grad()
     def sample_actions(self, obs: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """obs [B, N, 3, n, n] -> (actions int64 [B, N], log-probs float32 [B, N])."""
-        o = torch.from_numpy(obs)
-        m = torch.from_numpy(masks)
+        o = torch.from_numpy(obs).to(self.device)
+        m = torch.from_numpy(masks).to(self.device)
         acts, logps = [], []
         for k, actor in enumerate(self.actors):
             logits = actor(o[:, k], m[:, k])
@@ -271,13 +283,14 @@ class Happo:
             logp, _ = masked_log_probs(logits, a)
             acts.append(a)
             logps.append(logp)
-        return torch.stack(acts, 1).numpy(), torch.stack(logps, 1).numpy()
+        return torch.stack(acts, 1).cpu().numpy(), torch.stack(logps, 1).cpu().numpy()
 
     @torch.no_grad()
     def values(self, states: np.ndarray) -> np.ndarray:
         """Normalised critic outputs [B, V]."""
         s = torch.from_numpy(np.ascontiguousarray(states))
-        return torch.cat([self.critic(s[i:i + self.cfg.chunk]) for i in range(0, len(s), self.cfg.chunk)]).numpy()
+        c = self.cfg.chunk
+        return torch.cat([self.critic(s[i:i + c].to(self.device)) for i in range(0, len(s), c)]).cpu().numpy()
 
     # --- one update ------------------------------------------------------------------------------
 
@@ -341,13 +354,15 @@ class Happo:
                                    cfg.gamma, cfg.gae_lambda)
         flat_adv = adv.reshape(T * B, V)
         flat_adv = (flat_adv - flat_adv.mean(0)) / (flat_adv.std(0) + 1e-5)
-        adv_t = torch.from_numpy(flat_adv.astype(np.float32))
+        dev = self.device
+        adv_t = torch.from_numpy(flat_adv.astype(np.float32)).to(dev)
 
         obs = torch.from_numpy(batch["obs"]).reshape(T * B, N, *batch["obs"].shape[3:])
-        masks = torch.from_numpy(batch["masks"]).reshape(T * B, N, -1)
-        actions = torch.from_numpy(batch["actions"]).reshape(T * B, N)
-        logp_old = torch.from_numpy(batch["logp"]).reshape(T * B, N)
-        per_obs = [obs[:, k].contiguous() for k in range(N)]
+        masks = torch.from_numpy(batch["masks"]).reshape(T * B, N, -1).to(dev)
+        actions = torch.from_numpy(batch["actions"]).reshape(T * B, N).to(dev)
+        logp_old = torch.from_numpy(batch["logp"]).reshape(T * B, N).to(dev)
+        # Encoded once per update (crop, one-hot codes), not once per epoch and minibatch.
+        per_obs = [enc.encode_all(actor, obs[:, k], cfg.chunk) for k, actor in enumerate(self.actors)]
         per_mask = [masks[:, k].contiguous() for k in range(N)]
         per_act = [actions[:, k] for k in range(N)]
         per_logp = [logp_old[:, k] for k in range(N)]
@@ -366,15 +381,16 @@ class Happo:
             targets = self.value_norm.normalize(returns)
         else:
             targets = returns
-        s = torch.from_numpy(np.ascontiguousarray(states))
-        tgt = torch.from_numpy(targets)
-        old = torch.from_numpy(old_values)
+        dev = self.device
+        s = enc.encode_all(self.critic, torch.from_numpy(np.ascontiguousarray(states)), cfg.chunk)
+        tgt = torch.from_numpy(targets).to(dev)
+        old = torch.from_numpy(old_values).to(dev)
         total, count = 0.0, 0
         for _ in range(cfg.critic_epochs):
-            perm = self.rng.permutation(len(s))
+            perm = self.rng.permutation(len(states))
             for mb in np.array_split(perm, cfg.critic_minibatches):
-                idx = torch.from_numpy(mb)
-                pred = self.critic(s[idx])
+                idx = torch.from_numpy(mb).to(dev)
+                pred = enc.forward_encoded(self.critic, enc.take(s, idx))
                 err = tgt[idx] - pred
                 loss = huber(err, cfg.huber_delta)
                 if cfg.use_clipped_value_loss:

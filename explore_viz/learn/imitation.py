@@ -24,6 +24,7 @@ from torch import nn
 
 from explore_viz.env import BatchedExplorationEnv, EnvConfig
 from explore_viz.learn.baselines import FrontierBatch
+from explore_viz.learn.encoding import module_device
 from explore_viz.learn.happo import TRAIN_SEED_SPACE
 
 
@@ -45,8 +46,9 @@ def behaviour_clone(actors: Sequence[nn.Module], env_config: EnvConfig, cfg: Imi
                     progress: Callable[[dict[str, float]], None] | None = None) -> dict[str, float]:
     """Train actors[0] to imitate the frontier baseline, then copy it into the other actors."""
     rng = np.random.default_rng(seed + 12_345)
-    gen = torch.Generator().manual_seed(seed + 12_345)
     learner = actors[0]
+    device = module_device(learner)
+    gen = torch.Generator(device=device).manual_seed(seed + 12_345)
     opt = torch.optim.Adam(learner.parameters(), lr=cfg.lr, eps=1e-5)
     B, N, n = cfg.num_envs, env_config.n_agents, env_config.grid_size
     env = BatchedExplorationEnv(env_config, num_envs=B, autoreset=True)
@@ -64,10 +66,10 @@ def behaviour_clone(actors: Sequence[nn.Module], env_config: EnvConfig, cfg: Imi
         for _ in range(cfg.chunk_steps):
             labels = expert.act(obs, masks)
             with torch.no_grad():
-                o = torch.from_numpy(obs).reshape(B * N, 3, n, n)
-                m = torch.from_numpy(masks).reshape(B * N, 10)
+                o = torch.from_numpy(obs).reshape(B * N, 3, n, n).to(device)
+                m = torch.from_numpy(masks).reshape(B * N, 10).to(device)
                 probs = F.softmax(learner(o, m), -1)
-                own = torch.multinomial(probs, 1, generator=gen).squeeze(-1).numpy().reshape(B, N)
+                own = torch.multinomial(probs, 1, generator=gen).squeeze(-1).cpu().numpy().reshape(B, N)
             use_expert = rng.random((B, N)) < beta
             actions = np.where(use_expert, labels, own)
             expert.last_action = actions.copy()  # its collision check must see what was executed
@@ -86,8 +88,8 @@ def behaviour_clone(actors: Sequence[nn.Module], env_config: EnvConfig, cfg: Imi
         losses, accs = [], []
         for _ in range(n_updates):
             mb = rng.integers(0, filled, size=cfg.batch_size)
-            logits = learner(torch.from_numpy(r_obs[mb]), torch.from_numpy(r_mask[mb]))
-            lab = torch.from_numpy(r_lab[mb])
+            logits = learner(torch.from_numpy(r_obs[mb]).to(device), torch.from_numpy(r_mask[mb]).to(device))
+            lab = torch.from_numpy(r_lab[mb]).to(device)
             loss = F.cross_entropy(logits, lab)
             opt.zero_grad()
             loss.backward()

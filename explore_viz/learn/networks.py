@@ -108,13 +108,17 @@ def own_positions(obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     return flat // n, flat % n
 
 
-def egocentric_crop(obs: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor, window: int) -> torch.Tensor:
-    """uint8 [B, 3, n, n] -> uint8 [B, 3, window, window] centred on (ys, xs); cells outside the
-    arena hold OFF_MAP. (A loop of slices beats advanced indexing by ~20x on CPU.)"""
+def egocentric_crop(obs: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor, window: int,
+                    fill: int = OFF_MAP) -> torch.Tensor:
+    """[B, C, n, n] -> [B, C, window, window] centred on (ys, xs); cells outside the arena hold
+    ``fill``. One batched gather (no Python loop over samples)."""
     half = window // 2
-    padded = F.pad(obs, (half, half, half, half), value=OFF_MAP)
-    yl, xl = ys.tolist(), xs.tolist()
-    return torch.stack([padded[b, :, y:y + window, x:x + window] for b, (y, x) in enumerate(zip(yl, xl))])
+    padded = F.pad(obs, (half, half, half, half), value=fill)
+    B, C, side = padded.shape[0], padded.shape[1], padded.shape[-1]
+    ar = torch.arange(window, device=obs.device)
+    flat = ((ys.to(obs.device)[:, None] + ar)[:, :, None] * side + (xs.to(obs.device)[:, None] + ar)[:, None, :])
+    idx = flat.reshape(B, 1, window * window).expand(B, C, window * window)
+    return padded.flatten(2).gather(2, idx).view(B, C, window, window)
 
 
 def local_planes(crop: torch.Tensor) -> torch.Tensor:
@@ -124,14 +128,39 @@ def local_planes(crop: torch.Tensor) -> torch.Tensor:
                         coll == OFF_MAP], dim=1).float()
 
 
+COARSE_OF_LOCAL = (1, 2, 3, 6)  # the coarse planes among the local ones: occupied, unknown, own-known, self
+N_CODES = (OFF_MAP + 1) ** 3  # a cell's (specific, collaborative, transmission) values, each 0..OFF_MAP
+OFF_MAP_CODE = N_CODES - 1
+
+
+def cell_codes(obs: torch.Tensor) -> torch.Tensor:
+    """uint8 [B, 3, n, n] -> uint8 [B, n, n]: one code per cell, spec·25 + coll·5 + trans, so that
+    every plane of the compact actor is a table lookup (plane_table()[code])."""
+    base = OFF_MAP + 1
+    o = obs.to(torch.uint8)
+    return o[:, 0] * (base * base) + o[:, 1] * base + o[:, 2]
+
+
+def plane_table() -> torch.Tensor:
+    """float [N_CODES, 8]: the local planes of each cell code (local_planes applied to every code)."""
+    base = OFF_MAP + 1
+    codes = torch.arange(N_CODES)
+    cells = torch.stack([codes // (base * base), (codes // base) % base, codes % base]).view(1, 3, 1, N_CODES)
+    return local_planes(cells)[0, :, 0].T.contiguous()
+
+
+def coarse_from_codes(codes: torch.Tensor, table: torch.Tensor, size: int) -> torch.Tensor:
+    """Global-frame summary [B, 4·size·size] of a code map [B, n, n] (see coarse_planes)."""
+    planes = F.embedding(codes.long(), table[:, list(COARSE_OF_LOCAL)]).permute(0, 3, 1, 2)
+    n = codes.shape[-1]
+    pooled = F.avg_pool2d(planes, n // size) if n % size == 0 else F.adaptive_avg_pool2d(planes, size)
+    return pooled.flatten(1)
+
+
 def coarse_planes(obs: torch.Tensor, size: int) -> torch.Tensor:
     """Global-frame summary [B, 4·size·size]: share of occupied / unknown / own-known cells and
     the agent's own cell per block."""
-    spec, coll, trans = obs[:, 0], obs[:, 1], obs[:, 2]
-    planes = torch.stack([coll == 1, coll == 2, spec < 2, trans == 3], dim=1).float()
-    n = obs.shape[-1]
-    pooled = F.avg_pool2d(planes, n // size) if n % size == 0 else F.adaptive_avg_pool2d(planes, size)
-    return pooled.flatten(1)
+    return coarse_from_codes(cell_codes(obs), plane_table().to(obs.device), size)
 
 
 class StridedConv(nn.Module):
@@ -142,7 +171,7 @@ class StridedConv(nn.Module):
         layers: list[nn.Module] = []
         ch = in_ch
         for out in channels:
-            layers += [init_layer(nn.Conv2d(ch, out, 3, stride=2, padding=1)), nn.ReLU()]
+            layers += [init_layer(nn.Conv2d(ch, out, 3, stride=2, padding=1)), nn.ReLU(inplace=True)]
             ch = out
             side = conv_out(side, 3, 2, 1)
         self.net = nn.Sequential(*layers)
@@ -174,16 +203,26 @@ class CompactActor(nn.Module):
         self.fc1 = init_layer(nn.Linear(self.local.out_features + n_global, spec.hidden))
         self.fc2 = init_layer(nn.Linear(spec.hidden, spec.hidden))
         self.head = init_layer(nn.Linear(spec.hidden, N_ACTIONS), gain=0.01)
+        self.register_buffer("plane_table", plane_table(), persistent=False)  # not saved: policies keep their files
 
-    def features(self, obs: torch.Tensor) -> torch.Tensor:
+    # The trainer caches encode() (weight-free) once per update and runs forward_encoded() per
+    # minibatch (explore_viz/learn/actors.py); forward() is the two in a row.
+    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(egocentric cell codes uint8 [B, window, window], coarse summary float [B, 4·coarse²])."""
+        codes = cell_codes(obs)
         ys, xs = own_positions(obs)
-        local = self.local(local_planes(egocentric_crop(obs, ys, xs, self.spec.window)))
-        coarse = coarse_planes(obs, self.spec.coarse)
-        h = F.relu(self.fc1(torch.cat([local, coarse], dim=1)))
-        return F.relu(self.fc2(h))
+        local = egocentric_crop(codes[:, None], ys, xs, self.spec.window, fill=OFF_MAP_CODE)[:, 0]
+        return local, coarse_from_codes(codes, self.plane_table, self.spec.coarse)
+
+    def forward_encoded(self, encoded: tuple[torch.Tensor, ...], mask: torch.Tensor | None = None) -> torch.Tensor:
+        local_codes, coarse = encoded
+        # The lookup yields [B, w, w, 8]: channels-last memory, in which CPU convs run ~2x faster.
+        planes = F.embedding(local_codes.long(), self.plane_table).permute(0, 3, 1, 2)
+        h = F.relu(self.fc1(torch.cat([self.local(planes), coarse], dim=1)))
+        return apply_mask(self.head(F.relu(self.fc2(h))), mask)
 
     def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        return apply_mask(self.head(self.features(obs)), mask)
+        return self.forward_encoded(self.encode(obs), mask)
 
 
 class CompactCritic(nn.Module):
@@ -201,13 +240,26 @@ class CompactCritic(nn.Module):
         self.fc1 = init_layer(nn.Linear(self.conv.out_features, spec.hidden))
         self.fc2 = init_layer(nn.Linear(spec.hidden, spec.hidden))
         self.head = init_layer(nn.Linear(spec.hidden, n_values), gain=1.0)
+        v = self.n_state_values
+        codes = torch.arange(v**3)
+        table = torch.cat([F.one_hot(codes // (v * v), v), F.one_hot((codes // v) % v, v), F.one_hot(codes % v, v)], 1)
+        self.register_buffer("onehot_table", table.float(), persistent=False)
 
-    def forward(self, state: torch.Tensor) -> torch.Tensor:
+    def encode(self, state: torch.Tensor) -> torch.Tensor:
+        """One code per cell, c0·v² + c1·v + c2 (values clamped to v − 1): the one-hot planes are a
+        table lookup. uint8 while it fits (cached by the trainer for the whole update)."""
         v = self.n_state_values
         s = state.long().clamp(max=v - 1)
-        onehot = F.one_hot(s, v).permute(0, 1, 4, 2, 3).flatten(1, 2).float()
+        codes = s[:, 0] * (v * v) + s[:, 1] * v + s[:, 2]
+        return codes.to(torch.uint8 if v**3 <= 256 else torch.int32)
+
+    def forward_encoded(self, codes: torch.Tensor) -> torch.Tensor:
+        onehot = F.embedding(codes.long(), self.onehot_table).permute(0, 3, 1, 2)  # channels-last, as in the actor
         h = F.relu(self.fc1(self.conv(onehot)))
         return self.head(F.relu(self.fc2(h)))
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.forward_encoded(self.encode(state))
 
 
 # ---------------------------------------------------------------------------------------------

@@ -31,6 +31,7 @@ from explore_viz.env import EnvConfig
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.baselines import FrontierBatch, random_actions
+from explore_viz.learn.encoding import module_device
 from explore_viz.learn.networks import ARCHS, build_actor
 
 POLICY_FORMAT = "explore-viz-policy"
@@ -108,7 +109,8 @@ class FrontierPolicy(_BasePolicy):
 
 
 class NetworkPolicy(_BasePolicy):
-    """One actor per agent; samples from the masked categorical (or argmax if deterministic)."""
+    """One actor per agent; samples from the masked categorical (or argmax if deterministic).
+    Acts on the device the actors are on (observations go there, actions come back as numpy)."""
 
     def __init__(self, actors: Sequence[torch.nn.Module], arch: str, name: str = "network",
                  deterministic: bool = False, seed: int = 0, meta: dict[str, Any] | None = None) -> None:
@@ -117,15 +119,16 @@ class NetworkPolicy(_BasePolicy):
             a.eval()
         self.arch, self.name, self.n_agents = arch, name, len(self.actors)
         self.deterministic = deterministic
-        self.gen = torch.Generator().manual_seed(seed)
+        self.device = module_device(self.actors[0])
+        self.gen = torch.Generator(device=self.device).manual_seed(seed)
         self.meta = meta or {}
         case = self.meta.get("study_case")
         self.study_case = int(case) if case in (1, 2, 3, 4) else None
 
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
-        o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.uint8))
-        m = torch.from_numpy(np.ascontiguousarray(masks, dtype=np.int8))
+        o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.uint8)).to(self.device)
+        m = torch.from_numpy(np.ascontiguousarray(masks, dtype=np.int8)).to(self.device)
         out = []
         for k, actor in enumerate(self.actors):
             logits = actor(o[:, k], m[:, k])
@@ -133,7 +136,7 @@ class NetworkPolicy(_BasePolicy):
                 out.append(logits.argmax(-1))
             else:
                 out.append(torch.multinomial(F.softmax(logits, -1), 1, generator=self.gen).squeeze(-1))
-        return torch.stack(out, 1).numpy().astype(np.int64)
+        return torch.stack(out, 1).cpu().numpy().astype(np.int64)
 
 
 # ---------------------------------------------------------------------------------------------

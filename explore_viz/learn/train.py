@@ -17,6 +17,7 @@ RNG state is saved). Ctrl-C finishes the current update, saves and exits 0; a se
 from __future__ import annotations
 
 import csv
+import dataclasses
 import math
 import shlex
 import signal
@@ -26,42 +27,47 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from tqdm import tqdm
 
 from explore_viz.env import EnvConfig
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn.encoding import resolve_device
 from explore_viz.learn.happo import Happo, HappoConfig
 from explore_viz.learn.imitation import ImitationConfig, behaviour_clone
 from explore_viz.learn.policy import load_actors, save_policy_folder
 
 CSV_FIELDS = ["update", "agent_steps", "episodes", "wall_s", "ep_return", "ep_coverage", "ep_success", "ep_length",
               "mean_reward", "policy_loss", "value_loss", "entropy", "clip_frac", "approx_kl", "collect_s", "train_s"]
-# Arguments that must match to resume a run.
-RUN_IDENTITY = ("case", "seed", "num_envs", "grid_size", "agents", "max_steps", "arch", "advantage",
-                "actor_minibatches", "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "critic_warmup")
+HAPPO_FIELDS = tuple(f.name for f in dataclasses.fields(HappoConfig))
+# Flags command_line() writes when they differ from their defaults (this order first: the shipped
+# policies' commands), then the other HAPPO hyper-parameters.
+_COMMAND_ORDER = ("num_envs", "minutes", "grid_size", "agents", "max_steps", "arch", "advantage", "actor_minibatches",
+                  "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "critic_warmup")
+COMMAND_FLAGS = _COMMAND_ORDER + tuple(k for k in HAPPO_FIELDS if k not in _COMMAND_ORDER)
+# Arguments that must match to resume a run: everything that shapes the result (``chunk`` only
+# batches no-grad passes).
+RUN_IDENTITY = ("case", "seed", "grid_size", "agents", "max_steps", *(k for k in HAPPO_FIELDS if k != "chunk"),
+                "init_from", "imitate_frontier", "critic_warmup")
 
 
 @dataclass
-class TrainArgs:
-    """explore-viz train: HAPPO for one study case."""
+class TrainArgs(HappoConfig):
+    """explore-viz train: HAPPO for one study case.
+
+    Every HAPPO hyper-parameter (--num-envs, --actor-lr, --ppo-epochs, ...) and its default comes
+    from HappoConfig (explore_viz/learn/happo.py), the single source; the fields below are the run's."""
 
     case: int = 4
     out: Path = Path("runs/case4")
     episodes: int = 10_000  # budget in episodes of max_steps steps (paper: 10,000)
     seed: int = 0
     resume: bool = False
-    num_envs: int = 8  # envs per rollout
     minutes: float | None = None  # wall-clock budget of the HAPPO phase; stops (and saves) when spent
     grid_size: int = 50
     agents: int = 4
     max_steps: int = 200  # training episode length (paper: 200)
-    arch: str = "compact"  # compact | paper
-    advantage: str = "team"  # team (joint advantage) | agent (per-agent rewards and critic heads)
-    actor_minibatches: int = 4
-    entropy_coef: float = 0.01
-    actor_lr: float = 5e-4  # paper; a warm-started policy may prefer less (e.g. 1e-4)
-    critic_lr: float = 5e-4
     init_from: Path | None = None  # warm start: actors from this policy folder
     imitate_frontier: int = 0  # warm start: behaviour-clone the frontier baseline on N samples first
     critic_warmup: int = 0  # updates that train only the critic after a warm start
@@ -69,6 +75,7 @@ class TrainArgs:
     snapshot_every: int = 0  # also keep the policy of every N-th update in OUT/snapshots/update_NNNN (0: none)
     eval_episodes: int = 20  # final evaluation (max_steps 1000) stored in policy.json; 0 skips
     threads: int = 1  # torch threads: 1 is ~10x faster than 2 when other processes share the 2 cores
+    device: str = "cpu"  # auto (CUDA when present) | cpu | cuda: where the networks train and act
     progress: bool = True
 
 
@@ -81,22 +88,33 @@ def env_config_of(args: TrainArgs) -> EnvConfig:
 
 def happo_config_of(args: TrainArgs) -> HappoConfig:
     try:
-        return HappoConfig(arch=args.arch, num_envs=args.num_envs, advantage=args.advantage,
-                           actor_minibatches=args.actor_minibatches, entropy_coef=args.entropy_coef,
-                           actor_lr=args.actor_lr, critic_lr=args.critic_lr)
+        return HappoConfig(**{k: getattr(args, k) for k in HAPPO_FIELDS})
     except ValueError as e:
         raise UserError(str(e)) from None
+
+
+def device_of(args: TrainArgs) -> torch.device:
+    try:
+        return resolve_device(args.device)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+
+
+def _flag(name: str, value: Any) -> list[str]:
+    flag = f"--{name.replace('_', '-')}"
+    if isinstance(value, bool):  # tyro's spelling: --flag / --no-flag
+        return [flag if value else f"--no-{name.replace('_', '-')}"]
+    return [flag, str(value)]
 
 
 def command_line(args: TrainArgs) -> str:
     parts = ["explore-viz", "train", "--case", str(args.case), "--out", str(args.out), "--episodes", str(args.episodes),
              "--seed", str(args.seed)]
     defaults = TrainArgs()
-    for name in ("num_envs", "minutes", "grid_size", "agents", "max_steps", "arch", "advantage", "actor_minibatches",
-                 "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "critic_warmup"):
+    for name in COMMAND_FLAGS:
         v = getattr(args, name)
         if v != getattr(defaults, name):
-            parts += [f"--{name.replace('_', '-')}", str(v)]
+            parts += _flag(name, v)
     return shlex.join(parts)
 
 
@@ -204,6 +222,7 @@ def run_train(args: TrainArgs) -> int:
                         f"{args.checkpoint_every} and {args.snapshot_every}")
     env_config = env_config_of(args)
     cfg = happo_config_of(args)
+    device = device_of(args)
     run = Run(args)
     out = run.out
     if out.exists() and not out.is_dir():
@@ -221,7 +240,7 @@ def run_train(args: TrainArgs) -> int:
     except OSError as e:
         raise UserError(f"--out {out}: cannot create ({e.strerror})") from None
 
-    trainer = Happo(cfg, env_config, seed=args.seed, threads=args.threads)
+    trainer = Happo(cfg, env_config, seed=args.seed, threads=args.threads, device=device)
     n_updates = math.ceil(args.episodes / cfg.num_envs)
     rows: list[dict[str, Any]] = []
     wall_before = 0.0
