@@ -275,9 +275,13 @@ class Happo:
         """obs [B, N, 3, n, n] -> (actions int64 [B, N], log-probs float32 [B, N])."""
         o = torch.from_numpy(obs).to(self.device)
         m = torch.from_numpy(masks).to(self.device)
+        N = o.shape[1]
+        # One encoding call for all agents (encodings are weight-free, the same for every actor of
+        # an architecture); rows b·N + k are agent k's.
+        encoded = enc.encode(self.actors[0], o.flatten(0, 1))
         acts, logps = [], []
         for k, actor in enumerate(self.actors):
-            logits = actor(o[:, k], m[:, k])
+            logits = enc.forward_encoded(actor, enc.take(encoded, slice(k, None, N)), m[:, k])
             probs = F.softmax(logits, dim=-1)
             a = torch.multinomial(probs, 1, generator=self.gen).squeeze(-1)
             logp, _ = masked_log_probs(logits, a)
