@@ -249,3 +249,12 @@ def test_device_cuda_without_gpu_is_a_clear_error(tmp_path) -> None:
     with pytest.raises(UserError, match="--device cuda: no CUDA device"):
         run_train(args)
     assert not (tmp_path / "gpu").exists()
+
+
+def test_bad_hyper_parameter_is_a_one_line_error_naming_the_flag(tmp_path, capsys) -> None:
+    from explore_viz.cli import main
+
+    out = tmp_path / "bad"
+    assert main(["train", "--out", str(out), "--ppo-epochs", "0"]) == 2
+    assert capsys.readouterr().err.strip() == "explore-viz: error: --ppo-epochs must be positive, got 0"
+    assert not out.exists()

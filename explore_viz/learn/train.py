@@ -78,6 +78,9 @@ class TrainArgs(HappoConfig):
     device: str = "cpu"  # auto (CUDA when present) | cpu | cuda: where the networks train and act
     progress: bool = True
 
+    def __post_init__(self) -> None:
+        pass  # HappoConfig's checks run in happo_config_of, as one-line errors naming the flag
+
 
 def env_config_of(args: TrainArgs) -> EnvConfig:
     try:
@@ -90,7 +93,9 @@ def happo_config_of(args: TrainArgs) -> HappoConfig:
     try:
         return HappoConfig(**{k: getattr(args, k) for k in HAPPO_FIELDS})
     except ValueError as e:
-        raise UserError(str(e)) from None
+        name = str(e).split(" ", 1)[0]
+        message = f"--{name.replace('_', '-')} {str(e).split(' ', 1)[1]}" if name in HAPPO_FIELDS else str(e)
+        raise UserError(message) from None
 
 
 def device_of(args: TrainArgs) -> torch.device:
