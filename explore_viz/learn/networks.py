@@ -203,21 +203,21 @@ class CompactActor(nn.Module):
         self.fc1 = init_layer(nn.Linear(self.local.out_features + n_global, spec.hidden))
         self.fc2 = init_layer(nn.Linear(spec.hidden, spec.hidden))
         self.head = init_layer(nn.Linear(spec.hidden, N_ACTIONS), gain=0.01)
-        self.register_buffer("plane_table", plane_table(), persistent=False)  # not saved: policies keep their files
+        self.register_buffer("planes_of_code", plane_table(), persistent=False)  # not saved: policies keep their files
 
     # The trainer caches encode() (weight-free) once per update and runs forward_encoded() per
-    # minibatch (explore_viz/learn/actors.py); forward() is the two in a row.
+    # minibatch (explore_viz/learn/encoding.py); forward() is the two in a row.
     def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(egocentric cell codes uint8 [B, window, window], coarse summary float [B, 4·coarse²])."""
         codes = cell_codes(obs)
         ys, xs = own_positions(obs)
         local = egocentric_crop(codes[:, None], ys, xs, self.spec.window, fill=OFF_MAP_CODE)[:, 0]
-        return local, coarse_from_codes(codes, self.plane_table, self.spec.coarse)
+        return local, coarse_from_codes(codes, self.planes_of_code, self.spec.coarse)
 
     def forward_encoded(self, encoded: tuple[torch.Tensor, ...], mask: torch.Tensor | None = None) -> torch.Tensor:
         local_codes, coarse = encoded
         # The lookup yields [B, w, w, 8]: channels-last memory, in which CPU convs run ~2x faster.
-        planes = F.embedding(local_codes.long(), self.plane_table).permute(0, 3, 1, 2)
+        planes = F.embedding(local_codes.long(), self.planes_of_code).permute(0, 3, 1, 2)
         h = F.relu(self.fc1(torch.cat([self.local(planes), coarse], dim=1)))
         return apply_mask(self.head(F.relu(self.fc2(h))), mask)
 
