@@ -22,6 +22,10 @@ Rollouts are episode-aligned: every update resets all envs with seeds derived fr
 unfinished episode bootstraps from the critic at the end). So a checkpoint between updates
 needs no environment state, and ``--resume`` reproduces an uninterrupted run bit for bit.
 Training env seeds lie in [0, 10**6); evaluation uses seeds from 10**6 on (see evaluate.py).
+
+Speed: each network's weight-free input encoding (encoding.py) is computed once per update, not
+once per epoch and minibatch; networks and minibatches live on ``device`` (CPU or CUDA), the
+rollout buffers in host memory.
 """
 
 from __future__ import annotations
