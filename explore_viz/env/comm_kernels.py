@@ -14,6 +14,21 @@ _FREE, _OCC, _UNK = 0, 1, 2
 _TM_FAILED_LINK = 4  # grid.TM_FAILED_LINK
 
 
+@njit(cache=True, inline="always")
+def union_value(maps, k, exchange, yy, xx):
+    """Eq. 1's union at cell (yy, xx) of agent k's collaborative map and those of the agents it
+    exchanges with: known in any map is known; occupied wins over free."""
+    own = maps[k, 1, yy, xx]
+    any_occ = own == _OCC
+    any_free = own == _FREE
+    for j in range(exchange.shape[1]):
+        if exchange[k, j]:
+            v = maps[j, 1, yy, xx]
+            any_occ = any_occ or v == _OCC
+            any_free = any_free or v == _FREE
+    return _OCC if any_occ else (_FREE if any_free else _UNK)
+
+
 @njit(cache=True)
 def compose_messages(maps, exchange, pos, bandwidth, msg, sent):
     """The messages of this step's exchanges (latency or bandwidth on): receiver k's message
@@ -36,14 +51,7 @@ def compose_messages(maps, exchange, pos, bandwidth, msg, sent):
         for yy in range(n):
             for xx in range(n):
                 own = maps[k, 1, yy, xx]
-                any_occ = own == _OCC
-                any_free = own == _FREE
-                for j in range(N):
-                    if exchange[k, j]:
-                        v = maps[j, 1, yy, xx]
-                        any_occ = any_occ or v == _OCC
-                        any_free = any_free or v == _FREE
-                u = _OCC if any_occ else (_FREE if any_free else _UNK)
+                u = union_value(maps, k, exchange, yy, xx)
                 if bandwidth > 0:
                     if own != _UNK:
                         u = _UNK  # the receiver knows the cell: nothing to send

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from explore_viz.env.comm_kernels import compose_messages, land_messages, mark_failed_links
+from explore_viz.env.comm_kernels import compose_messages, land_messages, mark_failed_links, union_value
 
 # Kept literal here so numba sees constants; grid.py holds the named versions.
 _FREE, _OCC, _UNK = 0, 1, 2
@@ -156,14 +156,7 @@ def merge(maps, comm, reach, exchange, known, known_free, gain):
         for yy in range(n):
             for xx in range(n):
                 own = maps[k, 1, yy, xx]
-                any_occ = own == _OCC
-                any_free = own == _FREE
-                for j in range(N):
-                    if exchange[k, j]:
-                        v = maps[j, 1, yy, xx]
-                        any_occ = any_occ or v == _OCC
-                        any_free = any_free or v == _FREE
-                u = _OCC if any_occ else (_FREE if any_free else _UNK)
+                u = union_value(maps, k, exchange, yy, xx)
                 if own == _UNK and u != _UNK:
                     g += 1
                     if u == _FREE:
