@@ -100,7 +100,7 @@ def test_controller_drives_pymunk_robot_to_cell_centre() -> None:
 
 
 def scan_one(world: World, pose: tuple[float, float, float], others: list[tuple[float, float, float]] = ()) -> np.ndarray:
-    laser = Laser(LaserConfig(noise_std=0.0), world.segments(), R)
+    laser = Laser(LaserConfig(noise_std=0.0, mount_x=0.0), world.segments(), R)  # centred: hand-worked ranges
     return laser.scan(np.array([pose, *others]))[0].astype(np.float64)
 
 
@@ -139,8 +139,9 @@ def test_laser_noise_is_gaussian_and_seeded() -> None:
     w = empty_world()
     pose = np.array([[1.0, 1.0, 0.0]])
     las = Laser(LaserConfig(noise_std=0.01), w.segments(), R, rng=np.random.default_rng(3))
-    samples = np.stack([las.scan(pose)[0, 180] for _ in range(400)])  # true range 1.0
-    assert abs(samples.mean() - 1.0) < 0.003 and 0.008 < samples.std() < 0.012
+    # Beam 180 looks back at the wall x = 0 from the laser, mounted 0.032 m behind the base: 0.968 m.
+    samples = np.stack([las.scan(pose)[0, 180] for _ in range(400)])
+    assert abs(samples.mean() - 0.968) < 0.003 and 0.008 < samples.std() < 0.012
     a = Laser(LaserConfig(noise_std=0.01), w.segments(), R, rng=np.random.default_rng(5)).scan(pose)
     b = Laser(LaserConfig(noise_std=0.01), w.segments(), R, rng=np.random.default_rng(5)).scan(pose)
     assert np.array_equal(a, b)

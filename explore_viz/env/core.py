@@ -167,12 +167,25 @@ class BatchedExplorationEnv:
             self.action_masks, c.detection_pad, c.comm_pad, c.study_case, float(c.e_max),
             c.r_rep, c.r_bou, c.r_col, c.r_ndi, c.r_exp, c.use_action_mask,
             collided, discovered, discovered_free, comm_gain, n_unknown, exchange, rewards, terms)
+        return self.finish_step(actions, rewards, collided, discovered, discovered_free, comm_gain,
+                                exchange, terms)
+
+    def finish_step(self, actions: np.ndarray, rewards: np.ndarray, collided: np.ndarray,
+                    discovered: np.ndarray, discovered_free: np.ndarray, comm_gain: np.ndarray,
+                    exchange: np.ndarray, terms: np.ndarray, stop: np.ndarray | None = None,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """The end of every core's step (this one's and subclasses' such as the TurtleBot3 world's):
+        count the step, coverage, termination (the coverage target, or ``stop[b]``), truncation,
+        the info dict, and the autoreset of finished envs. Returns what ``step`` returns."""
+        c = self.config
         self.step_count += 1
         coverage = coverage_of(self.known_free, self.free_total)
         team_coverage = team_coverage_of(coverage)
         # Checked after each step: a first detection that already reaches the target ends the
         # episode after step 1.
         terminated = team_coverage >= c.coverage_target - 1e-12
+        if stop is not None:
+            terminated = terminated | stop
         truncated = (self.step_count >= c.max_steps) & ~terminated
         info: dict[str, Any] = {
             "coverage": coverage,

@@ -7,15 +7,18 @@ step ends at the first scan after the last robot arrived, or at the per-cell tim
 bridge (Algorithm 3) writes each robot's detection field into its agent-specific and
 collaborative maps; agents of one network that took ``comm`` merge collaborative maps; the
 grid environment's own rule kernels (:mod:`explore_viz.env.kernels`) compute links, merges,
-transmission maps, action masks and rewards. A physical contact (robot with a wall, a box or
-another robot) ends the run for everyone, as in the paper; robots in contact get the grid's
-collision reward.
+transmission maps, action masks and rewards; coverage, termination and the info dict are the
+grid core's own (``finish_step``). A physical contact (robot with a wall, a box or another
+robot) ends the run for everyone, as in the paper (``SimConfig.end_on_contact=False`` lets it
+go on: the robots in contact stop, are counted, and the next step starts afresh); robots in
+contact get the grid's collision reward.
 
 Differences from the grid environment, by design:
 - moves into obstacles or out of the arena are not refused by the grid: the robot drives and
   the physics decides (a contact ends the run). Conflicts between robots are settled first with
   the grid's rule (onto a cell another robot ends on, or a swap: the move fails, the robot stays,
-  collision reward), then paths that would touch are sequenced (see ``_plan_moves``);
+  collision reward), then paths that would touch are ordered, rotations of three or more robots
+  driven in lockstep (:mod:`explore_viz.robots.motion`);
 - a robot's detection comes from its own laser map, so occluded cells stay unknown and cells can
   be mis-sensed; coverage counts the true free cells known (whatever value they were given) in
   a collaborative map.
@@ -35,13 +38,15 @@ from explore_viz.env import kernels
 from explore_viz.env.arena import validate_arena, validate_starts
 from explore_viz.env.config import EnvConfig
 from explore_viz.env.core import COLLABORATIVE, REWARD_TERMS, SPECIFIC, BatchedExplorationEnv
-from explore_viz.env.grid import ACTION_DELTAS, COMM, N_ACTIONS, N_MOVES, STAY, UNKNOWN
+from explore_viz.env.grid import ACTION_DELTAS, COMM, N_ACTIONS, N_MOVES, UNKNOWN
 from explore_viz.env.pz_env import ExplorationEnv
 from explore_viz.errors import UserError
 from explore_viz.robots.bridge import detection_update
 from explore_viz.robots.controller import ControllerConfig, control
 from explore_viz.robots.laser import Laser, LaserConfig
 from explore_viz.robots.mapper import MapperConfig, OccupancyMapper
+from explore_viz.robots.motion import Lockstep, plan_moves
+from explore_viz.robots.odometry import Odometry
 from explore_viz.robots.robot import BurgerSpec, RobotSim
 from explore_viz.robots.world import World, cell_centre, load_world, metres_to_cell, validate_world
 
@@ -61,34 +66,31 @@ class SimConfig:
     min_travel_heading: float = 0.2
     start_yaw: float = 0.0  # rad, every robot's heading at reset (Table 4 gives none)
     clearance_margin: float = 0.1  # m beyond 2 radii under which two robots' paths conflict
+    lockstep_margin: float = 0.01  # m beyond 2 radii a rotation driven in lockstep must keep
     end_on_contact: bool = True
+    # Optional realism, off by default (a world file's "realism" turns it on, see ``with_realism``):
+    # the mapper's pose from noisy wheel odometry, (translation m/√m, rotation rad/√rad).
+    odometry_noise: tuple[float, float] = (0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not 0 < self.dt <= 0.1:
             raise ValueError(f"dt must be in (0, 0.1] s, got {self.dt}")
 
+    def with_realism(self, realism: dict[str, Any]) -> "SimConfig":
+        """This config with a world file's ``realism`` block applied (``odometry_noise``:
+        ``[translation, rotation]``, ``laser_dropout``: a share of beams); {} changes nothing."""
+        out = self
+        if "odometry_noise" in realism:
+            t, r = realism["odometry_noise"]
+            out = dataclasses.replace(out, odometry_noise=(float(t), float(r)))
+        if "laser_dropout" in realism:
+            out = dataclasses.replace(out, laser=dataclasses.replace(out.laser, dropout=float(realism["laser_dropout"])))
+        return out
+
     @property
     def scan_every(self) -> int:
         """Ticks between two scans."""
         return max(1, int(round(1.0 / (self.laser.rate_hz * self.dt))))
-
-
-def _segment_distance(p0: np.ndarray, p1: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
-    """Shortest distance between segments p0-p1 and q0-q1 (2-D)."""
-    def cross(o: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    d1, d2 = cross(q0, q1, p0), cross(q0, q1, p1)
-    d3, d4 = cross(p0, p1, q0), cross(p0, p1, q1)
-    if d1 * d2 < 0 and d3 * d4 < 0:
-        return 0.0  # proper crossing
-
-    def point_seg(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-        ab = b - a
-        t = 0.0 if not ab.any() else float(np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0.0, 1.0))
-        return float(np.hypot(*(p - a - t * ab)))
-
-    return min(point_seg(p0, q0, q1), point_seg(p1, q0, q1), point_seg(q0, p0, p1), point_seg(q1, p0, p1))
 
 
 class _TurtleBotCore(BatchedExplorationEnv):
@@ -102,11 +104,14 @@ class _TurtleBotCore(BatchedExplorationEnv):
         self.laser = Laser(sim.laser, world.segments(), sim.spec.radius)
         self.mapper = OccupancyMapper(sim.mapper, N, world.size, world.cell_size,
                                       sim.laser.range_max, sim.spec.radius)
+        self.odometry = Odometry(N, *sim.odometry_noise)
         self.scans = np.full((N, sim.laser.n_beams), np.inf, dtype=np.float32)
         self.ticks = 0
         self._last_integrated = np.zeros((N, 3))
         self._occupancy: np.ndarray | None = None
-        self.contact_robot: int | None = None
+        self.contact_robot: int | None = None  # the first robot in contact this episode
+        self.first_contact_step: int | None = None
+        self.contact_count = 0  # robots in contact, summed over steps
         self.contacts: list[tuple[int, int | None]] = []
         self.timed_out = np.zeros(N, dtype=bool)
         self.step_sim_time = 0.0
@@ -117,16 +122,20 @@ class _TurtleBotCore(BatchedExplorationEnv):
     # ---------------------------------------------------------------------------------------
     # sensing
 
+    def mapping_poses(self) -> np.ndarray:
+        """The poses each robot's mapper believes (odometry, when noisy; else the true ones)."""
+        return self.odometry.poses if self.sim_config.odometry_noise != (0.0, 0.0) else self.sim.poses
+
     def _scan(self, force: bool = False) -> None:
-        poses = self.sim.poses
-        self.scans = self.laser.scan(poses)
+        self.scans = self.laser.scan(self.sim.poses)
+        poses = self.mapping_poses()
         moved = np.hypot(*(poses[:, :2] - self._last_integrated[:, :2]).T)
         turned = np.abs((poses[:, 2] - self._last_integrated[:, 2] + math.pi) % (2 * math.pi) - math.pi)
         c = self.sim_config
         which = np.arange(len(poses)) if force else np.flatnonzero(
             (moved >= c.min_travel_distance) | (turned >= c.min_travel_heading))
         if len(which):
-            self.mapper.integrate(poses[which], c.laser.beam_angles, self.scans[which],
+            self.mapper.integrate(self.laser.origins(poses[which]), c.laser.beam_angles, self.scans[which],
                                   c.laser.range_min, which=which, all_poses=poses)
             self._last_integrated[which] = poses[which]
             self._occupancy = None
@@ -150,9 +159,12 @@ class _TurtleBotCore(BatchedExplorationEnv):
         l = self.world.cell_size
         self.sim.reset([(*cell_centre(cell, l), self.sim_config.start_yaw) for cell in cells])
         self.laser.reset(np.random.default_rng(seed))
+        self.odometry.reset(self.sim.poses, np.random.default_rng(None if seed is None else [seed, 1]))
         self.mapper.reset()
         self.ticks = 0
         self.contact_robot = None
+        self.first_contact_step = None
+        self.contact_count = 0
         self.contacts = []
         self.timed_out[:] = False
         self.step_sim_time = 0.0
@@ -206,96 +218,38 @@ class _TurtleBotCore(BatchedExplorationEnv):
         kernels.rewards_for(c.study_case, self.n, float(c.e_max), c.r_rep, c.r_bou, c.r_col, c.r_ndi,
                             c.r_exp, act, pos, collided, discovered, gain, n_unknown, comm, reach,
                             exchange, self.prev_discovered[0], self.d_since[0], rewards, terms)
-        self.step_count += 1
-        coverage = self.known_free / self.free_total[:, None]
-        team_coverage = coverage.max(axis=1)
         contact = self.contact_robot is not None and self.sim_config.end_on_contact
-        terminated = (team_coverage >= c.coverage_target - 1e-12) | contact
-        truncated = (self.step_count >= c.max_steps) & ~terminated
         in_contact = np.zeros(N, dtype=bool)
         for k, _ in self.contacts:
             in_contact[k] = True
-        info: dict[str, Any] = {
-            "coverage": coverage, "team_coverage": team_coverage,
-            "discovered": discovered[None], "discovered_free": discovered_free[None],
-            "comm_gain": gain[None], "network": self.reach.argmax(axis=-1), "collided": collided[None],
-            "exchange": exchange[None], "actions": act[None],
-            "reward_terms": dict(zip(REWARD_TERMS, terms[:, None, :])),
-            "d_shared": self.d_shared.copy(), "step": self.step_count.copy(),
-            "contact": in_contact[None], "timed_out": self.timed_out[None].copy(),
-            "sim_time": self.sim.time, "step_sim_time": self.step_sim_time,
-        }
-        done = terminated | truncated
-        if done.any():
-            info["final_state"] = self.state()
-            info["final_coverage"] = team_coverage.copy()
-            info["final_steps"] = self.step_count.copy()
-            self.needs_reset |= done
-        self._last_info = info
-        return self.maps, self.action_masks, rewards[None], terminated, truncated, info
-
-    def _plan_moves(self, act: np.ndarray) -> tuple[np.ndarray, list[set[int]]]:
-        """Robot-robot conflicts, before anything drives.
-
-        The grid's own rule (``kernels.resolve_moves`` on an obstacle-free arena, so only other
-        agents count) cancels moves onto a cell another robot ends on and swaps: those robots stay
-        and the move counts as failed (collision reward), as in the grid env. Moves out of the
-        arena are left to the walls. The remaining moves are sequenced where two paths pass
-        closer than ``clearance``: a robot entering a cell another robot is leaving waits for
-        it, crossing robots go in index order. A cycle of followers (a rotation of three or more
-        robots) cannot be sequenced: its moves fail. Returns ``(failed bool[N], waits_for)``.
-        """
-        n, N, l = self.n, self.n_agents, self.world.cell_size
-        pos = self.positions[0]
-        target = pos + ACTION_DELTAS[act]
-        inside = ((target >= 0) & (target < n)).all(axis=1)
-        probe = np.where((act < N_MOVES) & ~inside, STAY, act).astype(np.int64)
-        new_pos = np.empty_like(pos)
-        failed = np.zeros(N, dtype=bool)
-        kernels.resolve_moves(np.zeros((n, n), dtype=np.uint8), pos, probe, new_pos, failed)
-        moving = (act < N_MOVES) & ~failed
-        start = (pos[:, ::-1] + 0.5) * l
-        goal = (target[:, ::-1] + 0.5) * l
-        clearance = 2 * self.sim_config.spec.radius + self.sim_config.clearance_margin
-        waits: list[set[int]] = [set() for _ in range(N)]
-        idx = np.flatnonzero(moving).tolist()
-        for a_i, i in enumerate(idx):
-            for j in idx[a_i + 1:]:
-                if np.hypot(*(goal[j] - start[i])) < clearance:
-                    waits[j].add(i)  # j follows i into the cell i leaves
-                elif np.hypot(*(goal[i] - start[j])) < clearance:
-                    waits[i].add(j)
-                elif _segment_distance(start[i], goal[i], start[j], goal[j]) < clearance:
-                    waits[j].add(i)  # crossing paths: index order
-        # Cycles of waits cannot be sequenced: fail every robot on one.
-        for k in idx:
-            seen, stack = set(), list(waits[k])
-            while stack:
-                m = stack.pop()
-                if m == k:
-                    failed[k] = True
-                    break
-                if m not in seen:
-                    seen.add(m)
-                    stack.extend(waits[m])
-        for k in range(N):
-            waits[k] = {m for m in waits[k] if not failed[m]}
-        return failed, waits
+        out = self.finish_step(act[None], rewards[None], collided[None], discovered[None],
+                               discovered_free[None], gain[None], exchange[None], terms[:, None, :],
+                               stop=np.array([contact]))
+        out[-1].update({"contact": in_contact[None], "timed_out": self.timed_out[None].copy(),
+                        "sim_time": self.sim.time, "step_sim_time": self.step_sim_time})
+        return out
 
     def _move(self, act: np.ndarray) -> np.ndarray:
         """Drive every moving robot to the centre of its target cell (Algorithm 4), together
-        (sequenced where paths conflict, see ``_plan_moves``), until each arrived (or timed out)
-        and a scan was taken; ``collided bool[N]``: failed moves and robots in contact."""
+        (ordered where paths conflict, rotations in lockstep: :mod:`explore_viz.robots.motion`),
+        until each arrived (or timed out) and a scan was taken; ``collided bool[N]``: failed moves
+        and robots in contact."""
         c = self.sim_config
         n, l = self.n, self.world.cell_size
         N = self.n_agents
         sim = self.sim
-        failed, waits = self._plan_moves(act)
+        sim.contacts = []  # this step's contacts (a run that goes on after one starts afresh)
+        clearance = 2 * c.spec.radius + c.clearance_margin
+        plan = plan_moves(self.positions[0], act, n, l, clearance, 2 * c.spec.radius + c.lockstep_margin)
+        failed, waits = plan.failed, plan.waits
         target = self.positions[0] + ACTION_DELTAS[act]  # (y, x); may lie outside: the wall decides
         goal_list = ((target[:, ::-1] + 0.5) * l).tolist()  # (x, y) metres
         moving = ((act < N_MOVES) & ~failed).tolist()
         waiting = [bool(waits[k]) for k in range(N)]
+        group_of = {k: g for g in plan.groups for k in g}
+        lockstep = {tuple(g): Lockstep(g, sim.pose_list(), goal_list) for g in plan.groups}
         any_moving = any(moving)
+        odometry = c.odometry_noise != (0.0, 0.0)
         self.timed_out[:] = False
         start_time = sim.time
         timeout_ticks = int(math.ceil(c.controller.timeout / c.dt))
@@ -313,7 +267,10 @@ class _TurtleBotCore(BatchedExplorationEnv):
                         waiting[k] = False
                         started[k] = ticks
                     x, y, yaw = poses[k]
-                    v, w, arrived = control(x, y, yaw, goal_list[k][0], goal_list[k][1], c.controller)
+                    if k in group_of:
+                        v, w, arrived = lockstep[tuple(group_of[k])].command(k, x, y, yaw, ticks, c.controller)
+                    else:
+                        v, w, arrived = control(x, y, yaw, goal_list[k][0], goal_list[k][1], c.controller)
                     sim.set_command(k, v, w)
                     if arrived or ticks - started[k] >= timeout_ticks:
                         if not arrived:
@@ -321,7 +278,10 @@ class _TurtleBotCore(BatchedExplorationEnv):
                             sim.set_command(k, 0.0, 0.0)
                         moving[k] = False
                 any_moving = any(moving)
+            before = sim.pose_list() if odometry else None
             sim.tick()
+            if before is not None:
+                self.odometry.update(before, sim.pose_list())
             ticks += 1
             self.ticks += 1
             if self.ticks % c.scan_every == 0:
@@ -340,7 +300,9 @@ class _TurtleBotCore(BatchedExplorationEnv):
             collided[k] = True
             if self.contact_robot is None:
                 self.contact_robot = k
+                self.first_contact_step = int(self.step_count[0]) + 1
         self.contacts = list(sim.contacts)
+        self.contact_count += len({k for k, _ in sim.contacts})
         return collided
 
     def _detect(self) -> tuple[np.ndarray, np.ndarray]:
@@ -404,7 +366,7 @@ class TurtleBotEnv(ExplorationEnv):
             raise UserError(f"world {w.name!r} rasterizes to {w.grid_size}x{w.grid_size} cells of "
                             f"{w.cell_size} m, the config wants {c.grid_size}x{c.grid_size} of {c.cell_size} m")
         callback = getattr(self.core, "scan_callback", None)
-        self.core = _TurtleBotCore(c, w, grid, self.sim_config)
+        self.core = _TurtleBotCore(c, w, grid, self.sim_config.with_realism(w.realism))
         self.core.scan_callback = callback
         self._done = True
         self.agents = []
@@ -465,8 +427,25 @@ class TurtleBotEnv(ExplorationEnv):
 
     @property
     def collided_robot(self) -> str | None:
+        """The first robot that touched something this episode (None: no contact yet)."""
         k = self.core.contact_robot
         return None if k is None else self.possible_agents[k]
+
+    @property
+    def first_contact_step(self) -> int | None:
+        """The RL step (1-based) that had the first contact, or None."""
+        return self.core.first_contact_step
+
+    @property
+    def contact_count(self) -> int:
+        """Robots in contact, summed over the episode's steps (a run that goes on after contacts)."""
+        return self.core.contact_count
+
+    @property
+    def mapping_poses(self) -> dict[str, tuple[float, float, float]]:
+        """agent -> the pose its mapper believes (equal to ``robot_poses`` without odometry noise)."""
+        p = self.core.mapping_poses().tolist()
+        return {a: (p[k][0], p[k][1], p[k][2]) for k, a in enumerate(self.possible_agents)}
 
     def occupancy(self, agent: str) -> np.ndarray:
         """The agent's occupancy grid at the RL resolution: ``int8[n, n]``, ROS values (-1

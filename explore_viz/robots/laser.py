@@ -25,12 +25,18 @@ class LaserConfig:
     range_max: float = 3.5  # m
     rate_hz: float = 5.0
     noise_std: float = 0.01  # m, Gaussian range noise (0 disables it)
+    # The LDS-01 sits 32 mm behind the Burger's base centre (ROBOTIS URDF: base_scan at
+    # x = -0.032 m from base_link): rays start there, ranges are measured from there.
+    mount_x: float = -0.032  # m along the robot's heading
+    dropout: float = 0.0  # share of beams returning nothing (NaN, REP-117 "invalid"); optional realism
 
     def __post_init__(self) -> None:
         if self.n_beams <= 0 or not 0 < self.range_min < self.range_max or self.rate_hz <= 0:
             raise ValueError("laser needs n_beams > 0, 0 < range_min < range_max and rate_hz > 0")
         if self.noise_std < 0:
             raise ValueError(f"noise_std must be >= 0, got {self.noise_std}")
+        if not 0 <= self.dropout < 1:
+            raise ValueError(f"laser dropout must be in [0, 1), got {self.dropout}")
 
     @property
     def beam_angles(self) -> np.ndarray:
@@ -131,7 +137,20 @@ class Laser:
         if rng is not None:
             self.rng = rng
 
+    def origins(self, poses: np.ndarray) -> np.ndarray:
+        """The laser's poses ``[R, 3]`` for robot base poses ``[R, 3]`` (mounted ``mount_x`` ahead)."""
+        poses = np.asarray(poses, dtype=np.float64)
+        m = self.config.mount_x
+        if m == 0.0:
+            return poses
+        out = poses.copy()
+        out[:, 0] += m * np.cos(poses[:, 2])
+        out[:, 1] += m * np.sin(poses[:, 2])
+        return out
+
     def scan(self, poses: np.ndarray) -> np.ndarray:
+        """Ranges from each robot's laser (robot base poses ``[R, 3]``; the robots' footprints are
+        discs around the base centres, each laser ignores its own)."""
         c = self.config
         poses = np.asarray(poses, dtype=np.float64)
         R = len(poses)
@@ -144,12 +163,12 @@ class Laser:
             moved = (poses != self._last).any(axis=1)
             gap = np.hypot(*(poses[:, None, :2] - poses[None, :, :2]).transpose(2, 0, 1))
             gap_before = np.hypot(*(poses[:, None, :2] - self._last[None, :, :2]).transpose(2, 0, 1))
-            near = np.minimum(gap, gap_before) <= reach + self.robot_radius
+            near = np.minimum(gap, gap_before) <= reach + self.robot_radius + abs(c.mount_x)
             dirty = moved | (near & moved[None, :]).any(axis=1)
         if dirty.any():
             k = np.flatnonzero(dirty)
             angles = poses[k, 2:3] + self._angles[None, :]
-            clean = cast_rays(poses[k, :2], angles, self.segments, circles=poses[:, :2],
+            clean = cast_rays(self.origins(poses[k])[:, :2], angles, self.segments, circles=poses[:, :2],
                               circle_radius=self.robot_radius, exclude_circle=k, max_range=reach)
             if self._clean is None or len(self._clean) != R:
                 self._clean = np.full((R, c.n_beams), np.inf)
@@ -161,4 +180,6 @@ class Laser:
             r = np.where(finite, r + self.rng.normal(0.0, c.noise_std, size=r.shape), r)
         r = np.where(r > c.range_max, np.inf, r)
         r = np.where(r < c.range_min, -np.inf, r)
+        if c.dropout > 0:  # drawn after the range noise: without dropouts the noise is unchanged
+            r = np.where(self.rng.random(r.shape) < c.dropout, np.nan, r)
         return r.astype(np.float32)

@@ -1,15 +1,20 @@
 """``explore-viz simulate``: the paper's Gazebo runs (§5.3) in the pymunk TurtleBot3 world.
 
-Runs one setup (Table 4) with a policy until the best collaborative map reaches the coverage
-target, a robot touches something, or ``max_steps``; prints the Table 6 metrics (map coverage
-and the six pairwise Jaccard coefficients), writes them as JSON (``--out``), draws the Fig. 11
-map of the regions explored by one or more agents (PNG), and records the run with ``--record``.
+One run: a setup (Table 4) with a policy until the best collaborative map reaches the coverage
+target, a robot touches something (or, with ``--continue-after-collision``, on to the target or
+``max_steps``); prints the Table 6 metrics (map coverage and the six pairwise Jaccard
+coefficients), writes them as JSON (``--out FILE.json``), draws the Fig. 11 map of the regions
+explored by one or more agents (PNG), and records the run with ``--record``.
+
+Several setups and/or policies (or ``--episodes N``) make a table: every policy × setup,
+in parallel, written to ``--out DIR`` (:mod:`explore_viz.robots.table`).
 """
 
 from __future__ import annotations
 
 import itertools
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,9 +36,9 @@ from explore_viz.robots.world import World, load_world
 class SimulateArgs:
     """Run the TurtleBot3 world (paper §5.3) with a policy on one setup of starting positions."""
 
-    setup: int = 1  # starting positions, Table 4 (1..4)
-    policy: str = "frontier"  # policy folder, "frontier" or "random"
-    out: Path | None = None  # metrics as JSON (the Fig. 11 PNG goes next to it)
+    setup: tuple[int, ...] = (1,)  # starting positions, Table 4 (1..4); several make a table
+    policy: tuple[str, ...] = ("frontier",)  # policy folders, "frontier" or "random"; several make a table
+    out: Path | None = None  # one run: metrics FILE.json (the Fig. 11 PNG next to it); a table: a DIR
     record: Path | None = None  # rerun .rrd recording
     max_steps: int = 1000  # RL steps
     world: str = "paper"  # world file, or a name in static/worlds
@@ -41,6 +46,19 @@ class SimulateArgs:
     png: Path | None = None  # Fig. 11 image (default: next to --out, else simulate_setup<k>.png)
     noise: float = 0.01  # laser range noise, standard deviation (m)
     deterministic: bool = False  # network policies: argmax instead of sampling
+    episodes: int = 1  # runs per policy x setup (seeds seed, seed+1, ...: laser noise, sampling)
+    continue_after_collision: bool = False  # go on after contacts; report coverage then and at the end
+    workers: int = 0  # table: parallel processes (0: one per CPU, at most one per run)
+
+
+def setups_of(args: SimulateArgs) -> list[int]:
+    """``--setup`` as a list (a bare int, as older callers pass, is one setup)."""
+    return [args.setup] if isinstance(args.setup, int) else [int(k) for k in args.setup]
+
+
+def policies_of(args: SimulateArgs) -> list[str]:
+    """``--policy`` as a list (a bare string is one policy)."""
+    return [args.policy] if isinstance(args.policy, str) else [str(p) for p in args.policy]
 
 
 @dataclass
@@ -49,7 +67,7 @@ class SimulateResult:
     env: TurtleBotEnv
 
 
-def _policy_config(spec: str, max_steps: int) -> EnvConfig:
+def policy_config(spec: str, max_steps: int) -> EnvConfig:
     """The policy's own EnvConfig (a folder's policy.json) or the defaults, with max_steps."""
     p = Path(spec)
     if spec not in ("frontier", "random") and p.is_dir():
@@ -149,15 +167,16 @@ def simulate(args: SimulateArgs, progress: bool = True,
         raise UserError(f"--max-steps must be positive, got {args.max_steps}")
     if args.noise < 0:
         raise UserError(f"--noise must be >= 0, got {args.noise}")
+    (setup,), (policy_spec,) = setups_of(args), policies_of(args)
     world: World = load_world(args.world)
-    if args.setup not in world.setups:
-        raise UserError(f"--setup must be one of {sorted(world.setups)} for world {world.name!r}, got {args.setup}")
-    config = _policy_config(args.policy, args.max_steps)
-    sim = SimConfig(laser=LaserConfig(noise_std=args.noise))
-    env = TurtleBotEnv(world, config, setup=args.setup, seed=args.seed, sim=sim)
+    if setup not in world.setups:
+        raise UserError(f"--setup must be one of {sorted(world.setups)} for world {world.name!r}, got {setup}")
+    config = policy_config(policy_spec, args.max_steps)
+    sim = SimConfig(laser=LaserConfig(noise_std=args.noise), end_on_contact=not args.continue_after_collision)
+    env = TurtleBotEnv(world, config, setup=setup, seed=args.seed, sim=sim)
     from explore_viz.learn.policy import load_policy
 
-    policy = load_policy(args.policy, config, seed=args.seed, deterministic=args.deterministic)
+    policy = load_policy(policy_spec, config, seed=args.seed, deterministic=args.deterministic)
     recorder = None
     if args.record is not None:
         if recorder_factory is None:
@@ -172,7 +191,8 @@ def simulate(args: SimulateArgs, progress: bool = True,
         recorder.log_reset(env, infos)
     curve: list[float] = []
     outcome = "max_steps"
-    bar = tqdm(total=args.max_steps, desc=f"setup {args.setup}", unit="step", disable=not progress)
+    at_first_contact: dict[str, Any] | None = None
+    bar = tqdm(total=args.max_steps, desc=f"setup {setup}", unit="step", disable=not progress)
     try:
         while env.agents:
             actions = policy.act(obs)
@@ -183,7 +203,9 @@ def simulate(args: SimulateArgs, progress: bool = True,
                                   observations=obs)
             bar.update(1)
             bar.set_postfix(coverage=f"{env.team_coverage:.1%}", sim=f"{env.sim_time:.0f}s")
-            if env.collided_robot is not None:
+            if env.first_contact_step == env.step_count and at_first_contact is None:
+                at_first_contact = {"step": env.step_count, **table6_metrics(env)}
+            if env.collided_robot is not None and not args.continue_after_collision:
                 outcome = "collision"
             elif any(terms.values()):
                 outcome = "coverage_target"
@@ -193,14 +215,17 @@ def simulate(args: SimulateArgs, progress: bool = True,
             recorder.close()
     wall = time.perf_counter() - t0
     metrics: dict[str, Any] = {
-        "world": world.name, "setup": args.setup, "policy": args.policy, "seed": args.seed,
+        "world": world.name, "setup": setup, "policy": policy_spec, "seed": args.seed,
         "study_case": config.study_case, "outcome": outcome, "collided_robot": env.collided_robot,
+        "first_contact_step": env.first_contact_step, "contacts": env.contact_count,
+        "continued_after_collision": args.continue_after_collision,
         "steps": env.step_count, "sim_time_s": round(env.sim_time, 2), "wall_time_s": round(wall, 2),
         "real_time_factor": round(env.sim_time / wall, 1) if wall > 0 else None,
         **table6_metrics(env),
         "d_shared": env.d_shared,
+        "at_first_contact": at_first_contact,
         "coverage_curve": curve,
-        "starts_m": [list(p) for p in world.setups[args.setup]],
+        "starts_m": [list(p) for p in world.setups[setup]],
         "final_poses": {a: [round(v, 4) for v in p] for a, p in env.robot_poses.items()},
     }
     return SimulateResult(metrics=metrics, env=env)
@@ -208,28 +233,71 @@ def simulate(args: SimulateArgs, progress: bool = True,
 
 def format_table6(m: dict[str, Any]) -> str:
     lines = [f"setup {m['setup']} | policy {m['policy']} | {m['outcome']}"
-             + (f" ({m['collided_robot']})" if m["collided_robot"] else "")
+             + (f" ({m['collided_robot']})" if m["collided_robot"] and m["outcome"] == "collision" else "")
              + f" after {m['steps']} steps, {m['sim_time_s']:.0f} s simulated ({m['real_time_factor']}x real time)",
              f"  Map coverage  {100 * m['map_coverage']:.1f}%",
              f"  (correctness  {100 * m['map_correctness']:.1f}% of its known cells match the true grid)"]
     for key, v in m["jaccard"].items():
         i, j = key.split("_")[1:]
         lines.append(f"  J(i{i},i{j})     {v:.3f}")
+    first = m.get("at_first_contact")
+    if m.get("continued_after_collision"):
+        lines.append(f"  went on after collisions: {m['contacts']} robot contacts; " + (
+            f"the first at step {first['step']}, coverage then {100 * first['map_coverage']:.1f}%"
+            if first else "none"))
     return "\n".join(lines)
 
 
-def run_simulate(args: SimulateArgs, recorder_factory: Callable[[Path], Any] | None = None) -> int:
-    """CLI entry: run, print Table 6, write the JSON (``--out``) and the Fig. 11 PNG."""
-    if args.out is not None:
-        out = Path(args.out)
+def check_output_path(out: Path, folder: bool) -> None:
+    """Refuse an unusable ``--out`` before any run: a folder (created if missing) or a file path
+    whose folder exists; either must be writable."""
+    if folder:
+        if out.exists() and not out.is_dir():
+            raise UserError(f"--out {out}: a table needs a folder, and this is a file")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise UserError(f"--out {out}: cannot create the folder ({e.strerror})") from None
+        where = out
+    else:
         if out.is_dir():
-            raise UserError(f"--out {out} is a folder; give a .json file path")
+            raise UserError(f"--out {out} is a folder; give a .json file path (or run a table)")
         if not out.parent.exists():
             raise UserError(f"--out {out}: folder {out.parent} does not exist")
+        where = out.parent
+    if not os.access(where, os.W_OK | os.X_OK):
+        raise UserError(f"--out {out}: folder {where} is not writable")
+
+
+def is_table(args: SimulateArgs) -> bool:
+    """A table run: several setups or policies, several episodes, or ``--out`` naming a folder."""
+    out = Path(args.out) if args.out is not None else None
+    return (len(setups_of(args)) > 1 or len(policies_of(args)) > 1 or args.episodes != 1
+            or (out is not None and (out.is_dir() or out.suffix.lower() != ".json")))
+
+
+def run_simulate(args: SimulateArgs, recorder_factory: Callable[[Path], Any] | None = None) -> int:
+    """CLI entry. One run: print Table 6, write the JSON (``--out FILE.json``) and the Fig. 11 PNG.
+    A table (several setups / policies / episodes): :func:`explore_viz.robots.table.run_table`."""
+    if args.episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.workers < 0:
+        raise UserError(f"--workers must be >= 0, got {args.workers}")
+    if is_table(args):
+        if args.out is None:
+            raise UserError("several setups, policies or episodes make a table: give --out DIR")
+        if args.record is not None:
+            raise UserError("--record records one run: give one --setup and one --policy")
+        check_output_path(Path(args.out), folder=True)
+        from explore_viz.robots.table import run_table
+
+        return run_table(args)
+    if args.out is not None:
+        check_output_path(Path(args.out), folder=False)
     result = simulate(args, recorder_factory=recorder_factory)
     m = result.metrics
     print(format_table6(m))
-    png = args.png or (Path(args.out).with_suffix(".png") if args.out else Path(f"simulate_setup{args.setup}.png"))
+    png = args.png or (Path(args.out).with_suffix(".png") if args.out else Path(f"simulate_setup{m['setup']}.png"))
     explored_regions_png(result.env, Path(png), title=f"setup {m['setup']}, policy {m['policy']}: "
                          f"coverage {100 * m['map_coverage']:.1f}%")
     m["png"] = str(png)

@@ -5,7 +5,13 @@ World JSON (``static/worlds/*.json``)::
 
     {"name": "paper", "size": 25.0, "cell_size": 0.5,
      "boxes": [{"x": 6.0, "y": 8.5, "w": 4.0, "h": 1.5, "yaw": 0.5236}, ...],
-     "setups": {"1": [[1.25, 1.25], [1.25, 23.75], [23.75, 1.25], [23.75, 23.75]], ...}}
+     "setups": {"1": [[1.25, 1.25], [1.25, 23.75], [23.75, 1.25], [23.75, 23.75]], ...},
+     "realism": {"odometry_noise": [0.02, 0.02], "laser_dropout": 0.05}}
+
+``realism`` is optional and off when absent (the mapper uses the true pose, every beam returns):
+``odometry_noise`` ``[translation, rotation]`` makes each robot's mapper use its noisy wheel
+odometry (:mod:`explore_viz.robots.odometry`); ``laser_dropout`` is the share of beams that return
+nothing.
 
 ``x, y`` is a box's centre, ``w`` its extent along its own x axis, ``h`` along its y axis,
 ``yaw`` its rotation in radians, counter-clockwise (REP-103). Setup positions are ``[x, y]``
@@ -75,6 +81,7 @@ class World:
     size: float = 25.0
     cell_size: float = 0.5
     setups: dict[int, list[tuple[float, float]]] = field(default_factory=dict)
+    realism: dict[str, Any] = field(default_factory=dict)  # optional realism (module doc); {} = off
 
     @property
     def grid_size(self) -> int:
@@ -104,6 +111,7 @@ class World:
             "name": self.name, "size": self.size, "cell_size": self.cell_size,
             "boxes": [b.to_dict() for b in self.boxes],
             "setups": {str(k): [[float(x), float(y)] for x, y in v] for k, v in sorted(self.setups.items())},
+            **({"realism": dict(self.realism)} if self.realism else {}),
         }
 
 
@@ -223,6 +231,29 @@ def validate_world(world: World, inflation: float = ROBOT_RADIUS, source: str | 
     return grid
 
 
+def _realism(r: object, source: str) -> dict[str, Any]:
+    """The optional ``realism`` block, checked: ``odometry_noise`` two numbers >= 0,
+    ``laser_dropout`` a number in [0, 1)."""
+    if not isinstance(r, dict):
+        raise UserError(f"{source}: 'realism' must be an object")
+    unknown = set(r) - {"odometry_noise", "laser_dropout"}
+    if unknown:
+        raise UserError(f"{source}: unknown realism key(s) {sorted(unknown)} (odometry_noise, laser_dropout)")
+    out: dict[str, Any] = {}
+    if "odometry_noise" in r:
+        v = r["odometry_noise"]
+        if (not isinstance(v, list) or len(v) != 2 or any(isinstance(x, bool) or not isinstance(x, (int, float))
+                                                          or not 0 <= x < 10 for x in v)):
+            raise UserError(f"{source}: realism 'odometry_noise' must be [translation, rotation], two numbers >= 0")
+        out["odometry_noise"] = [float(v[0]), float(v[1])]
+    if "laser_dropout" in r:
+        v = r["laser_dropout"]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
+            raise UserError(f"{source}: realism 'laser_dropout' must be a number in [0, 1), got {v!r}")
+        out["laser_dropout"] = float(v)
+    return out
+
+
 def world_from_dict(d: object, source: str = "world") -> World:
     """Parse and validate a world dict; ``UserError`` naming the problem."""
     if not isinstance(d, dict):
@@ -257,7 +288,8 @@ def world_from_dict(d: object, source: str = "world") -> World:
                            for p in pts)):
             raise UserError(f"{source}: setup {key} must be a non-empty list of [x, y] pairs")
         setups[k] = [(float(p[0]), float(p[1])) for p in pts]
-    world = World(name=name, boxes=boxes, size=size, cell_size=cell, setups=setups)
+    world = World(name=name, boxes=boxes, size=size, cell_size=cell, setups=setups,
+                  realism=_realism(d.get("realism", {}), source))
     validate_world(world, source=source)
     return world
 
@@ -290,7 +322,10 @@ def save_world(world: World, path: str | os.PathLike) -> None:
     lines.append(",\n".join(f"    {json.dumps(b)}" for b in d["boxes"]))
     lines += ["  ],", '  "setups": {']
     lines.append(",\n".join(f"    {json.dumps(k)}: {json.dumps(v)}" for k, v in d["setups"].items()))
-    lines += ["  }", "}"]
+    lines += ["  }" + ("," if "realism" in d else "")]
+    if "realism" in d:
+        lines.append(f'  "realism": {json.dumps(d["realism"])}')
+    lines += ["}"]
     try:
         atomic_write_text(path, "\n".join(lines) + "\n")
     except OSError as e:
