@@ -12,6 +12,7 @@ import viser.uplot as uplot
 from explore_viz.app.images import MAP_COLORS, MAP_LABELS, TX_COLORS, agent_color, map_image, map_strip_html
 from explore_viz.app.scene import OVERLAYS
 from explore_viz.app.session import Snapshot, policy_choices
+from explore_viz.paths import STATIC_DIR
 
 if TYPE_CHECKING:
     from explore_viz.app.server import App
@@ -98,7 +99,7 @@ class Panels:
             self.box_h = gui.add_number("Box depth (m)", initial_value=1.0, min=0.1, step=0.1)
             self.resize_box = gui.add_button("Resize box")
             self.delete_box = gui.add_button("Delete box", icon=viser.Icon.TRASH)
-            self.arena_path = gui.add_text("Arena file", initial_value="arena.json")
+            self.arena_path = gui.add_text("Arena file", initial_value="arena.json", hint="TurtleBot3 world: a file, or a shipped world's name to Load: " + ", ".join(sorted(p.stem for p in (STATIC_DIR / "worlds").glob("*.json"))))
             self.save = gui.add_button("Save arena", icon=viser.Icon.DEVICE_FLOPPY)
             self.load = gui.add_button("Load arena", icon=viser.Icon.FOLDER_OPEN)
             self.download_arena = gui.add_button("Download arena", icon=viser.Icon.DOWNLOAD)

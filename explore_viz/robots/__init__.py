@@ -8,10 +8,11 @@ from explore_viz.robots.world import (
     load_world,
     rasterize,
     save_world,
+    shipped_worlds,
     validate_world,
     world_from_dict,
     world_to_arena,
 )
 
 __all__ = ["Box", "SimConfig", "TurtleBotEnv", "World", "load_world", "rasterize", "save_world",
-           "validate_world", "world_from_dict", "world_to_arena"]
+           "shipped_worlds", "validate_world", "world_from_dict", "world_to_arena"]

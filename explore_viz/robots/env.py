@@ -290,10 +290,18 @@ class _TurtleBotCore(BatchedExplorationEnv):
                     self.scan_callback()
                 if not any_moving:
                     break  # all robots arrived and the map holds a scan from where they stand
-            if sim.contacts and c.end_on_contact:
-                sim.stop()
-                break
+            if sim.contacts:
+                if c.end_on_contact:
+                    sim.stop()
+                    break
+                for k, _ in sim.contacts:  # going on: a robot that touched something stops there
+                    if moving[k]:
+                        moving[k] = False
+                        sim.set_command(k, 0.0, 0.0)
+                any_moving = any(moving)
         self.step_sim_time = sim.time - start_time
+        if not c.end_on_contact:
+            sim.record_touching()  # still against it at the step's end: in contact this step too
         self.positions[0] = [metres_to_cell(p[:2], l, n) for p in sim.pose_list()]
         collided = failed.copy()
         for k, _ in sim.contacts:

@@ -130,11 +130,14 @@ class RobotSim:
         self.contacts = []
         self.time = 0.0
         self._build([tuple(map(float, p)) for p in poses])  # type: ignore[misc]
-        # Starting inside something is a contact at t = 0.
+        self.record_touching()  # starting inside something is a contact at t = 0
+
+    def record_touching(self) -> None:
+        """Add every robot now touching something to ``contacts`` (pymunk reports a contact
+        only when it begins; a run that goes on after one asks again at the end of each step)."""
         for k, shape in enumerate(self.shapes):
             for hit in self.space.shape_query(shape):
-                other = getattr(hit.shape, "robot_index", None)
-                self._add_contact(k, other)
+                self._add_contact(k, getattr(hit.shape, "robot_index", None))
 
     @property
     def poses(self) -> np.ndarray:
@@ -175,5 +178,5 @@ class RobotSim:
             if self.commands[k][0] == 0.0:
                 continue  # turning in place sweeps nothing new
             hit = self.space.segment_query_first(before[k], body.position, r * 0.999, self._wall_filters[k])
-            if hit is not None:
+            if hit is not None and hit.alpha > 0:  # alpha 0: touching already (a known contact)
                 self._add_contact(k, getattr(hit.shape, "robot_index", None))

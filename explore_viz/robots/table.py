@@ -73,12 +73,6 @@ def fig11_name(label: str, setup: int) -> str:
 
 def run_one(job: dict[str, Any]) -> dict[str, Any]:
     """One run in a worker process: its metrics (and, for episode 0, its Fig. 11 image)."""
-    try:
-        import torch
-
-        torch.set_num_threads(1)  # one process per core: no oversubscription
-    except ImportError:
-        pass
     args = SimulateArgs(**job["args"])
     result = simulate(args, progress=False)
     m = result.metrics

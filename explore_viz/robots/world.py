@@ -294,6 +294,12 @@ def world_from_dict(d: object, source: str = "world") -> World:
     return world
 
 
+def shipped_worlds() -> list[str]:
+    """Names of the worlds in ``static/worlds`` (``--world NAME``), the paper's first."""
+    names = sorted(p.stem for p in WORLDS_DIR.glob("*.json"))
+    return sorted(names, key=lambda n: n != "paper")
+
+
 def resolve_world_path(path: str | os.PathLike) -> Path:
     """A path as given, or a bare name (``paper``) looked up in ``static/worlds``."""
     p = Path(path)
