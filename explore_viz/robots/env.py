@@ -238,7 +238,8 @@ class _TurtleBotCore(BatchedExplorationEnv):
         n, l = self.n, self.world.cell_size
         N = self.n_agents
         sim = self.sim
-        sim.contacts = []  # this step's contacts (a run that goes on after one starts afresh)
+        if not c.end_on_contact:
+            sim.contacts = []  # this step's contacts (a run that goes on after one starts afresh)
         clearance = 2 * c.spec.radius + c.clearance_margin
         plan = plan_moves(self.positions[0], act, n, l, clearance, 2 * c.spec.radius + c.lockstep_margin)
         failed, waits = plan.failed, plan.waits

@@ -34,14 +34,15 @@ from explore_viz.robots.world import World, load_world
 
 @dataclass
 class SimulateArgs:
-    """Run the TurtleBot3 world (paper §5.3) with a policy on one setup of starting positions."""
+    """Run the TurtleBot3 world (paper §5.3): one policy on one setup of starting positions, or
+    every policy x setup as the paper's Table 6 (several --setup / --policy, or --episodes)."""
 
     setup: tuple[int, ...] = (1,)  # starting positions, Table 4 (1..4); several make a table
     policy: tuple[str, ...] = ("frontier",)  # policy folders, "frontier" or "random"; several make a table
     out: Path | None = None  # one run: metrics FILE.json (the Fig. 11 PNG next to it); a table: a DIR
     record: Path | None = None  # rerun .rrd recording
     max_steps: int = 1000  # RL steps
-    world: str = "paper"  # world file, or a name in static/worlds
+    world: str = "paper"  # world file, or a name in static/worlds: paper, rooms, warehouse, paper-noisy
     seed: int = 0
     png: Path | None = None  # Fig. 11 image (default: next to --out, else simulate_setup<k>.png)
     noise: float = 0.01  # laser range noise, standard deviation (m)
