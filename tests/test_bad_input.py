@@ -98,8 +98,9 @@ def test_simulate_out_under_a_file_fails_before_the_run(tmp_path, capsys, monkey
     (tmp_path / "FILE").write_text("x")
     line = _one_line_error(capsys, main(["simulate", "--out", str(tmp_path / "FILE" / "x.json")]))
     assert "--out" in line and "is a file" in line
-    line = _one_line_error(capsys, main(["simulate", "--out", str(tmp_path)]))
-    assert "--out" in line and "is a folder" in line
+    # a table (several setups) writes a folder: one under a file fails before any run
+    line = _one_line_error(capsys, main(["simulate", "--setup", "1", "2", "--out", str(tmp_path / "FILE" / "table")]))
+    assert "--out" in line and "file" in line
 
 
 def test_check_writable_output_creates_nothing(tmp_path) -> None:
