@@ -7,8 +7,11 @@ import numpy as np
 
 # Map cell classes (DESIGN.md): 0 free, 1 occupied, 2 unknown.
 MAP_COLORS = np.array([[238, 240, 244], [52, 56, 68], [150, 156, 172]], dtype=np.uint8)
-# Transmission-map values: 0 outside own comm square, 1 inside, 2 linked agents, 3 own cell.
-TX_COLORS = np.array([[44, 48, 58], [118, 168, 222], [250, 204, 64], [232, 80, 80]], dtype=np.uint8)
+# Transmission-map values: 0 outside own comm square, 1 inside, 2 linked agents, 3 own cell,
+# 4 agent in range whose link failed this step (grid.TM_FAILED_LINK, only with comm_loss > 0).
+TX_COLORS = np.array([[44, 48, 58], [118, 168, 222], [250, 204, 64], [232, 80, 80], [196, 64, 214]],
+                     dtype=np.uint8)
+FAILED_LINK_COLOR = tuple(int(v) for v in TX_COLORS[4])  # links that failed this step, as in the map
 AGENT_COLORS = np.array([
     [31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40],
     [148, 103, 189], [140, 86, 75], [227, 119, 194], [23, 190, 207],

@@ -718,3 +718,94 @@ def test_one_recording_switches_between_worlds(tmp_path):
     assert np.allclose([v[0] for _, v in rows], team)
     scan_steps = sorted({s for s, _ in data["/arena/scans/agent_0"].rows_with("Points2D:positions")})
     assert scan_steps == list(range(7, 11))  # laser hits only in the TurtleBot3 episode
+
+
+# ---------------------------------------------------------------- communication that can fail
+
+def _comm_run(tmp_path: Path, steps: int, comm_steps: set[int], **knobs):
+    """Two agents 3 cells apart (linked: comm range is 10 cells) on an empty 20 x 20 arena, both
+    staying, both taking comm at ``comm_steps``; returns (recording, per-step env facts)."""
+    env = ExplorationEnv(EnvConfig(grid_size=20, n_agents=2, max_steps=steps, obstacle_density=(0.0, 0.0), **knobs))
+    path = tmp_path / "comm.rrd"
+    rec = Recorder(path, flush_steps=2)  # several blocks: facts kept across hand-offs
+    obs, infos = env.reset(seed=1, options={"starts": [(5, 5), (5, 8)]})
+    rec.log_reset(env, infos)
+    facts = [{"failed": env.failed_links.copy(), "in_flight": env.messages_in_flight, "gain": None,
+              "tx": env.transmission_map("agent_0").copy()}]
+    t = 0
+    while env.agents:
+        t += 1
+        actions = {a: COMM if t in comm_steps else STAY for a in env.agents}
+        obs, rewards, terms, truncs, infos = env.step(actions)
+        rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
+        facts.append({"failed": env.failed_links.copy(), "in_flight": env.messages_in_flight,
+                      "gain": {a: infos[a]["comm_gain"] for a in env.possible_agents},
+                      "tx": env.transmission_map("agent_0").copy()})
+    rec.close()
+    return read_recording(path), facts
+
+
+def _texts(data: dict) -> list[tuple[int, str]]:
+    return [(s, v[0]) for s, v in data["/events"].rows_with(TEXT)]
+
+
+def test_comm_loss_records_every_failed_link(tmp_path):
+    data, facts = _comm_run(tmp_path, 5, {1, 2, 3, 4, 5}, comm_loss=1.0)
+    assert all(f["failed"][0, 1] and f["failed"][1, 0] for f in facts[1:])  # the env: the link always fails
+    assert not facts[0]["failed"].any()  # a reset is no step
+    failed = [(s, x) for s, x in _texts(data) if "failed" in x]
+    assert failed == [(t, f"step {t}: link agent_0–agent_1 failed") for t in range(1, 6)]
+    assert not [x for _, x in _texts(data) if ": merge " in x]  # no link, no merge
+    lost = data["/metrics/messages_lost"].rows_with(SCALARS)
+    assert [(s, list(v)) for s, v in lost] == [(0, [0.0])] + [(t, [1.0]) for t in range(1, 6)]
+    end = [x for _, x in _texts(data) if x.startswith("episode end")]
+    assert len(end) == 1 and end[0].endswith("links lost 5")
+    # the failed link drawn between the agents' cells (5, 5) and (5, 8), none at the reset
+    fl = data["/arena/failed_links"]
+    assert fl.latest_at(0, STRIPS) == []
+    for t in range(1, 6):
+        (seg,) = fl.latest_at(t, STRIPS)
+        np.testing.assert_allclose(np.stack(seg), cell_to_scene(np.array([[5, 5], [5, 8]]), 20))
+    assert data["/arena/links"].latest_at(3, STRIPS) == []
+    # the transmission map's failed-link value is recorded as the env has it
+    tx = data["/agents/agent_0/transmission"]
+    assert facts[3]["tx"][5, 8] == 4
+    np.testing.assert_array_equal(decode_map(tx.latest_at(3, BUF)[0], 20), facts[3]["tx"])
+    assert "/metrics/messages_in_flight" not in data  # no latency
+
+
+def test_comm_latency_records_the_landing(tmp_path):
+    data, facts = _comm_run(tmp_path, 5, {1}, comm_latency=2)
+    assert [f["in_flight"] for f in facts] == [0, 2, 2, 0, 0, 0]  # one message to each agent
+    gains = facts[3]["gain"]
+    assert gains["agent_0"] > 0 and gains["agent_1"] > 0 and not any(facts[1]["gain"].values())
+    texts = _texts(data)
+    assert (1, "step 1: exchange agent_0 + agent_1 (network 0): maps in flight, landing at step 3") in texts
+    received = [(s, x) for s, x in texts if "received" in x]
+    assert received == [(3, f"step 3: agent_0 received agent_1's map from step 1: {gains['agent_0']} cells"),
+                        (3, f"step 3: agent_1 received agent_0's map from step 1: {gains['agent_1']} cells")]
+    flight = data["/metrics/messages_in_flight"].rows_with(SCALARS)
+    assert [float(v[0]) for _, v in flight] == [0.0, 2.0, 2.0, 0.0, 0.0, 0.0]
+    assert "/metrics/messages_lost" not in data and "/arena/failed_links" not in data  # no loss
+
+
+def test_comm_entities_absent_with_the_paper_model(forced_run):
+    _, _, _, data = forced_run
+    assert not {"/arena/failed_links", "/metrics/messages_lost", "/metrics/messages_in_flight"} & set(data)
+    assert not [x for _, x in _texts(data) if ": link " in x or "received" in x or "in flight" in x]
+    assert all(x.endswith(f"collisions {x.rsplit(' ', 1)[-1]}") for _, x in _texts(data) if x.startswith("episode end"))
+
+
+def test_failed_link_colour_in_app_images_and_recording_classes():
+    from explore_viz.app.images import decode_png, map_image
+    from explore_viz.palette import FAILED_LINK_COLOR, TX_COLORS
+    from explore_viz.record.style import TRANSMISSION_CLASSES
+
+    env = ExplorationEnv(EnvConfig(grid_size=20, n_agents=2, obstacle_density=(0.0, 0.0), comm_loss=1.0))
+    env.reset(seed=1, options={"starts": [(5, 5), (5, 8)]})
+    env.step({a: STAY for a in env.agents})
+    tx = env.transmission_map("agent_0")
+    assert tx[5, 8] == 4
+    rgb = decode_png(map_image(tx, None, (0, 0, 0), transmission=True, scale=1))
+    assert tuple(rgb[19 - 5, 8]) == tuple(TX_COLORS[4]) == FAILED_LINK_COLOR  # flipped: +y up
+    assert TRANSMISSION_CLASSES[4][:2] == (4, "failed link")

@@ -63,7 +63,7 @@ def _swatch(rgb: Any) -> str:
 def legend_markdown() -> str:
     cls = " ".join(f"{_swatch(c)} {t}" for c, t in zip(MAP_COLORS, ("free", "occupied", "unknown")))
     tx = " ".join(f"{_swatch(c)} {t}" for c, t in zip(
-        TX_COLORS, ("outside comm square", "inside", "linked agent", "own cell")))
+        TX_COLORS, ("outside comm square", "inside", "linked agent", "own cell", "failed link")))
     return (f"**Maps** {cls} · own cell in agent colour  \n**Transmission** {tx}  \n"
             "**Scene** dark blocks known, pale blocks not yet known; thin square = comm range, "
             "thick = detection; link colour = network (its lowest agent's colour), "

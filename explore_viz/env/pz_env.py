@@ -154,6 +154,11 @@ class ExplorationEnv(ParallelEnv):
         return self.core.failed_links[0]
 
     @property
+    def messages_in_flight(self) -> int:
+        """Messages sent and not landed yet (EnvConfig.comm_latency), one per receiver and send step."""
+        return int(np.count_nonzero(self.core.inflight_valid[0]))
+
+    @property
     def networks(self) -> dict[AgentID, int]:
         ids = network_of(self.core.reach[0]).tolist()
         return {a: ids[k] for k, a in enumerate(self.possible_agents)}

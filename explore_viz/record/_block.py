@@ -39,6 +39,8 @@ def block_layout(cap: int, n_agents: int, n: int, beams: int) -> list[tuple[str,
         ("raw", (cap, N, 3), np.float32),  # (y, x, 0) cells or (x, y, yaw) metres
         ("links", (cap, N, N), np.bool_),
         ("merged", (cap, N, N), np.bool_),  # [k, j]: k received j's map this step
+        ("failed", (cap, N, N), np.bool_),  # links in range that failed this step (EnvConfig.comm_loss)
+        ("in_flight", (cap,), np.int64),  # messages sent, not landed yet (EnvConfig.comm_latency)
         ("collided", (cap, N), np.bool_),
         ("net", (cap, N), np.int64),
         ("gain", (cap, N), np.int64),
@@ -92,12 +94,14 @@ class Block:
         # (row, step, env step, core info, rewards) of rows captured by reference, not yet in the
         # arrays (Recorder's fast capture; _capture.settle)
         self.pending: list[tuple[int, int, int, dict[str, Any], list[float] | None]] = []
-        self._row_views: list[tuple[np.ndarray, np.ndarray, np.ndarray]] | None = None
+        self._row_views: list[tuple[np.ndarray, ...]] | None = None
 
-    def row_views(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Row i's maps ``[N*3, n*n]``, positions ``[N, 2]`` and links ``[N, N]`` (views, made once)."""
+    def row_views(self, i: int) -> tuple[np.ndarray, ...]:
+        """Row i's maps ``[N*3, n*n]``, positions ``[N, 2]``, links and failed links ``[N, N]``
+        (views, made once)."""
         if self._row_views is None:
-            self._row_views = [(self.maps[:, r], self.raw[r, :, :2], self.links[r]) for r in range(self.cap)]
+            self._row_views = [(self.maps[:, r], self.raw[r, :, :2], self.links[r], self.failed[r])
+                               for r in range(self.cap)]
         return self._row_views[i]
 
     @property

@@ -22,18 +22,17 @@ _INFO_FIELDS = (("merged", "exchange"), ("collided", "collided"), ("net", "netwo
 
 
 def fast_row(blk: Block, i: int, t: int, env_step: int, info: dict[str, Any],
-             rewards: list[float] | None, core_views: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+             rewards: list[float] | None, core_views: tuple[np.ndarray, ...],
+             in_flight: np.ndarray | None = None) -> None:
     """Row i from a batched core: what it updates in place -- maps, positions, links -- is
     copied now (``core_views``: its B = 0 arrays as ``Block.row_views`` shapes them); its info
     arrays and the rewards are fresh objects every step, kept by reference and written into
     the block all at once at the hand-off (``settle``: a few array ops per block instead of a
-    dozen per step). Profiled: work here runs ~2x slower between env steps than in a loop of
+    dozen per step). ``in_flight``: the core's ``inflight_valid[0]`` (None: no latency). Profiled: work here runs ~2x slower between env steps than in a loop of
     its own; the maps copy is ~4 µs of a ~50 µs step."""
-    maps, positions, links = blk.row_views(i)
-    src_maps, src_positions, src_links = core_views
-    np.copyto(maps, src_maps)
-    np.copyto(positions, src_positions)
-    np.copyto(links, src_links)
+    for dst, src in zip(blk.row_views(i), core_views):
+        np.copyto(dst, src)
+    blk.in_flight[i] = 0 if in_flight is None else np.count_nonzero(in_flight)
     blk.end[i] = None
     blk.pending.append((i, t, env_step, info, rewards))
     notes = blk.notes[i]
@@ -42,13 +41,14 @@ def fast_row(blk: Block, i: int, t: int, env_step: int, info: dict[str, Any],
 
 
 def fast_reset_row(blk: Block, i: int, t: int, env_step: int, core: Any,
-                   core_views: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+                   core_views: tuple[np.ndarray, ...], in_flight: np.ndarray | None = None) -> None:
     """An episode's first row (or a recording's) from a batched core: what ``generic_row``
     reads through the env's views, without its per-agent calls."""
     for dst, src in zip(blk.row_views(i), core_views):
         np.copyto(dst, src)
     coverage = core.coverage[0]
     blk.merged[i] = False
+    blk.in_flight[i] = 0 if in_flight is None else np.count_nonzero(in_flight)
     blk.collided[i] = False
     blk.net[i] = network_of(core.reach[0])
     blk.gain[i] = 0
@@ -114,6 +114,9 @@ def generic_row(blk: Block, i: int, t: int, env_step: int, env: Any, agents: Seq
         for k, a in enumerate(agents):
             blk.scans[i, k] = laser[a]
     blk.links[i] = env.links
+    failed = getattr(env, "failed_links", None)  # envs without comm_loss have none
+    blk.failed[i] = False if failed is None else failed
+    blk.in_flight[i] = int(getattr(env, "messages_in_flight", 0))
     blk.merged[i] = False
     if infos is not None:
         index = {a: k for k, a in enumerate(agents)}

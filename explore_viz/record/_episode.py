@@ -29,6 +29,8 @@ class EpisodeMeta:
     detection_pad: int
     comm_pad: int
     seed_trail: list[np.ndarray] | None  # path before the recording started (scene points)
+    lossy: bool = False  # EnvConfig.comm_loss > 0: failed links are logged
+    latency: int = 0  # EnvConfig.comm_latency: messages in flight and their landings are logged
 
 
 @dataclass
@@ -50,6 +52,9 @@ class Episode:
     seed_trail: list[np.ndarray] | None = None
     collisions: int = 0
     merges: int = 0
+    failed: np.ndarray | None = None  # last logged failed links
+    links_lost: int = 0  # failed links so far this episode
+    sent: dict[int, np.ndarray] = field(default_factory=dict)  # env step -> merged[k, j] of messages in flight
 
 
 @functools.lru_cache(maxsize=1)
@@ -63,8 +68,8 @@ def transmission_context() -> rr.AnnotationContext:
 
 
 @functools.lru_cache(maxsize=8)
-def episode_constants(agents: tuple[str, ...], n: int, dpad: int, cpad: int, scans: bool, poses: bool
-                      ) -> list[tuple[str, Any]]:
+def episode_constants(agents: tuple[str, ...], n: int, dpad: int, cpad: int, scans: bool, poses: bool,
+                      lossy: bool = False, latency: int = 0) -> list[tuple[str, Any]]:
     """(path, archetype) pairs logged at every episode start; built once per episode shape."""
     n_agents = len(agents)
     colors = style.agent_colors(n_agents)
@@ -94,6 +99,13 @@ def episode_constants(agents: tuple[str, ...], n: int, dpad: int, cpad: int, sca
         ("/metrics/jaccard", rr.SeriesLines(names="J (mean pairwise Jaccard)", colors=(120, 60, 160))),
         ("/metrics/d_shared", rr.SeriesLines(names="D_shared (cells)", colors=(200, 120, 0))),
     ]
+    if lossy:
+        out += [("/arena/failed_links", rr.LineStrips2D.from_fields(radii=0.12, colors=[style.FAILED_LINK_COLOR],
+                                                                    draw_order=style.DRAW_FAILED_LINKS)),
+                ("/metrics/messages_lost", rr.SeriesLines(names="links failed this step",
+                                                          colors=style.FAILED_LINK_COLOR))]
+    if latency > 0:
+        out.append(("/metrics/messages_in_flight", rr.SeriesLines(names="messages in flight", colors=(60, 140, 90))))
     if scans:
         out += [(f"/arena/scans/{a}", rr.Points2D.from_fields(colors=colors[k], radii=0.12, draw_order=style.DRAW_SCANS))
                 for k, a in enumerate(agents)]

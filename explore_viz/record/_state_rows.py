@@ -95,6 +95,7 @@ def event_rows(ep: Episode, blk: Block, c: int, jac: np.ndarray, send: Send) -> 
     """Text events: the block's notes, merges with the cells each member gained, collisions and
     the episode's end with its metrics."""
     agents = ep.meta.agents
+    latency = ep.meta.latency
     texts: list[str] = []
     levels: list[str] = []
     rows: list[int] = []
@@ -116,8 +117,13 @@ def event_rows(ep: Episode, blk: Block, c: int, jac: np.ndarray, send: Send) -> 
             total = int(blk.gain[i, group].sum())
             ep.merges += 1
             rows.append(i), levels.append("INFO")
-            texts.append(f"step {env_step}: merge {' + '.join(agents[g] for g in group)} "
-                         f"(network {int(blk.net[i, k])}): cells gained {gains} (total {total})")
+            names = ' + '.join(agents[g] for g in group)
+            if latency > 0:  # the gains counted now are those of messages landing (their own lines)
+                texts.append(f"step {env_step}: exchange {names} (network {int(blk.net[i, k])}): "
+                             f"maps in flight, landing at step {env_step + latency}")
+            else:
+                texts.append(f"step {env_step}: merge {names} "
+                             f"(network {int(blk.net[i, k])}): cells gained {gains} (total {total})")
         for k in np.flatnonzero(blk.collided[i]).tolist():
             ep.collisions += 1
             act = int(blk.action[i, k])
@@ -129,7 +135,8 @@ def event_rows(ep: Episode, blk: Block, c: int, jac: np.ndarray, send: Send) -> 
             rows.append(i), levels.append("INFO")
             texts.append(f"episode end at step {env_step}: {'target reached' if reached else 'truncated'}; "
                          f"team coverage {blk.team[i]:.3f}, J {jac[i]:.3f}, D_shared {int(blk.dsh[i])}, "
-                         f"n_steps {env_step if reached else '-'}, merges {ep.merges}, collisions {ep.collisions}")
+                         f"n_steps {env_step if reached else '-'}, merges {ep.merges}, collisions {ep.collisions}"
+                         + (f", links lost {ep.links_lost}" if ep.meta.lossy else ""))
     if rows:
         r = np.asarray(rows)
         send("/events", r, [column("TextLog:text", pa.array(texts, pa.utf8()), None, len(r)),

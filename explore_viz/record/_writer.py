@@ -18,6 +18,7 @@ from explore_viz.record._arrow import time_columns
 from explore_viz.record._block import Block
 from explore_viz.record._episode import Episode, EpisodeMeta, episode_constants, map_context, transmission_context
 from explore_viz.record._files import merge_rrd
+from explore_viz.record._comm_rows import comm_rows
 from explore_viz.record._scene_rows import agent_rows, network_rows, robot_rows, scene_positions
 from explore_viz.record._state_rows import event_rows, jaccard_of_rows, map_rows, scalar_rows
 from explore_viz.record import style
@@ -106,7 +107,8 @@ class Writer:
             rec.set_time("sim_time", duration=float(meta.sim_time))
         rec.log("/arena/ground_truth", rr.SegmentationImage(np.ascontiguousarray(meta.arena[::-1]),
                                                             draw_order=style.DRAW_GROUND_TRUTH))
-        key = (tuple(meta.agents), meta.n, meta.detection_pad, meta.comm_pad, meta.has_scans, meta.has_poses)
+        key = (tuple(meta.agents), meta.n, meta.detection_pad, meta.comm_pad, meta.has_scans, meta.has_poses,
+               meta.lossy, meta.latency)
         if key != self._constants_key:  # unchanged since the last episode: still in effect (latest-at)
             for path, arch in episode_constants(*key):
                 rec.log(path, arch)
@@ -146,4 +148,5 @@ class Writer:
         if yaw is not None:
             robot_rows(ep, blk, c, pos, yaw, send)
         scalar_rows(blk, c, jac, send)
+        comm_rows(ep, blk, c, pos, moved, send)  # before event_rows: it counts the links lost
         event_rows(ep, blk, c, jac, send)

@@ -94,7 +94,8 @@ class Recorder:
         self._agents: list[str] = []
         self._fast = False  # the env has a batched core with B = 1: capture straight from its arrays
         self._fast_core: Any = None
-        self._fast_views: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._fast_views: tuple[np.ndarray, ...] | None = None
+        self._fast_in_flight: np.ndarray | None = None  # the core's inflight_valid[0] (latency on)
         self._done = False
         self._has_poses = self._has_scans = self._has_sim_time = False
         self._offset = 0
@@ -123,12 +124,15 @@ class Recorder:
             self._has_sim_time = getattr(env, "sim_time", None) is not None
             core = getattr(env, "core", None)
             self._fast = (not self._has_poses and not self._has_scans and getattr(core, "num_envs", 0) == 1
-                          and hasattr(core, "last_info") and getattr(core, "maps", None) is not None
+                          and hasattr(core, "last_info") and hasattr(core, "failed_links")
+                          and getattr(core, "maps", None) is not None
                           and core.maps.shape[1:] == (len(agents), 3, n, n))
             # the core updates these arrays in place (never rebinds them): views made once per episode
             self._fast_core = core if self._fast else None
-            self._fast_views = ((core.maps[0].reshape(len(agents) * 3, n * n), core.positions[0], core.links[0])
-                                if self._fast else None)
+            self._fast_views = ((core.maps[0].reshape(len(agents) * 3, n * n), core.positions[0], core.links[0],
+                                 core.failed_links[0]) if self._fast else None)
+            slots = getattr(core, "inflight_valid", None) if self._fast else None
+            self._fast_in_flight = slots[0] if slots is not None and slots.shape[1] > 0 else None
             self._use_block((self.flush_steps, len(agents), n, beams))
             # step == env.step_count where the timeline allows it (a recording started mid-episode
             # begins at that step); a later episode continues after the last logged step
@@ -144,10 +148,11 @@ class Recorder:
                 agents=agents, n=n, cell_size=float(cfg.cell_size), t0=t_start, has_sim_time=self._has_sim_time,
                 has_scans=self._has_scans, has_poses=self._has_poses, arena=np.array(env.arena, np.uint8),
                 sim_time=float(env.sim_time) if self._has_sim_time else 0.0,
-                detection_pad=int(cfg.detection_pad), comm_pad=int(cfg.comm_pad), seed_trail=seed_trail))
+                detection_pad=int(cfg.detection_pad), comm_pad=int(cfg.comm_pad), seed_trail=seed_trail,
+                lossy=float(getattr(cfg, "comm_loss", 0.0)) > 0, latency=int(getattr(cfg, "comm_latency", 0))))
             blk, i, env_step, t = self._next_row(int(env.step_count))
             if self._fast:
-                fast_reset_row(blk, i, t, env_step, core, self._fast_views)
+                fast_reset_row(blk, i, t, env_step, core, self._fast_views, self._fast_in_flight)
             else:
                 self._generic_row(blk, i, t, env_step, env, None, None, infos, None)
             blk.force[i] = True
@@ -181,7 +186,7 @@ class Recorder:
                 blk, i, env_step, t = self._next_row(int(info["step"][0]))
                 # the rewards dict is the caller's: its values now, in agent order
                 fast_row(blk, i, t, env_step, info, None if rewards is None else [rewards[a] for a in self._agents],
-                         self._fast_views)
+                         self._fast_views, self._fast_in_flight)
             else:
                 blk, i, env_step, t = self._next_row(int(env.step_count))
                 self._generic_row(blk, i, t, env_step, env, actions, rewards, infos, observations)

@@ -7,7 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from explore_viz.palette import AGENT_COLORS, MAP_COLORS, MERGE_COLOR, TX_COLORS  # noqa: F401 (style.MERGE_COLOR)
+from explore_viz.palette import (AGENT_COLORS, FAILED_LINK_COLOR, MAP_COLORS, MERGE_COLOR,  # noqa: F401 (style.*_COLOR)
+                                 TX_COLORS)
 
 # Map cell classes (DESIGN.md): 0 free, 1 occupied, 2 unknown.
 MAP_CLASSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
@@ -15,12 +16,14 @@ MAP_CLASSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
     (1, "occupied", tuple(MAP_COLORS[1].tolist())),
     (2, "unknown", tuple(MAP_COLORS[2].tolist())),
 )
-# Transmission-map values: 0 outside own comm square, 1 inside, 2 linked agents, 3 own cell.
+# Transmission-map values: 0 outside own comm square, 1 inside, 2 linked agents, 3 own cell,
+# 4 failed link (grid.TM_FAILED_LINK).
 TRANSMISSION_CLASSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
     (0, "outside comm square", tuple(TX_COLORS[0].tolist())),
     (1, "inside comm square", tuple(TX_COLORS[1].tolist())),
     (2, "directly linked agent", tuple(TX_COLORS[2].tolist())),
     (3, "own cell", tuple(TX_COLORS[3].tolist())),
+    (4, "failed link", tuple(TX_COLORS[4].tolist())),
 )
 MAP_KINDS: tuple[str, ...] = ("specific", "collaborative", "transmission")  # obs channel order
 
@@ -30,6 +33,7 @@ DRAW_COMM = 1.0
 DRAW_DETECTION = 2.0
 DRAW_TRAJECTORY = 3.0
 DRAW_LINKS = 4.0
+DRAW_FAILED_LINKS = 4.2
 DRAW_SCANS = 4.5
 DRAW_MERGES = 5.0
 DRAW_AGENTS = 6.0
