@@ -722,14 +722,30 @@ def test_one_recording_switches_between_worlds(tmp_path):
 
 # ---------------------------------------------------------------- communication that can fail
 
-def _comm_run(tmp_path: Path, steps: int, comm_steps: set[int], **knobs):
+class _NoCore:
+    """The env seen through its documented views only (no batched core): the generic capture."""
+
+    def __init__(self, env: ExplorationEnv) -> None:
+        self._env = env
+
+    def __getattr__(self, name: str):
+        if name == "core":
+            raise AttributeError(name)
+        return getattr(self._env, name)
+
+
+def _comm_run(tmp_path: Path, steps: int, comm_steps: set[int], mode: str = "process", **knobs):
     """Two agents 3 cells apart (linked: comm range is 10 cells) on an empty 20 x 20 arena, both
-    staying, both taking comm at ``comm_steps``; returns (recording, per-step env facts)."""
+    staying, both taking comm at ``comm_steps``; returns (recording, per-step env facts).
+    ``mode``: "process" (writer process), "inline" (writer in this process) or "generic"
+    (the capture through the env's views)."""
     env = ExplorationEnv(EnvConfig(grid_size=20, n_agents=2, max_steps=steps, obstacle_density=(0.0, 0.0), **knobs))
     path = tmp_path / "comm.rrd"
-    rec = Recorder(path, flush_steps=2)  # several blocks: facts kept across hand-offs
+    # several blocks: facts kept across hand-offs
+    rec = Recorder(path, flush_steps=2, background=None if mode == "process" else False)
+    logged = _NoCore(env) if mode == "generic" else env
     obs, infos = env.reset(seed=1, options={"starts": [(5, 5), (5, 8)]})
-    rec.log_reset(env, infos)
+    rec.log_reset(logged, infos)
     facts = [{"failed": env.failed_links.copy(), "in_flight": env.messages_in_flight, "gain": None,
               "tx": env.transmission_map("agent_0").copy()}]
     t = 0
@@ -737,7 +753,7 @@ def _comm_run(tmp_path: Path, steps: int, comm_steps: set[int], **knobs):
         t += 1
         actions = {a: COMM if t in comm_steps else STAY for a in env.agents}
         obs, rewards, terms, truncs, infos = env.step(actions)
-        rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
+        rec.log_step(logged, actions, rewards, infos, terminations=terms, truncations=truncs)
         facts.append({"failed": env.failed_links.copy(), "in_flight": env.messages_in_flight,
                       "gain": {a: infos[a]["comm_gain"] for a in env.possible_agents},
                       "tx": env.transmission_map("agent_0").copy()})
@@ -749,8 +765,9 @@ def _texts(data: dict) -> list[tuple[int, str]]:
     return [(s, v[0]) for s, v in data["/events"].rows_with(TEXT)]
 
 
-def test_comm_loss_records_every_failed_link(tmp_path):
-    data, facts = _comm_run(tmp_path, 5, {1, 2, 3, 4, 5}, comm_loss=1.0)
+@pytest.mark.parametrize("mode", ["process", "inline", "generic"])
+def test_comm_loss_records_every_failed_link(tmp_path, mode):
+    data, facts = _comm_run(tmp_path, 5, {1, 2, 3, 4, 5}, mode, comm_loss=1.0)
     assert all(f["failed"][0, 1] and f["failed"][1, 0] for f in facts[1:])  # the env: the link always fails
     assert not facts[0]["failed"].any()  # a reset is no step
     failed = [(s, x) for s, x in _texts(data) if "failed" in x]
@@ -774,8 +791,9 @@ def test_comm_loss_records_every_failed_link(tmp_path):
     assert "/metrics/messages_in_flight" not in data  # no latency
 
 
-def test_comm_latency_records_the_landing(tmp_path):
-    data, facts = _comm_run(tmp_path, 5, {1}, comm_latency=2)
+@pytest.mark.parametrize("mode", ["process", "generic"])
+def test_comm_latency_records_the_landing(tmp_path, mode):
+    data, facts = _comm_run(tmp_path, 5, {1}, mode, comm_latency=2)
     assert [f["in_flight"] for f in facts] == [0, 2, 2, 0, 0, 0]  # one message to each agent
     gains = facts[3]["gain"]
     assert gains["agent_0"] > 0 and gains["agent_1"] > 0 and not any(facts[1]["gain"].values())
