@@ -789,6 +789,10 @@ def test_comm_loss_records_every_failed_link(tmp_path, mode):
     assert facts[3]["tx"][5, 8] == 4
     np.testing.assert_array_equal(decode_map(tx.latest_at(3, BUF)[0], 20), facts[3]["tx"])
     assert "/metrics/messages_in_flight" not in data  # no latency
+    if mode == "process" and RERUN_CLI.exists():  # the file with the new entities is valid rerun
+        out = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(tmp_path / "comm.rrd")],
+                             capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0, out.stderr
 
 
 @pytest.mark.parametrize("mode", ["process", "generic"])

@@ -43,10 +43,10 @@ class Writer:
 
     # --- sinks
 
-    def _attach(self, agents: list[str], n: int, scans: bool) -> None:
+    def _attach(self, agents: list[str], n: int, scans: bool, comm: bool = False) -> None:
         """Attach the sink at the first episode, with a default blueprint for these agents."""
-        key = (tuple(agents), n, scans)
-        bp = build_blueprint(agents, n, scans=scans) if key != self._blueprint_key else None
+        key = (tuple(agents), n, scans, comm)
+        bp = build_blueprint(agents, n, scans=scans, comm=comm) if key != self._blueprint_key else None
         if not self._attached:
             if self.path is None:
                 self._memory = self._rec.memory_recording()
@@ -97,7 +97,7 @@ class Writer:
         """Start an episode: attach (first time), per-episode constants, the ground truth.
         Logged at the episode's first step, not static, so a recording of several episodes keeps
         each one's arena and agent set."""
-        self._attach(meta.agents, meta.n, meta.has_scans)
+        self._attach(meta.agents, meta.n, meta.has_scans, meta.lossy or meta.latency > 0)
         self._episodes += 1
         self._ep = Episode(meta=meta, seed_trail=meta.seed_trail)
         rec = self._rec

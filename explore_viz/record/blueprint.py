@@ -8,8 +8,10 @@ from typing import Sequence
 import rerun.blueprint as rrb
 
 
-def build_blueprint(agents: Sequence[str], grid_size: int, *, scans: bool = False) -> rrb.Blueprint:
-    """Default blueprint for a recording of ``agents`` on a ``grid_size``² arena.
+def build_blueprint(agents: Sequence[str], grid_size: int, *, scans: bool = False,
+                    comm: bool = False) -> rrb.Blueprint:
+    """Default blueprint for a recording of ``agents`` on a ``grid_size``² arena; ``comm``: a
+    "Messages" series view (messages lost / in flight) for a recording with comm constraints.
 
     All 2-D views share the scene frame of the flipped maps (cells, +y up on screen), so the
     agents' positions (``/arena/agents``) are overlaid on every per-agent map.
@@ -38,6 +40,9 @@ def build_blueprint(agents: Sequence[str], grid_size: int, *, scans: bool = Fals
         rrb.Horizontal(
             rrb.TimeSeriesView(name="J", origin="/metrics", contents=["+ /metrics/jaccard"]),
             rrb.TimeSeriesView(name="D_shared", origin="/metrics", contents=["+ /metrics/d_shared"]),
+            *([rrb.TimeSeriesView(name="Messages", origin="/metrics",
+                                  contents=["+ /metrics/messages_lost", "+ /metrics/messages_in_flight"])]
+              if comm else []),
         ),
         name="Time series",
     )
