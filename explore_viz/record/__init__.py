@@ -47,7 +47,8 @@ path                                   archetype            logged
 /agents/<agent>/collaborative          SegmentationImage    collaborative map, when it changed
 /agents/<agent>/transmission           SegmentationImage    transmission map, when it changed; its own
                                                             static AnnotationContext: 0 outside comm
-                                                            square, 1 inside, 2 linked agent, 3 own cell
+                                                            square, 1 inside, 2 linked agent, 3 own
+                                                            cell, 4 failed link
 /metrics/coverage                      Scalars [N]          per-agent coverage (series = agents)
 /metrics/team_coverage                 Scalars              best collaborative coverage
 /metrics/jaccard                       Scalars              J, mean pairwise Jaccard (specific maps)
@@ -55,7 +56,13 @@ path                                   archetype            logged
 /metrics/reward                        Scalars [N]          per-agent reward of the step
 /events                                TextLog              episode start; merges with cells gained
                                                             (INFO); collisions (WARN); episode end
-                                                            with its metrics (INFO)
+                                                            with its metrics (INFO); with comm_loss:
+                                                            each failed link (WARN); with comm_latency:
+                                                            each landed message with its cells (INFO)
+/arena/failed_links                    LineStrips2D         comm_loss > 0 only: links in range that
+                                                            failed this step
+/metrics/messages_lost                 Scalars              comm_loss > 0 only: links failed this step
+/metrics/messages_in_flight            Scalars              comm_latency > 0 only: messages not landed
 =====================================  ===================  ============================================
 
 Every row is written at the step its value changed; rerun's latest-at query shows the state at

@@ -24,11 +24,12 @@ _INFO_FIELDS = (("merged", "exchange"), ("collided", "collided"), ("net", "netwo
 def fast_row(blk: Block, i: int, t: int, env_step: int, info: dict[str, Any],
              rewards: list[float] | None, core_views: tuple[np.ndarray, ...],
              in_flight: np.ndarray | None = None) -> None:
-    """Row i from a batched core: what it updates in place -- maps, positions, links -- is
-    copied now (``core_views``: its B = 0 arrays as ``Block.row_views`` shapes them); its info
+    """Row i from a batched core: what it updates in place -- maps, positions, links, failed
+    links, the in-flight count of ``in_flight`` (its ``inflight_valid[0]``; None: no latency) --
+    is copied now (``core_views``: its B = 0 arrays as ``Block.row_views`` shapes them); its info
     arrays and the rewards are fresh objects every step, kept by reference and written into
     the block all at once at the hand-off (``settle``: a few array ops per block instead of a
-    dozen per step). ``in_flight``: the core's ``inflight_valid[0]`` (None: no latency). Profiled: work here runs ~2x slower between env steps than in a loop of
+    dozen per step). Profiled: work here runs ~2x slower between env steps than in a loop of
     its own; the maps copy is ~4 µs of a ~50 µs step."""
     for dst, src in zip(blk.row_views(i), core_views):
         np.copyto(dst, src)
