@@ -18,6 +18,7 @@ from explore_viz.record._arrow import time_columns
 from explore_viz.record._block import Block
 from explore_viz.record._episode import Episode, EpisodeMeta, episode_constants, map_context, transmission_context
 from explore_viz.record._files import merge_rrd
+from explore_viz.record._comm_rows import comm_rows
 from explore_viz.record._scene_rows import agent_rows, network_rows, robot_rows, scene_positions
 from explore_viz.record._state_rows import event_rows, jaccard_of_rows, map_rows, scalar_rows
 from explore_viz.record import style
@@ -42,10 +43,10 @@ class Writer:
 
     # --- sinks
 
-    def _attach(self, agents: list[str], n: int, scans: bool) -> None:
+    def _attach(self, agents: list[str], n: int, scans: bool, comm: bool = False) -> None:
         """Attach the sink at the first episode, with a default blueprint for these agents."""
-        key = (tuple(agents), n, scans)
-        bp = build_blueprint(agents, n, scans=scans) if key != self._blueprint_key else None
+        key = (tuple(agents), n, scans, comm)
+        bp = build_blueprint(agents, n, scans=scans, comm=comm) if key != self._blueprint_key else None
         if not self._attached:
             if self.path is None:
                 self._memory = self._rec.memory_recording()
@@ -96,7 +97,7 @@ class Writer:
         """Start an episode: attach (first time), per-episode constants, the ground truth.
         Logged at the episode's first step, not static, so a recording of several episodes keeps
         each one's arena and agent set."""
-        self._attach(meta.agents, meta.n, meta.has_scans)
+        self._attach(meta.agents, meta.n, meta.has_scans, meta.lossy or meta.latency > 0)
         self._episodes += 1
         self._ep = Episode(meta=meta, seed_trail=meta.seed_trail)
         rec = self._rec
@@ -106,7 +107,8 @@ class Writer:
             rec.set_time("sim_time", duration=float(meta.sim_time))
         rec.log("/arena/ground_truth", rr.SegmentationImage(np.ascontiguousarray(meta.arena[::-1]),
                                                             draw_order=style.DRAW_GROUND_TRUTH))
-        key = (tuple(meta.agents), meta.n, meta.detection_pad, meta.comm_pad, meta.has_scans, meta.has_poses)
+        key = (tuple(meta.agents), meta.n, meta.detection_pad, meta.comm_pad, meta.has_scans, meta.has_poses,
+               meta.lossy, meta.latency)
         if key != self._constants_key:  # unchanged since the last episode: still in effect (latest-at)
             for path, arch in episode_constants(*key):
                 rec.log(path, arch)
@@ -146,4 +148,5 @@ class Writer:
         if yaw is not None:
             robot_rows(ep, blk, c, pos, yaw, send)
         scalar_rows(blk, c, jac, send)
+        comm_rows(ep, blk, c, pos, moved, send)  # before event_rows: it counts the links lost
         event_rows(ep, blk, c, jac, send)
