@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from explore_viz.env.grid import ACTION_NAMES, UNKNOWN
+from explore_viz.env.grid import ACTION_NAMES, COMM, UNKNOWN
 
 
 def collaborative_coverage(env: Any, agent: str) -> float:
@@ -29,6 +29,8 @@ class Episode:
         self.agents = list(agents)
         n = len(agents)
         self.done = False
+        self.done_step: int | None = None  # the step it finished at
+        self.comm_actions = 0  # comm actions taken so far, all agents
         self.rewards = np.zeros(n)
         self.returns = np.zeros(n)
         self.last_actions = ["-"] * n
@@ -46,11 +48,15 @@ class Episode:
         agents = self.agents
         self.rewards = np.array([float(rewards.get(a, 0.0)) for a in agents])
         self.returns += self.rewards
-        self.last_actions = [ACTION_NAMES[int(infos.get(a, {}).get("action", actions[a]))] for a in agents]
+        taken = [int(infos.get(a, {}).get("action", actions[a])) for a in agents]
+        self.last_actions = [ACTION_NAMES[k] for k in taken]
+        self.comm_actions += sum(k == COMM for k in taken)
         idx = {a: i for i, a in enumerate(agents)}
         pairs = {tuple(sorted((idx[a], idx[b]))) for a in agents for b in infos.get(a, {}).get("merged_with", [])}
         self.merge_pairs = sorted(pairs)
         self.done = all(terms.get(a, False) or truncs.get(a, False) for a in agents)
+        if self.done and self.done_step is None:
+            self.done_step = int(env.step_count)
         h = self.history
         h["step"].append(float(env.step_count))
         h["team"].append(float(env.team_coverage))

@@ -12,10 +12,16 @@ Design decisions (where the issue is silent):
   moves to seed + 1. Reset replays the same arena and starts.
 - The app's episodes run up to 1000 steps (the paper's evaluation length), not the training 200.
 - A bad setting (seed, speed, case, world) is refused with a UserError before anything changes.
+- Compare / fork: `runs[0]` is the single run of before; runs 1..3 step in lockstep with it on
+  the same arena, starts, seed and study case (run 0's). Reset and edits restart every run at
+  step 0 with its own policy (a fork then replays from the start). A finished run waits.
+  Force comm acts on the selected run ("maps of run"); All communicate and Always communicate
+  on every run; manual actions drive every run whose policy is manual.
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import os
 import threading
@@ -30,6 +36,7 @@ from explore_viz.app.episode import Episode
 from explore_viz.app.layout import EditRefused, check_layout
 from explore_viz.app.policies import default_policy, make_policy
 from explore_viz.app.recording import SessionRecording
+from explore_viz.app.runs import MAX_RUNS, Run, forked, run_name
 from explore_viz.app.settings import checked_seed, checked_speed
 from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT, SimEnv, Snapshot, env_fields
 from explore_viz.env import EnvConfig, ExplorationEnv
@@ -64,23 +71,54 @@ class Session:
         self.playing = False
         self.speed = 10.0
         self.always_comm = False
-        self.forced: set[str] = set()
+        self.selected = 0  # the run whose agents the per-agent panels show
         self.manual_actions: dict[str, int] = {a: STAY for a in self.agents}
         self.edits = 0
         self.arena_version = 0
         self.step_version = 0
         self.recording = SessionRecording()
-        self.policy_spec = policy or default_policy()
-        self.policy = make_policy(self.policy_spec, self.config, self.seed)
+        spec = policy or default_policy()
+        first = make_policy(spec, self.config, self.seed)
         from explore_viz.learn.policy import run_study_case
 
-        self.config = dataclasses.replace(self.config, study_case=run_study_case(study_case, self.policy))
+        self.config = dataclasses.replace(self.config, study_case=run_study_case(study_case, first))
         self.world_data: Any = None  # TurtleBot3 world (boxes) in turtlebot mode
         if world == WORLD_TURTLEBOT:
             self.world_data = arena_files.read_world("paper")
-        self.env: SimEnv = self._make_env()
-        self._reset_env(self.env, options={})
+        env = self._make_env()
+        self.runs: list[Run] = [Run(run_name(spec, []), spec, first, env, {}, Episode(env, self.agents))]
+        self._reset_env(env, options={})
         self.starts = self._env_starts()
+
+    # ----- run 0, the single run of a plain session -----
+    @property
+    def env(self) -> SimEnv:
+        return self.runs[0].env
+
+    @property
+    def obs(self) -> dict:
+        return self.runs[0].obs
+
+    @property
+    def episode(self) -> Episode:
+        return self.runs[0].episode
+
+    @property
+    def policy(self) -> Any:
+        return self.runs[0].policy
+
+    @policy.setter
+    def policy(self, policy: Any) -> None:
+        self.runs[0].policy = policy
+
+    @property
+    def policy_spec(self) -> str:
+        return self.runs[0].policy_spec
+
+    @property
+    def forced(self) -> set[str]:
+        """Agents of the selected run that take comm at the next step."""
+        return self.runs[min(self.selected, len(self.runs) - 1)].forced
 
     @property
     def recorder(self) -> Any:
@@ -101,19 +139,29 @@ class Session:
     def _env_starts(self) -> list[tuple[int, int]]:
         return [tuple(map(int, self.env.positions[a])) for a in self.agents]
 
-    def _reset_env(self, env: SimEnv, options: dict) -> None:
+    def _reset_env(self, env: SimEnv, options: dict, world_data: Any = None, fresh_policies: bool = False) -> None:
+        """Run 0 restarts on `env`; every other run on a new env of `world_data` with the same
+        options (arena, starts) and seed. Nothing is assigned unless every reset succeeds."""
         obs, infos = env.reset(seed=self.seed, options=options)
-        self.env, self.obs = env, obs
-        self.episode = Episode(env, self.agents)
-        if self.policy is not None:
-            self.policy.reset()
+        others = []
+        for r in self.runs[1:]:
+            e = self._env_for(self.world_data if world_data is None else world_data)
+            o, _ = e.reset(seed=self.seed, options=copy.deepcopy(options))
+            policy = make_policy(r.policy_spec, self.config, self.seed) if fresh_policies else r.policy
+            others.append(Run(r.name, r.policy_spec, policy, e, o, Episode(e, self.agents)))
+        r0 = self.runs[0]
+        self.runs = [Run(r0.name, r0.policy_spec, r0.policy, env, obs, Episode(env, self.agents)), *others]
+        for r in self.runs:
+            if r.policy is not None:
+                r.policy.reset()
         self.recording.log_reset(env, infos)
         self.arena_version += 1
         self.step_version += 1
 
     @property
     def done(self) -> bool:
-        return self.episode.done
+        """Every run has finished."""
+        return all(r.episode.done for r in self.runs)
 
     def _apply_layout(self, arena: np.ndarray | None, starts: list[tuple[int, int]],
                       world_data: Any = None) -> None:
@@ -134,21 +182,21 @@ class Session:
                 grid = validate_world(world_data)
             check_layout(grid, starts, self.agents)
             env = self._env_for(world_data)
-            self._reset_env(env, options)  # assigns nothing unless env.reset succeeds
+            self._reset_env(env, options, world_data)  # assigns nothing unless env.reset succeeds
         except (ValueError, UserError) as err:
             raise EditRefused(str(err)) from err
         self.world_data = world_data
         self.starts = [tuple(map(int, s)) for s in starts]
         self.edits += 1
 
-    def _actions(self) -> dict[str, int]:
-        if self.policy is None:
+    def _actions(self, run: Run) -> dict[str, int]:
+        if run.policy is None:
             actions = dict(self.manual_actions)
         else:
-            obs = {a: self.obs[a] for a in self.agents if a in self.obs}
-            actions = {a: int(v) for a, v in self.policy.act(obs).items()}
+            obs = {a: run.obs[a] for a in self.agents if a in run.obs}
+            actions = {a: int(v) for a, v in run.policy.act(obs).items()}
         for a in self.agents:
-            if self.always_comm or a in self.forced:
+            if self.always_comm or a in run.forced:
                 actions[a] = int(COMM)
         return actions
 
@@ -159,34 +207,37 @@ class Session:
             if self.done:
                 self.playing = False
                 return False
-            actions = self._actions()
-            obs, rewards, terms, truncs, infos = self.env.step(actions)
-            self.obs = obs
-            self.forced.clear()
-            self.episode.record(self.env, actions, rewards, terms, truncs, infos)
-            if self.episode.done:
+            for k, run in enumerate(self.runs):
+                if run.episode.done:
+                    continue  # a finished run waits for the others
+                actions = self._actions(run)
+                obs, rewards, terms, truncs, infos = run.env.step(actions)
+                run.obs = obs
+                run.forced.clear()
+                run.episode.record(run.env, actions, rewards, terms, truncs, infos)
+                if k == 0:
+                    self.recording.log_step(run.env, actions, rewards, infos, terms, truncs, obs)
+            if self.done:
                 self.playing = False
-            self.recording.log_step(self.env, actions, rewards, infos, terms, truncs, obs)
             self.step_version += 1
             return True
 
     def reset(self) -> None:
         """Replay: same arena, same starts, policy reseeded."""
         with self.lock:
-            # A fresh policy object: its RNG restarts, so the episode replays exactly.
-            self._replay(make_policy(self.policy_spec, self.config, self.seed))
+            # Fresh policy objects: their RNGs restart, so the episode replays exactly.
+            self._replay(make_policy(self.policy_spec, self.config, self.seed), fresh_policies=True)
 
-    def _replay(self, policy: Any) -> None:
+    def _replay(self, policy: Any, fresh_policies: bool = False) -> None:
         """Restart the episode on the same arena and starts with a freshly loaded `policy`."""
         with self.lock:
-            self.forced.clear()
             self.playing = False
             self.policy = policy
             env = self._make_env()
             opts: dict[str, Any] = {"starts": list(self.starts)}
             if self.world == WORLD_GRID:
                 opts["arena"] = self.env.arena.copy()
-            self._reset_env(env, opts)
+            self._reset_env(env, opts, fresh_policies=fresh_policies)
 
     def new_random_arena(self, seed: Any = None) -> None:
         """Arena and starts drawn from `seed` (default: current seed + 1); a bad seed changes nothing."""
@@ -197,8 +248,7 @@ class Session:
             policy = make_policy(self.policy_spec, self.config, seed)
             self.seed, self.policy = seed, policy
             self.playing = False
-            self.forced.clear()
-            self._reset_env(self._make_env(), options={})
+            self._reset_env(self._make_env(), options={}, fresh_policies=True)
             self.starts = self._env_starts()
 
     def set_policy(self, spec: str) -> None:
@@ -206,7 +256,10 @@ class Session:
         restarts on the same layout, since the rewards change)."""
         with self.lock:
             policy = make_policy(spec, self.config, self.seed)
-            self.policy, self.policy_spec = policy, spec
+            r0 = self.runs[0]
+            r0.policy, r0.policy_spec = policy, spec
+            if len(self.runs) == 1:
+                r0.name = run_name(spec, [])
             case = getattr(policy, "study_case", None)
             if case is not None and case != self.config.study_case:
                 self.config = dataclasses.replace(self.config, study_case=int(case))
@@ -253,9 +306,10 @@ class Session:
             self.forced.add(agent)
 
     def all_communicate_now(self) -> bool:
-        """Every agent takes comm in one immediate step."""
+        """Every agent of every run takes comm in one immediate step."""
         with self.lock:
-            self.forced.update(self.agents)
+            for r in self.runs:
+                r.forced.update(self.agents)
             return self.step()
 
     def set_always_comm(self, on: bool) -> None:
@@ -390,12 +444,90 @@ class Session:
             self.playing = False
             self.recording.stop()
 
+    # ----- compare and fork -----
+    def compare(self, specs: list[str]) -> None:
+        """Run 2-4 policies side by side from step 0 on this arena and starts; run 0 takes the
+        first. Every policy is loaded first: one that cannot load changes nothing."""
+        specs = [str(p).strip() for p in specs if str(p).strip()]
+        if not 2 <= len(specs) <= MAX_RUNS:
+            raise UserError(f"compare needs 2 to {MAX_RUNS} policies, got {len(specs)}")
+        with self.lock:
+            policies = [make_policy(p, self.config, self.seed) for p in specs]
+            names: list[str] = []
+            for p in specs:
+                names.append(run_name(p, names))
+            env0 = self.runs[0].env
+            self.runs = [Run(n, p, pol, env0, {}, self.episode) for n, p, pol in zip(names, specs, policies)]
+            self.selected = 0
+            self._replay(policies[0])
+
+    def fork(self, source: int | None = None, policy: str | None = None) -> int:
+        """A new run beside the others in exactly run `source`'s current state (default: the
+        selected run), stepping with `policy` (default: the same). Returns its index."""
+        with self.lock:
+            src_index = self.selected if source is None else int(source)
+            if not 0 <= src_index < len(self.runs):
+                raise UserError(f"there is no run {src_index} to fork")
+            if len(self.runs) >= MAX_RUNS:
+                raise UserError(f"at most {MAX_RUNS} runs side by side: close the others first")
+            if self.world != WORLD_GRID:
+                raise UserError("forks copy the grid world's state; switch World to grid")
+            src = self.runs[src_index]
+            if src.episode.done:
+                raise UserError(f"{src.name} has finished: fork it before its last step")
+            spec = src.policy_spec if policy in (None, "") else str(policy)
+            new_policy = None if spec == src.policy_spec else make_policy(spec, self.config, self.seed)
+            name = run_name(f"{src.name} fork@{src.env.step_count}"
+                            + ("" if spec == src.policy_spec else f" {Path(spec).name or spec}"),
+                            [r.name for r in self.runs])
+            self.runs.append(forked(src, self._make_env(), name, spec, new_policy))
+            self.selected = len(self.runs) - 1
+            self.step_version += 1
+            self.arena_version += 1  # the scene grows a copy of the arena
+            return self.selected
+
+    def single_run(self) -> None:
+        """Back to run 0 alone (the others are dropped; run 0 goes on where it is)."""
+        with self.lock:
+            self.runs = self.runs[:1]
+            self.selected = 0
+            self.arena_version += 1
+            self.step_version += 1
+
+    def select_run(self, index: Any) -> None:
+        with self.lock:
+            i = int(index)
+            if not 0 <= i < len(self.runs):
+                raise UserError(f"there is no run {index}")
+            self.selected = i
+            self.step_version += 1
+
+    def set_run_policy(self, index: int, spec: str) -> None:
+        """Switch run `index`'s policy from its current state on (a fork's "what if")."""
+        with self.lock:
+            if not 0 <= index < len(self.runs):
+                raise UserError(f"there is no run {index}")
+            if index == 0:
+                self.set_policy(spec)
+                return
+            run = self.runs[index]
+            run.policy, run.policy_spec = make_policy(spec, self.config, self.seed), spec
+
     # ----- reading -----
     def snapshot(self) -> Snapshot:
+        """Run 0's state and, in `others`, every other run's."""
         with self.lock:
-            ep, rec = self.episode, self.recording
+            first = self._run_snapshot(self.runs[0])
+            first.others = [self._run_snapshot(r) for r in self.runs[1:]]
+            first.selected = min(self.selected, len(self.runs) - 1)
+            first.done = self.done  # the session's: every run finished
+            return first
+
+    def _run_snapshot(self, run: Run) -> Snapshot:
+        with self.lock:
+            ep, rec = run.episode, self.recording
             return Snapshot(
-                **env_fields(self.env, self.agents),
+                **env_fields(run.env, self.agents),
                 world=self.world, n=self.config.grid_size, cell_size=self.config.cell_size,
                 agents=list(self.agents), done=ep.done,
                 arena_version=self.arena_version, step_version=self.step_version,
@@ -403,9 +535,9 @@ class Session:
                 coverage=np.array([ep.history[a][-1] for a in self.agents]),
                 rewards=ep.rewards.copy(), returns=ep.returns.copy(), last_actions=list(ep.last_actions),
                 history={k: np.asarray(v, dtype=np.float64) for k, v in ep.history.items()},
-                playing=self.playing, speed=self.speed, policy=self.policy_spec,
+                playing=self.playing, speed=self.speed, policy=run.policy_spec,
                 study_case=int(self.config.study_case), seed=self.seed,
-                always_comm=self.always_comm, forced=sorted(self.forced),
+                always_comm=self.always_comm, forced=sorted(run.forced),
                 manual_actions=[self.manual_actions[a] for a in self.agents], edits=self.edits,
                 detection_pad=int(self.config.detection_pad), comm_pad=int(self.config.comm_pad),
                 pose_trails=None if ep.pose_trails is None else
@@ -413,4 +545,5 @@ class Session:
                 boxes=[] if self.world != WORLD_TURTLEBOT else
                 [(b.x, b.y, b.w, b.h, b.yaw) for b in self.world_data.boxes],
                 recording=rec.active, record_path=rec.path, recorded=rec.last is not None,
+                run_name=run.name, comm_actions=ep.comm_actions, done_step=ep.done_step,
             )

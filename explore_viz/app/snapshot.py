@@ -83,6 +83,16 @@ class Snapshot:
     recording: bool  # steps are being recorded now
     record_path: str | None  # where the current or last recording goes (None: in memory)
     recorded: bool  # a current or finished recording can be exported
+    run_name: str = "run"  # this run's label (compare / fork)
+    comm_actions: int = 0  # comm actions taken so far, all agents
+    done_step: int | None = None  # the step this run finished at
+    others: list[Snapshot] = dataclasses.field(default_factory=list)  # runs 1.. (compare / fork)
+    selected: int = 0  # the run whose agents the per-agent panels show
+
+    @property
+    def runs(self) -> list[Snapshot]:
+        """Every run, this one (run 0) first."""
+        return [self, *self.others]
 
 
 def env_fields(env: SimEnv, agents: list[str]) -> dict[str, Any]:
