@@ -4,7 +4,6 @@ training folder. Browser tests of the same are in test_browser_lab.py."""
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -120,3 +119,169 @@ def test_fork_limits() -> None:
     with pytest.raises(UserError, match="at most 4"):
         s.fork()
     assert len(s.runs) == 4
+
+
+# ----- obstacle blocks and painted paths (session side of the drags) -----
+def _ring_with_block(tmp_path: Path) -> Session:
+    """20x20: outer ring, a 2x3 block at rows 8-9, columns 8-10; starts (1,1), (1,3), (15,15), (15,17)."""
+    g = np.zeros((20, 20), np.uint8)
+    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
+    g[8:10, 8:11] = 1
+    rows = ["".join("#" if v else "." for v in row) for row in g[::-1]]
+    path = tmp_path / "block.json"
+    path.write_text(json.dumps({"name": "block", "cell_size": 0.5, "rows": rows,
+                                "starts": [[1, 1], [1, 3], [15, 15], [15, 17]]}))
+    s = Session(policy="manual", seed=0, grid_size=20)
+    s.load_arena_file(path)
+    return s
+
+
+def test_a_block_moves_as_one(tmp_path: Path) -> None:
+    s = _ring_with_block(tmp_path)
+    s.move_block(9, 10, 3, -2)  # grabbed at its corner cell, 3 up, 2 left
+    expect = np.zeros((20, 20), np.uint8)
+    expect[0, :] = expect[-1, :] = expect[:, 0] = expect[:, -1] = 1
+    expect[11:13, 6:9] = 1
+    assert np.array_equal(s.env.arena, expect) and s.snapshot().step == 0
+
+
+def test_a_block_onto_a_start_or_splitting_space_is_refused(tmp_path: Path) -> None:
+    from explore_viz.app.layout import EditRefused
+
+    s = _ring_with_block(tmp_path)
+    before, edits = s.env.arena.copy(), s.edits
+    with pytest.raises(EditRefused, match="agent_2's start \\(15, 15\\) would be on an obstacle"):
+        s.move_block(8, 8, 6, 6)
+    with pytest.raises(EditRefused, match="leave the 20x20 arena"):
+        s.move_block(8, 8, 0, 12)
+    with pytest.raises(EditRefused, match="not an obstacle"):
+        s.move_block(5, 5, 1, 1)
+    assert np.array_equal(s.env.arena, before) and s.edits == edits
+
+
+def test_paint_and_erase_along_a_path(tmp_path: Path) -> None:
+    from explore_viz.app.geometry import cells_between
+    from explore_viz.app.layout import EditRefused
+
+    s = _ring_with_block(tmp_path)
+    path = cells_between((4, 4), (4, 7))
+    assert path == [(4, 4), (4, 5), (4, 6), (4, 7)]
+    s.paint_cells(path, 1)
+    assert s.env.arena[4, 4:8].tolist() == [1, 1, 1, 1]
+    s.paint_cells(cells_between((8, 8), (9, 10)), 0)  # (8,8) (8,9)/(9,9) (9,10) erased
+    assert s.env.arena[8, 8] == 0 and s.env.arena[9, 10] == 0
+    before = s.env.arena.copy()
+    wall = cells_between((1, 5), (18, 5))  # a full wall splits the free space
+    with pytest.raises(EditRefused, match="split"):
+        s.paint_cells(wall, 1)
+    assert np.array_equal(s.env.arena, before)
+
+
+# ----- the app: compare readouts, plots and scene copies; watch -----
+@pytest.fixture
+def app():
+    from explore_viz.app.server import App
+
+    a = App(Session(policy="random", seed=0, grid_size=20), port=0)
+    told: list[tuple[str, str]] = []
+    a.notify = lambda client, title, body, color="red": told.append((title, body))  # type: ignore[method-assign]
+    a.told = told
+    try:
+        yield a
+    finally:
+        a.stop()
+
+
+def test_compare_in_the_app_shows_a_line_a_curve_and_an_arena_per_run(app) -> None:
+    app.compare(None, ["random", "frontier"])
+    app.step(None)
+    app.step(None)
+    assert len(app.view.layers) == 2 and app.view.layers[1].prefix == "/runs/run_1"
+    html = app.panels.runs_readout.content
+    assert html.count("data-run=") == 2 and "<b>frontier</b> · step 2" in html
+    assert [s["label"] for s in app.panels.cov_plot.series] == ["step", "random team", "frontier team"]
+    steps, cov0, cov1 = app.panels.cov_plot.data
+    assert steps.tolist() == [0, 1, 2] and len(cov0) == len(cov1) == 3
+    assert app.panels.lab.maps_of.options == ("random", "frontier")
+    app.single_run(None)
+    assert len(app.view.layers) == 1 and app.panels.runs_readout.content == ""
+    assert [s["label"] for s in app.panels.cov_plot.series][:2] == ["step", "team"]
+
+
+def test_fork_in_the_app_selects_the_fork_for_the_agent_folders(app) -> None:
+    for _ in range(3):
+        app.step(None)
+    app.fork(None, None)
+    assert app.session.selected == 1 and app.panels.lab.maps_of.value == "random fork@3"
+    app.select_run(None, 0)
+    assert app.session.selected == 0
+
+
+def _policy_copy(tmp_path: Path, updates: int) -> Path:
+    """A train --out folder for the 20x20 app: untrained compact actors, checkpoint `updates`."""
+    import torch
+
+    from explore_viz.env import EnvConfig
+    from explore_viz.learn.networks import build_actor
+    from explore_viz.learn.policy import save_policy_folder
+
+    torch.manual_seed(0)
+    folder = tmp_path / "run"
+    save_policy_folder(folder, [build_actor("compact", 20) for _ in range(4)], "compact",
+                       EnvConfig(grid_size=20, study_case=4), training={"updates": updates})
+    (folder / "train.csv").write_text("update,ep_coverage\n1,0.5\n2,0.6\n")
+    return folder
+
+
+def test_watch_reloads_the_policy_at_a_new_checkpoint(app, tmp_path: Path) -> None:
+    folder = _policy_copy(tmp_path, updates=40)
+    app.watch(None, str(folder))
+    assert app.session.policy_spec == str(folder) and app.told[-1][0] == "Watching"
+    assert app.panels.lab.train_plot.data[1].tolist() == [0.5, 0.6]
+    app.step(None)
+    app.watcher.next_poll = 0.0
+    app.poll_watch()  # nothing new
+    assert app.session.snapshot().step == 1
+    meta = json.loads((folder / "policy.json").read_text())
+    meta["training"]["updates"] = 41
+    (folder / "policy.json").write_text(json.dumps(meta))
+    with open(folder / "train.csv", "a") as f:
+        f.write("3,0.7\n")
+    app.watcher.next_poll = 0.0
+    app.poll_watch()
+    assert app.told[-1] == ("Policy updated", "run: update 41 loaded; the episode restarted on the same arena")
+    assert app.session.snapshot().step == 0 and app.watcher.loaded == ("updates", 41)
+    assert app.panels.lab.train_plot.data[1].tolist() == [0.5, 0.6, 0.7]
+
+
+def test_watch_tolerates_a_folder_mid_write(app, tmp_path: Path) -> None:
+    folder = _policy_copy(tmp_path, updates=40)
+    app.watch(None, str(folder))
+    app.step(None)
+    meta = json.loads((folder / "policy.json").read_text())
+    meta["training"]["updates"] = 41
+    (folder / "policy.json").write_text(json.dumps(meta))
+    (folder / "agent_2.safetensors").write_bytes(b"half")  # caught mid-write
+    app.watcher.next_poll = 0.0
+    app.poll_watch()
+    assert app.session.snapshot().step == 1 and app.watcher.loaded == ("updates", 40)
+
+
+@pytest.mark.parametrize("which", ["missing", "empty"])
+def test_watch_a_bad_folder_is_one_notification(app, tmp_path: Path, which: str) -> None:
+    folder = tmp_path / "nothing"
+    if which == "empty":
+        folder.mkdir()
+    app.step(None)
+    app.told.clear()
+    app.watch(None, str(folder))
+    assert len(app.told) == 1 and str(folder) in app.told[0][1]
+    assert app.watcher is None and app.session.policy_spec == "random" and app.session.snapshot().step == 1
+
+
+def test_compare_with_a_policy_for_another_grid_is_one_notification(app) -> None:
+    app.step(None)
+    app.told.clear()
+    app.compare(None, ["random", str(ROOT / "policies" / "case4")])  # trained on 50x50, the app runs 20x20
+    assert len(app.told) == 1 and "50x50 grid" in app.told[0][1]
+    assert len(app.session.runs) == 1 and app.session.snapshot().step == 1

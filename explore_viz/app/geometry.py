@@ -118,3 +118,28 @@ def grid_heading(traj: np.ndarray) -> float:
             dy, dx = d[moved[-1]]
             return float(np.arctan2(dy, dx))
     return 0.0
+
+
+def ray_at_height(origin: np.ndarray, direction: np.ndarray, z: float) -> tuple[float, float] | None:
+    """(x, y) where the ray meets the plane at height `z`, or None when it never does."""
+    o, d = np.asarray(origin, float), np.asarray(direction, float)
+    if abs(d[2]) < 1e-9:
+        return None
+    t = (z - o[2]) / d[2]
+    if t <= 0:
+        return None
+    p = o + t * d
+    return float(p[0]), float(p[1])
+
+
+def cells_between(a: tuple[int, int], b: tuple[int, int]) -> list[tuple[int, int]]:
+    """The cells on the straight line from cell a to cell b, both included (a fast drag
+    reports points a few cells apart; painting fills the cells between)."""
+    (y0, x0), (y1, x1) = a, b
+    k = max(abs(y1 - y0), abs(x1 - x0))
+    if k == 0:
+        return [(int(y0), int(x0))]
+    t = np.arange(k + 1) / k
+    ys = np.rint(y0 + t * (y1 - y0)).astype(int)
+    xs = np.rint(x0 + t * (x1 - x0)).astype(int)
+    return list(dict.fromkeys(zip(ys.tolist(), xs.tolist())))

@@ -61,6 +61,43 @@ def toggled(grid: np.ndarray, y: int, x: int, brush: int = 1) -> tuple[np.ndarra
     return out, value
 
 
+def obstacle_block(grid: np.ndarray, y: int, x: int) -> np.ndarray:
+    """The cells [K, 2] (y, x) of the 4-connected obstacle block holding cell (y, x)."""
+    from scipy.ndimage import label
+
+    g = np.asarray(grid) > 0
+    n = g.shape[0]
+    if not (0 <= y < n and 0 <= x < n) or not g[y, x]:
+        raise EditRefused(f"cell ({y}, {x}) is not an obstacle")
+    labels, _ = label(g)
+    return np.argwhere(labels == labels[y, x])
+
+
+def moved_block(grid: np.ndarray, y: int, x: int, dy: int, dx: int) -> np.ndarray:
+    """A copy of `grid` with the obstacle block holding (y, x) moved by (dy, dx) cells."""
+    cells = obstacle_block(grid, y, x)
+    n = grid.shape[0]
+    to = cells + np.array([dy, dx])
+    if (to < 0).any() or (to >= n).any():
+        raise EditRefused(f"the block would leave the {n}x{n} arena")
+    out = np.asarray(grid, dtype=np.uint8).copy()
+    out[cells[:, 0], cells[:, 1]] = 0
+    out[to[:, 0], to[:, 1]] = 1
+    return out
+
+
+def painted(grid: np.ndarray, cells: list[tuple[int, int]], value: int) -> np.ndarray:
+    """A copy of `grid` with `cells` (those inside it) set to `value` (1 paints, 0 erases)."""
+    out = np.asarray(grid, dtype=np.uint8).copy()
+    n = out.shape[0]
+    inside = [(y, x) for y, x in cells if 0 <= y < n and 0 <= x < n]
+    if not inside:
+        raise EditRefused("the drag did not cross the arena")
+    ys, xs = zip(*inside)
+    out[list(ys), list(xs)] = int(value)
+    return out
+
+
 def with_start(starts: list[tuple[int, int]], index: int, y: int, x: int) -> list[tuple[int, int]]:
     out = list(starts)
     out[index] = (int(y), int(x))

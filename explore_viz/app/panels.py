@@ -15,7 +15,8 @@ import viser
 import viser.uplot as uplot
 
 from explore_viz.app.images import MAP_LABELS, map_image, map_strip_html
-from explore_viz.app.scene import OVERLAYS, ViewOptions
+from explore_viz.app.panels_lab import LabActions, LabPanel, compare_plot_data, compare_series, runs_html
+from explore_viz.app.scene import ARENA_DRAGS, OVERLAYS, ViewOptions
 from explore_viz.app.settings import SCENE_HZ_RANGE
 from explore_viz.app.snapshot import Snapshot
 from explore_viz.env.config import STUDY_CASES
@@ -25,7 +26,7 @@ from explore_viz.palette import MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color
 PLOT_PERIOD_S = 0.1  # plots redraw at most 10x a second; readouts and maps every step
 
 
-class PanelActions(Protocol):
+class PanelActions(LabActions, Protocol):
     """What the panel's widgets ask for. `client` is the tab that asked; a refused request is
     told to that tab and changes nothing."""
 
@@ -92,17 +93,19 @@ class Panels:
     """Builds every GUI element once; `update(snap)` pushes readouts, maps and plots."""
 
     def __init__(self, gui: viser.GuiApi, snap: Snapshot, actions: PanelActions, worlds: list[str],
-                 policies: list[str], scene_hz: float, view: ViewOptions) -> None:
+                 policies: list[str], scene_hz: float, view: ViewOptions, watch: str | None = None) -> None:
         self.gui = gui
         self.actions = actions
         self._last_plot = 0.0
         self._plot_len = -1
+        self._plot_runs: list[str] = [snap.run_name]  # one run: per-agent curves; more: one curve per run
         self._readout_cache: dict[str, str] = {}
 
         with gui.add_folder("Simulation"):
             # Readouts are HTML, not markdown: the browser sets innerHTML instead of re-parsing
             # markdown 5x per step.
             self.readout = gui.add_html("")
+            self.runs_readout = gui.add_html("")  # compare / fork: one line per run
             self.play = gui.add_button("Play", icon=viser.Icon.PLAYER_PLAY)
             self.pause = gui.add_button("Pause", icon=viser.Icon.PLAYER_PAUSE)
             self.step = gui.add_button("Step", icon=viser.Icon.PLAYER_TRACK_NEXT)
@@ -114,6 +117,8 @@ class Panels:
             self.case = gui.add_dropdown("Study case", tuple(map(str, STUDY_CASES)), initial_value=str(snap.study_case))
             self.seed = gui.add_number("Seed", initial_value=snap.seed, min=0, step=1)
             self.new_arena = gui.add_button("New random arena", icon=viser.Icon.DICE)
+
+        self.lab = LabPanel(gui, snap, actions, policies, watch)
 
         with gui.add_folder("Communication"):
             self.all_comm = gui.add_button("All communicate now", icon=viser.Icon.BROADCAST)
@@ -132,6 +137,9 @@ class Panels:
         with gui.add_folder("Edit", expand_by_default=False):
             self.click_edits = gui.add_checkbox("Click toggles obstacles", initial_value=view.click_edits)
             self.brush = gui.add_slider("Brush size", min=1, max=7, step=1, initial_value=view.brush)
+            self.arena_drag = gui.add_dropdown("Drag on arena", ARENA_DRAGS, initial_value=view.arena_drag,
+                                               hint="grid world: drag an obstacle block as one (snapped to "
+                                                    "cells), or paint / erase the cells along a drag")
             self.drag = gui.add_checkbox("Drag starts", initial_value=view.drag_starts)
             self.edit_boxes = gui.add_checkbox("Edit boxes", initial_value=view.edit_boxes,
                                                hint="TurtleBot3 world: move/rotate boxes with handles")
@@ -154,9 +162,7 @@ class Panels:
 
         with gui.add_folder("Plots"):
             h = snap.history
-            series_cov = (uplot.Series(label="step"), uplot.Series(label="team", stroke="black", width=2),
-                          *(uplot.Series(label=a, stroke="rgb(%d,%d,%d)" % agent_color(i), width=1)
-                            for i, a in enumerate(snap.agents)))
+            series_cov = self._agent_series(snap.agents)
             self.cov_plot = gui.add_uplot(self._cov_data(h), series_cov, title="coverage",
                                           scales={"x": uplot.Scale(time=False, auto=True),
                                                   "y": uplot.Scale(range=(0.0, 1.0))},
@@ -228,14 +234,14 @@ class Panels:
         self.always.on_update(user(lambda e: act.set_always_comm(e.client, self.always.value)))
         self.record.on_update(user(lambda e: act.set_recording(e.client, self.record.value)))
         for h in (self.overlay, self.overlay_agent, self.squares, self.drag, self.edit_boxes, self.click_edits,
-                  self.brush):
+                  self.brush, self.arena_drag):
             h.on_update(user(lambda e: act.set_view(e.client, self.view_options())))
 
     def view_options(self) -> ViewOptions:
         return ViewOptions(overlay=self.overlay.value, overlay_agent=self.agent_names.index(self.overlay_agent.value),
                            show_squares=self.squares.value, drag_starts=self.drag.value,
                            edit_boxes=self.edit_boxes.value, click_edits=self.click_edits.value,
-                           brush=int(self.brush.value))
+                           brush=int(self.brush.value), arena_drag=self.arena_drag.value)
 
     def _force_cb(self, agent: str) -> Any:
         return lambda e: self.actions.force_comm(e.client, agent)
@@ -262,12 +268,16 @@ class Panels:
 
     def update(self, snap: Snapshot, sync_inputs: bool = False) -> None:
         status = "finished — press Reset" if snap.done else ("playing" if snap.playing else "paused")
-        forced = f" · forced comm: {', '.join(snap.forced)}" if snap.forced else ""
+        chosen = snap.runs[snap.selected].forced
+        forced = f" · forced comm: {', '.join(chosen)}" if chosen else ""
         self._set_html("main", self.readout,
                      f"{_HTML_BOX}<b>Step</b> {snap.step} · {status}<br>\n"
                      f"<b>Team coverage</b> {_pct(snap.team_coverage)} · <b>J</b> {snap.jaccard:.3f} · "
                      f"<b>D_shared</b> {snap.d_shared}<br>\n"
                      f"<b>Edits</b> {snap.edits} · seed {snap.seed} · case {snap.study_case}{forced}</div>")
+        self._set_html("runs", self.runs_readout, runs_html(snap))
+        self.lab.update(snap)
+        main, snap = snap, snap.runs[snap.selected]  # the agent folders show the selected run
         for i, a in enumerate(snap.agents):
             y, x = snap.positions[i]
             self._set_html(a, self.agent_readouts[i],
@@ -285,15 +295,40 @@ class Panels:
                 self.map_pngs[i] = pngs
                 self.map_strips[i].content = map_strip_html(pngs, MAP_LABELS, a, own=(*own, snap.n),
                                                             color=agent_color(i))
-        now = time.perf_counter()
-        n_hist = len(snap.history["step"])
-        if n_hist != self._plot_len and (now - self._last_plot >= PLOT_PERIOD_S or n_hist < self._plot_len
-                                         or not snap.playing):
-            self._last_plot, self._plot_len = now, n_hist
-            self.cov_plot.data = self._cov_data(snap.history)
-            self.ds_plot.data = (snap.history["step"], snap.history["d_shared"])
+        snap = main
+        self._update_plots(snap)
         if sync_inputs:
             self.sync_inputs(snap)
+
+    def _update_plots(self, snap: Snapshot) -> None:
+        now = time.perf_counter()
+        names = [r.run_name for r in snap.runs]
+        n_hist = max(len(r.history["step"]) for r in snap.runs)
+        changed = names != self._plot_runs
+        if not changed and (n_hist == self._plot_len or not (
+                now - self._last_plot >= PLOT_PERIOD_S or n_hist < self._plot_len or not snap.playing)):
+            return
+        self._last_plot, self._plot_len = now, n_hist
+        if len(names) == 1:
+            if changed:
+                self.cov_plot.series = self._agent_series(snap.agents)
+                self.ds_plot.series = (uplot.Series(label="step"),
+                                       uplot.Series(label="D_shared", stroke="rgb(200,140,0)", width=2))
+            self.cov_plot.data = self._cov_data(snap.history)
+            self.ds_plot.data = (snap.history["step"], snap.history["d_shared"])
+        else:
+            cov, ds = compare_plot_data(snap)
+            if changed:
+                self.cov_plot.series = compare_series(names, "team")
+                self.ds_plot.series = compare_series(names, "D_shared")
+            self.cov_plot.data, self.ds_plot.data = cov, ds
+        self._plot_runs = names
+
+    @staticmethod
+    def _agent_series(agents: list[str]) -> tuple[uplot.Series, ...]:
+        return (uplot.Series(label="step"), uplot.Series(label="team", stroke="black", width=2),
+                *(uplot.Series(label=a, stroke="rgb(%d,%d,%d)" % agent_color(i), width=1)
+                  for i, a in enumerate(agents)))
 
     def sync_inputs(self, snap: Snapshot) -> None:
         """Reflect session state changed elsewhere (another tab, New random arena) in inputs."""

@@ -22,10 +22,11 @@ import viser
 from explore_viz.app.layout import EditRefused
 from explore_viz.app.panels import Panels
 from explore_viz.app.policies import policy_choices
-from explore_viz.app.scene import SceneView, ViewOptions
+from explore_viz.app.scene import ArenaEdits, SceneView, ViewOptions
 from explore_viz.app.session import Session
 from explore_viz.app.settings import checked_scene_hz
 from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT
+from explore_viz.app.watch import POLL_S, TrainingWatch, checked_watch_folder, describe, training_curve
 from explore_viz.env.config import check_study_case
 from explore_viz.errors import UserError
 
@@ -55,6 +56,11 @@ class ServeArgs:
     scene_hz: float = DEFAULT_SCENE_HZ
     """3-D scene redraws per second while playing (1-60; readouts and maps update every step).
     1-2 keeps a browser without a GPU (software WebGL) showing every step."""
+    compare: str | None = None
+    """Run 2-4 policies side by side from the start, comma-separated (e.g. 'policies/case4,frontier')."""
+    watch: str | None = None
+    """A training run's folder (train --out): show its train.csv live and reload its newest policy
+    at every checkpoint (the episode restarts on the same arena)."""
 
 
 def check_listen(host: str, port: int) -> None:
@@ -99,7 +105,7 @@ class App:
     """
 
     def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 8080,
-                 record: str | None = None, scene_hz: float = DEFAULT_SCENE_HZ) -> None:
+                 record: str | None = None, scene_hz: float = DEFAULT_SCENE_HZ, watch: str | None = None) -> None:
         self.scene_hz = checked_scene_hz(scene_hz)
         check_listen(host, port)
         self.session = session
@@ -112,13 +118,18 @@ class App:
         self.scenes_drawn = 0
         self._last_scene = 0.0
         self.view_options = ViewOptions()
+        self.watcher: TrainingWatch | None = None
+        self._n_runs = 1
         if record is not None:
             session.start_recording(record)
         snap = session.snapshot()
-        self.view = SceneView(self.server, snap, self.click_cell, self.drag_start, self.drag_box)
+        self.view = SceneView(self.server, snap, ArenaEdits(self.click_cell, self.drag_start, self.drag_box,
+                                                           self.move_block, self.paint_cells))
         self.view.set_options(self.view_options)
         self.panels = Panels(self.server.gui, snap, self, available_worlds(), policy_choices(), self.scene_hz,
-                             self.view_options)
+                             self.view_options, watch)
+        if watch is not None:
+            self.watch(None, watch)
         self.refresh(sync_inputs=True)
         self._thread = threading.Thread(target=self._loop, name="explore-viz-sim", daemon=True)
         self._thread.start()
@@ -156,6 +167,25 @@ class App:
                 self._last_scene = now
                 self.scenes_drawn += 1
             self.steps_drawn += 1
+            if len(snap.runs) != self._n_runs:
+                self._n_runs = len(snap.runs)
+                self.frame_runs()
+
+    def frame_runs(self) -> None:
+        """Point every tab's camera so that all runs' arenas are in view (as the initial view
+        shows run 0's)."""
+        cam = self.server.initial_camera
+        side = self.session.config.grid_size * self.session.config.cell_size
+        width = self.view.scene_width(self._n_runs)
+        k = width / side  # back off as far as the row of arenas is wider
+        cx = 0.55 * width
+        for c in self.server.get_clients().values():
+            c.camera.up_direction = (0.0, 0.0, 1.0)
+            c.camera.look_at = (cx, 0.44 * side, 0.0)
+            c.camera.position = (cx, 0.44 * side - 0.6 * side * k, 0.86 * side * k)
+        if self._n_runs == 1:
+            for c in self.server.get_clients().values():
+                c.camera.position, c.camera.look_at = cam.position, cam.look_at
 
     def wake(self) -> None:
         """Let the simulation thread see a change (playing) at once."""
@@ -295,10 +325,66 @@ class App:
         if data is not None:
             self.server.send_file_download("explore-viz.rrd", data, save_immediately=True)
 
+    # ----- lab bench (LabActions) -----
+    def compare(self, client: Any, specs: list[str]) -> None:
+        self.act(client, self.session.compare, specs)
+
+    def fork(self, client: Any, policy: str | None) -> None:
+        self.act(client, self.session.fork, None, policy)
+
+    def single_run(self, client: Any) -> None:
+        self.act(client, self.session.single_run)
+
+    def select_run(self, client: Any, index: int) -> None:
+        self.act(client, self.session.select_run, index)
+
+    def watch(self, client: Any, folder: str) -> None:
+        """Watch a training folder: its newest policy now, and again at each new checkpoint."""
+        def start() -> None:
+            w = TrainingWatch(folder)
+            self.session.reload_policy(str(w.folder))
+            self.watcher = w
+        self.act(client, start)
+        if self.watcher is not None and Path(str(folder).strip()).expanduser() == self.watcher.folder:
+            self._show_watch()
+            self.notify(client, "Watching", f"{self.watcher.folder}: {describe(self.watcher.loaded)} loaded",
+                        color="blue")
+
+    def _show_watch(self) -> None:
+        w = self.watcher
+        if w is not None:
+            self.panels.lab.show_training(f"watching <code>{w.folder}</code> · running {describe(w.loaded)}",
+                                          training_curve(w.folder))
+
+    def poll_watch(self) -> None:
+        """The simulation thread, every POLL_S: a new checkpoint -> reload it, restart, notify."""
+        w = self.watcher
+        if w is None or time.perf_counter() < w.next_poll:
+            return
+        w.next_poll = time.perf_counter() + POLL_S
+        key = w.new_checkpoint()
+        if key is not None:
+            try:
+                self.session.reload_policy(str(w.folder))
+            except UserError:
+                return  # mid-write: the next poll tries again
+            w.loaded = key
+            self.notify(None, "Policy updated", f"{w.folder.name}: {describe(key)} loaded; the episode "
+                        "restarted on the same arena", color="blue")
+            self.refresh(sync_inputs=True)
+        with self.render_lock:
+            self._show_watch()
+
     # ----- scene events -----
     def click_cell(self, client: Any, y: int, x: int) -> None:
         if self.view_options.click_edits and self.session.world == WORLD_GRID:
             self.act(client, self.session.toggle_cell, y, x, self.view_options.brush)
+
+    def move_block(self, client: Any, y: int, x: int, dy: int, dx: int) -> None:
+        self.act(client, self.session.move_block, y, x, dy, dx)
+
+    def paint_cells(self, client: Any, cells: list[tuple[int, int]], value: int) -> None:
+        self.act(client, self.session.paint_cells, cells, value)
 
     def drag_box(self, client: Any, index: int, x: float, y: float, yaw: float) -> None:
         self.act(client, self.session.set_box, index, x, y, yaw)
@@ -312,6 +398,7 @@ class App:
         s = self.session
         due = last_draw = time.perf_counter()
         while not self._stop.is_set():
+            self.poll_watch()
             with s.lock:
                 playing, period = s.playing, 1.0 / s.speed
             if not playing:
@@ -360,8 +447,13 @@ def run_serve(args: ServeArgs) -> int:
         from explore_viz.record import check_writable
 
         check_writable(args.record)  # UserError naming the problem, before anything starts
+    if args.watch is not None:
+        checked_watch_folder(args.watch)  # UserError naming it, before anything starts
     session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case)
-    app = App(session, host=args.host, port=args.port, record=args.record, scene_hz=args.scene_hz)
+    if args.compare is not None:
+        session.compare(args.compare.split(","))
+    app = App(session, host=args.host, port=args.port, record=args.record, scene_hz=args.scene_hz,
+              watch=args.watch)
     print(f"explore-viz: open {app.url}  (policy {session.policy_spec}, study case {session.config.study_case}; "
           "Ctrl-C stops)", flush=True)
     try:

@@ -267,6 +267,20 @@ class Session:
             elif policy is not None:
                 policy.reset()
 
+    def reload_policy(self, spec: str) -> None:
+        """Run 0 takes policy `spec` afresh (a watched training run's new checkpoint) and every
+        run restarts on the same arena and starts. A policy that cannot load changes nothing."""
+        with self.lock:
+            policy = make_policy(spec, self.config, self.seed)
+            r0 = self.runs[0]
+            r0.policy_spec = spec
+            if len(self.runs) == 1:
+                r0.name = run_name(spec, [])
+            case = getattr(policy, "study_case", None)
+            if case is not None and case != self.config.study_case:
+                self.config = dataclasses.replace(self.config, study_case=int(case))
+            self._replay(policy, fresh_policies=True)
+
     def set_study_case(self, case: Any) -> None:
         case = check_study_case(case)
         with self.lock:
@@ -340,6 +354,24 @@ class Session:
             grid, value = layout.toggled(self.env.arena, int(y), int(x), brush)
             self._apply_layout(grid, list(self.starts))
             return value
+
+    def move_block(self, y: int, x: int, dy: int, dx: int) -> None:
+        """Move the connected obstacle block holding cell (y, x) by (dy, dx) cells as one;
+        refused (nothing changed) when it would cover a start or split free space."""
+        with self.lock:
+            if self.world != WORLD_GRID:
+                raise EditRefused("obstacle blocks are moved in the grid world; move boxes in TurtleBot3 mode")
+            if (dy, dx) == (0, 0):
+                return
+            self._apply_layout(layout.moved_block(self.env.arena, int(y), int(x), int(dy), int(dx)),
+                               list(self.starts))
+
+    def paint_cells(self, cells: list[tuple[int, int]], value: int) -> None:
+        """Set every cell of a drag path to obstacle (1) or free (0), as one edit."""
+        with self.lock:
+            if self.world != WORLD_GRID:
+                raise EditRefused("cells are painted in the grid world; move boxes in TurtleBot3 mode")
+            self._apply_layout(layout.painted(self.env.arena, cells, value), list(self.starts))
 
     def set_start(self, agent: str, y: int, x: int) -> None:
         with self.lock:

@@ -1,0 +1,84 @@
+"""Watch a training run (`explore-viz train --out FOLDER`) from the app: its train.csv curve and
+its policy, reloaded when a new checkpoint lands.
+
+`train` rewrites the folder's agent_<k>.safetensors and then policy.json at every checkpoint
+(each file atomically), so a checkpoint is new when policy.json's "training"."updates" (or, for
+a policy without it, the file's mtime) changed. A folder caught mid-write fails to load: the
+watcher keeps the old policy and tries again at the next poll.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from explore_viz.errors import UserError
+
+POLL_S = 1.0  # the app looks at the folder this often
+
+
+def checked_watch_folder(folder: str | Path) -> Path:
+    """The folder, when it holds a policy (policy.json); else UserError naming it."""
+    text = str(folder).strip()
+    if not text:
+        raise UserError("Watch training run: give a train --out folder")
+    p = Path(text).expanduser()
+    if not p.is_dir():
+        raise UserError(f"watch {p}: no such folder")
+    if not (p / "policy.json").is_file():
+        raise UserError(f"watch {p}: no policy.json in it yet (not a train --out folder?)")
+    return p
+
+
+def checkpoint_key(folder: Path) -> tuple[Any, ...] | None:
+    """What names the folder's current checkpoint: ("updates", N) or ("mtime", ns); None while
+    policy.json cannot be read (missing, mid-replace)."""
+    path = folder / "policy.json"
+    try:
+        meta = json.loads(path.read_text())
+        updates = meta.get("training", {}).get("updates") if isinstance(meta, dict) else None
+        if isinstance(updates, int):
+            return ("updates", updates)
+        return ("mtime", path.stat().st_mtime_ns)
+    except (OSError, ValueError, AttributeError):
+        return None
+
+
+def describe(key: tuple[Any, ...] | None) -> str:
+    if key is None:
+        return "checkpoint"
+    return f"update {key[1]}" if key[0] == "updates" else "a new checkpoint"
+
+
+def training_curve(folder: Path, column: str = "ep_coverage") -> tuple[np.ndarray, np.ndarray]:
+    """(update, `column`) from train.csv; rows being written or without the value are skipped."""
+    xs, ys = [], []
+    try:
+        with open(folder / "train.csv", newline="") as f:
+            for row in csv.DictReader(f):
+                try:
+                    xs.append(float(row["update"]))
+                    ys.append(float(row[column]))
+                except (KeyError, TypeError, ValueError):
+                    continue
+    except OSError:
+        pass
+    return np.asarray(xs, np.float64), np.asarray(ys, np.float64)
+
+
+class TrainingWatch:
+    """One watched folder; `poll()` says when its policy should be reloaded."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = checked_watch_folder(folder)
+        self.loaded: tuple[Any, ...] | None = checkpoint_key(self.folder)  # what the app runs now
+        self.next_poll = 0.0
+
+    def new_checkpoint(self) -> tuple[Any, ...] | None:
+        """The key of a checkpoint newer than the loaded one, else None."""
+        key = checkpoint_key(self.folder)
+        return key if key is not None and key != self.loaded else None
