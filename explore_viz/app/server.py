@@ -17,6 +17,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import viser
 
 from explore_viz.app.layout import EditRefused
@@ -172,20 +173,28 @@ class App:
                 self.frame_runs()
 
     def frame_runs(self) -> None:
-        """Point every tab's camera so that all runs' arenas are in view (as the initial view
-        shows run 0's)."""
+        """Point every tab's camera so that all runs' arenas are in view left of the panel (one
+        run: the initial view)."""
+        if self._n_runs > 1:
+            self.frame_all()
+            return
         cam = self.server.initial_camera
-        side = self.session.config.grid_size * self.session.config.cell_size
-        width = self.view.scene_width(self._n_runs)
-        k = width / side  # back off as far as the row of arenas is wider
-        cx = 0.55 * width
         for c in self.server.get_clients().values():
-            c.camera.up_direction = (0.0, 0.0, 1.0)
-            c.camera.look_at = (cx, 0.44 * side, 0.0)
-            c.camera.position = (cx, 0.44 * side - 0.6 * side * k, 0.86 * side * k)
-        if self._n_runs == 1:
-            for c in self.server.get_clients().values():
-                c.camera.position, c.camera.look_at = cam.position, cam.look_at
+            c.camera.position, c.camera.look_at = cam.position, cam.look_at
+
+    def frame_all(self) -> None:
+        """Every tab's camera above all runs' arenas, left of the panel."""
+        for c in self.server.get_clients().values():
+            side = self.session.config.grid_size * self.session.config.cell_size
+            width = self.view.scene_width(self._n_runs)
+            # Seen from above, a little from the south; the panel covers the right ~30 %.
+            tan_h = np.tan(c.camera.fov / 2) * c.camera.aspect  # horizontal half-angle's tangent
+            height = width / (0.56 * 2 * tan_h)
+            look = (width / 2 + 0.18 * 2 * height * tan_h, 0.5 * side, 0.0)
+            with self.server.atomic():  # one message: no half-moved camera
+                c.camera.up_direction = (0.0, 0.0, 1.0)
+                c.camera.position = (look[0], look[1] - 0.3 * height, height)
+                c.camera.look_at = look
 
     def wake(self) -> None:
         """Let the simulation thread see a change (playing) at once."""
