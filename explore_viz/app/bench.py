@@ -9,6 +9,8 @@
    1.0 = the page showed every map change; a map that did not change in a step sends nothing).
 3. Edit latency: a click on the arena canvas -> the toggled cell's edit counter changing in
    the page (same websocket window as the scene update), timed inside the page.
+4. Compare and fork: the server cost per displayed step with 2 and 4 runs side by side, and
+   the time a fork takes to copy a 50x50 run's state.
 """
 
 from __future__ import annotations
@@ -57,11 +59,14 @@ _OBSERVER_JS = """
 """
 
 
-def _server_side(steps: int = 150) -> dict[str, float]:
+def _server_side(steps: int = 150, runs: int = 1) -> dict[str, float]:
+    """Per displayed step with `runs` random-policy runs side by side (compare)."""
     from explore_viz.app.server import App
     from explore_viz.app.session import Session
 
     s = Session(policy="random", seed=0)
+    if runs > 1:
+        s.compare(["random"] * runs)
     app = App(s, port=0)
     try:
         for _ in range(10):
@@ -82,6 +87,22 @@ def _server_side(steps: int = 150) -> dict[str, float]:
     return {"env_policy_ms": 1e3 * t_env / steps, "draw_ms": 1e3 * t_draw / steps,
             "server_ms_per_step": 1e3 * (t_env + t_draw) / steps,
             "server_max_steps_per_s": steps / (t_env + t_draw)}
+
+
+def _fork_ms(repeats: int = 20) -> float:
+    """Median time to fork a 50x50 run mid-episode (copy of the env state, episode and policy)."""
+    from explore_viz.app.session import Session
+
+    s = Session(policy="random", seed=0)
+    for _ in range(100):
+        s.step()
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        s.fork(0)
+        times.append(time.perf_counter() - t0)
+        s.single_run()
+    return 1e3 * statistics.median(times)
 
 
 def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
@@ -158,6 +179,11 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
 def bench_app(browser: bool = True) -> dict[str, float]:
     """Figures for the live app; prints a small table and returns them."""
     res = _server_side()
+    for runs in (2, 4):  # compare: every run steps; 12 maps of the selected run, a scene copy per run
+        side = _server_side(runs=runs)
+        res[f"server_ms_per_step_{runs}_runs"] = side["server_ms_per_step"]
+        res[f"server_max_steps_per_s_{runs}_runs"] = side["server_max_steps_per_s"]
+    res["fork_ms_50x50"] = _fork_ms()
     if browser:
         res.update(_browser_side(speed=30.0))
         fast = _browser_side(speed=240.0, clicks=0)

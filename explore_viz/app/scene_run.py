@@ -56,6 +56,8 @@ class RunLayer:
         self.blocks: Any = None
         self.occ = np.zeros((0, 2), int)
         self.occ_positions = np.zeros((0, 3), np.float32)
+        self._poses: dict[int, Any] = {}  # agent -> the pose drawn
+        self._traj_len: dict[int, int] = {}  # agent -> length of the path drawn
         self.agent_frames: list[Any] = []
         self.robot_frames: list[Any] = []
         self.scan_clouds: list[Any] = []
@@ -102,6 +104,8 @@ class RunLayer:
     # ----- blocks -----
     def build_blocks(self, snap: Snapshot) -> None:
         """The arena's obstacles as one batched mesh: grid cells, or the TurtleBot3 world's boxes."""
+        self._poses.clear()  # a new layout (restart): draw everything again
+        self._traj_len.clear()
         v_scale = None  # a node of the same name replaces the old one in the client
         if snap.world != WORLD_GRID:
             self.occ = np.zeros((0, 2), int)
@@ -140,7 +144,9 @@ class RunLayer:
 
     # ----- per step -----
     def draw(self, snap: Snapshot, kind: str, agent: int, show_squares: bool, agents_too: bool) -> None:
-        self.label.text = snap.run_name if snap.done_step is None else f"{snap.run_name} (done at step {snap.done_step})"
+        text = snap.run_name if snap.done_step is None else f"{snap.run_name} (done at step {snap.done_step})"
+        if self.label.text != text:
+            self.label.text = text
         k = min(agent, len(snap.agents) - 1)
         self.overlay.visible = kind != "none"
         if kind != "none":
@@ -162,14 +168,17 @@ class RunLayer:
         for i, name in enumerate(snap.agents):
             y, x = snap.positions[i]
             cell = ((x + 0.5) * l, (y + 0.5) * l, 0.0)
-            self.agent_frames[i].position = cell
             if snap.robot_poses is not None and name in snap.robot_poses:
                 px, py, yaw = snap.robot_poses[name]
-                self.robot_frames[i].position = (px, py, 0.0)
+                pose = (cell, (px, py, 0.0), yaw)
             else:
-                self.robot_frames[i].position = cell
-                yaw = grid_heading(snap.trajectories[i])
-            self.robot_frames[i].wxyz = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+                pose = (cell, cell, grid_heading(snap.trajectories[i]))
+            # viser compares every pose it is given (allclose): skip the agents that did not move
+            if self._poses.get(i) != pose:
+                self._poses[i] = pose
+                self.agent_frames[i].position = cell
+                self.robot_frames[i].position = pose[1]
+                self.robot_frames[i].wxyz = (np.cos(pose[2] / 2), 0.0, 0.0, np.sin(pose[2] / 2))
             if snap.scans is not None and snap.robot_poses is not None:
                 self.scan_clouds[i].points = scan_points(snap.robot_poses[name], snap.scans[i])
                 self.scan_clouds[i].visible = True
@@ -177,6 +186,11 @@ class RunLayer:
                 self.scan_clouds[i].visible = False
             for h in self.squares[i]:
                 h.visible = show_squares
+            traj = snap.trajectories[i]
+            drawn = self._traj_len.get(i)
+            if (snap.pose_trails is None and drawn is not None and drawn <= len(traj)
+                    and (traj[drawn - 1:] == traj[-1]).all()):
+                continue  # only stays since the last drawing (not drawn): the path stands; a restart clears this
             if snap.pose_trails is not None:
                 xy = snap.pose_trails[i][:, :2].astype(np.float32)
                 pts = np.zeros((max(1, len(xy) - 1), 2, 3), np.float32)
@@ -190,6 +204,7 @@ class RunLayer:
                 pts[: len(seg), :, :2] = (seg[:, :, ::-1].astype(np.float32) + 0.5) * l
             pts[:, :, 2] = 0.04
             self.trajs[i].points = pts
+            self._traj_len[i] = len(snap.trajectories[i])
         self._draw_edges(snap)
 
     def _draw_edges(self, snap: Snapshot) -> None:
