@@ -93,6 +93,7 @@ def _restart(live: Live, policy: str = "manual") -> None:
     s = live.session
     s.set_playing(False)
     s.single_run()
+    s.set_world("grid")
     s.set_policy(policy)
     s.load_arena_file(live.arena_file)
     live.app.refresh(sync_inputs=True, force_agents=True)
@@ -272,3 +273,53 @@ def test_paint_cells_along_a_drag(live: Live) -> None:
         app.panels.arena_drag.value = "move obstacle block"
         app.set_view(None, ViewOptions())
         _back_to_initial_camera(live)
+
+
+def _x_arrow(page: Any, reach: int = 110) -> tuple[float, float]:
+    """Screen position of the red x-axis arrow of the gizmo at the canvas centre (a box's
+    gizmo turns with the box: the arrow points along its yaw)."""
+    import io
+
+    from PIL import Image
+
+    box = page.locator("canvas").first.bounding_box()
+    cx, cy = int(box["x"] + box["width"] / 2), int(box["y"] + box["height"] / 2)
+    page.mouse.move(box["x"] + 5, box["y"] + box["height"] - 5)  # a hovered handle turns yellow
+    page.wait_for_timeout(400)
+    img = np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(int)
+    win = img[cy - reach: cy + reach + 1, cx - reach: cx + reach + 1]
+    r, g, b = win[..., 0], win[..., 1], win[..., 2]
+    ys, xs = np.nonzero((r > 180) & (g < 90) & (b < 140))
+    assert len(xs) > 20, "no x arrow found at the gizmo"
+    return cx - reach + float(np.median(xs)), cy - reach + float(np.median(ys))
+
+
+def test_drag_a_box_in_the_turtlebot_world(live: Live) -> None:
+    """The paper world's box 2 (centre (12.5, 13.0) m, yaw 45°) dragged 2 m along its x arrow
+    with the mouse: the session's world has it there and the episode restarted on it."""
+    pytest.importorskip("pymunk")
+    _restart(live)
+    s, page, app = live.session, live.page, live.app
+    s.set_world("turtlebot")
+    app.refresh(sync_inputs=True, force_agents=True)
+    _wait_text(page, r"Edits\s+\d+")
+    page.get_by_text("Edit", exact=True).click()
+    page.get_by_label("Edit boxes", exact=True).check()
+    edits = s.edits
+    try:
+        x0, y0, yaw = s.world_data.boxes[2].x, s.world_data.boxes[2].y, s.world_data.boxes[2].yaw
+        _top_down_over(live, x0, y0)
+        ppm = _ppm(live, 8.0 - 0.55)  # the handles float just above the boxes
+        # 2 m along the box's own x axis (the arrow's direction; screen y points down)
+        _drag(page, _x_arrow(page), 2.0 * ppm * math.cos(yaw), -2.0 * ppm * math.sin(yaw))
+        _wait_text(page, rf"Edits\s+{edits + 1}\b")
+        b = s.world_data.boxes[2]
+        assert b.x == pytest.approx(x0 + 2.0 * math.cos(yaw), abs=0.3), b
+        assert b.y == pytest.approx(y0 + 2.0 * math.sin(yaw), abs=0.3), b
+        assert b.yaw == pytest.approx(yaw, abs=1e-3), b  # moved, not turned
+        assert s.snapshot().step == 0 and s.edits == edits + 1
+    finally:
+        page.get_by_label("Edit boxes", exact=True).uncheck()
+        page.get_by_text("Edit", exact=True).click()
+        _back_to_initial_camera(live)
+        _restart(live)
