@@ -285,3 +285,19 @@ def test_compare_with_a_policy_for_another_grid_is_one_notification(app) -> None
     app.compare(None, ["random", str(ROOT / "policies" / "case4")])  # trained on 50x50, the app runs 20x20
     assert len(app.told) == 1 and "50x50 grid" in app.told[0][1]
     assert len(app.session.runs) == 1 and app.session.snapshot().step == 1
+
+
+def test_a_run_that_finishes_waits_while_the_others_go_on() -> None:
+    from explore_viz.app.panels_lab import runs_html
+
+    s = Session(policy="frontier", seed=4, grid_size=12)
+    s.compare(["frontier", "random"])
+    while not s.done:
+        s.step()
+    first, second = s.snapshot().runs
+    assert first.done_step is not None and second.done_step is not None
+    early, late = sorted((first, second), key=lambda r: r.done_step)
+    assert early.done_step < late.done_step  # seed 4: frontier finishes well before random
+    assert early.step == early.done_step and len(early.history["step"]) == early.done_step + 1  # it waited
+    assert late.step == late.done_step
+    assert f"done at step {early.done_step}" in runs_html(s.snapshot())

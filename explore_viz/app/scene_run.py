@@ -16,6 +16,7 @@ from explore_viz.app.viser_png import set_png
 from explore_viz.palette import AGENT_COLORS, MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color
 
 OVERLAY_SCALE = 8  # px per cell on the ground image
+COPY_OVERLAY_SCALE = 4  # ... of runs 1..3: a quarter of the pixels to encode (~0.2 instead of ~0.8 ms)
 KNOWN_BLOCK = (28, 31, 40)  # dark: lit top faces still read as dark
 UNKNOWN_BLOCK = (214, 219, 230)
 # Headless Chromium, software WebGL, 1280x800, 573 blocks: a whole frame took 75-77 ms with
@@ -44,6 +45,7 @@ class RunLayer:
         self.scene = sc = server.scene
         self.prefix = p = prefix
         self.offset_x = float(offset_x)
+        self.overlay_scale = COPY_OVERLAY_SCALE if p else OVERLAY_SCALE
         n, l = snap.n, snap.cell_size
         side = n * l
         self.root = sc.add_frame(p, show_axes=False, position=(offset_x, 0.0, 0.0)) if p else None
@@ -151,7 +153,7 @@ class RunLayer:
         self.overlay.visible = kind != "none"
         if kind != "none":
             idx, pal = overlay_index(snap, kind, k)
-            set_png(self.overlay, palette_png(idx, pal, OVERLAY_SCALE))
+            set_png(self.overlay, palette_png(idx, pal, self.overlay_scale))
         if len(self.occ):
             if kind in ("agent-specific", "collaborative"):
                 known = snap.maps[k, 0 if kind == "agent-specific" else 1] != 2
