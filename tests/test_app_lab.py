@@ -301,3 +301,14 @@ def test_a_run_that_finishes_waits_while_the_others_go_on() -> None:
     assert early.step == early.done_step and len(early.history["step"]) == early.done_step + 1  # it waited
     assert late.step == late.done_step
     assert f"done at step {early.done_step}" in runs_html(s.snapshot())
+
+
+def test_serve_refuses_a_bad_watch_folder_or_compare_before_starting(tmp_path: Path) -> None:
+    from explore_viz.app.server import ServeArgs, run_serve
+
+    with pytest.raises(UserError, match="nowhere: no such folder"):
+        run_serve(ServeArgs(port=0, watch=str(tmp_path / "nowhere")))
+    with pytest.raises(UserError, match="no policy.json"):
+        run_serve(ServeArgs(port=0, watch=str(tmp_path)))
+    with pytest.raises(UserError, match="2 to 4 policies"):
+        run_serve(ServeArgs(port=0, policy="random", compare="random"))

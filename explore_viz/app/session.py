@@ -534,17 +534,6 @@ class Session:
             self.selected = i
             self.step_version += 1
 
-    def set_run_policy(self, index: int, spec: str) -> None:
-        """Switch run `index`'s policy from its current state on (a fork's "what if")."""
-        with self.lock:
-            if not 0 <= index < len(self.runs):
-                raise UserError(f"there is no run {index}")
-            if index == 0:
-                self.set_policy(spec)
-                return
-            run = self.runs[index]
-            run.policy, run.policy_spec = make_policy(spec, self.config, self.seed), spec
-
     # ----- reading -----
     def snapshot(self) -> Snapshot:
         """Run 0's state and, in `others`, every other run's."""
