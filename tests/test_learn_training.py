@@ -435,3 +435,16 @@ def test_bad_hyper_parameter_is_a_one_line_error_naming_the_flag(tmp_path, capsy
     assert main(["train", "--out", str(out), "--ppo-epochs", "0"]) == 2
     assert capsys.readouterr().err.strip() == "explore-viz: error: --ppo-epochs must be positive, got 0"
     assert not out.exists()
+
+
+def test_final_evaluation_runs_on_validation_arenas(tmp_path) -> None:
+    """A run's own evaluation (policy.json) uses the validation seed, whatever the training seed,
+    so nobody picks a run by the test arenas (seed 0)."""
+    from explore_viz.learn.evaluate import VALIDATION_SEED, eval_seed
+
+    args = _small_args(tmp_path / "run", 2)
+    args.seed, args.eval_episodes = 0, 2
+    assert run_train(args) == 0
+    evaluation = json.loads((tmp_path / "run" / "policy.json").read_text())["evaluation"]
+    assert evaluation["seed"] == VALIDATION_SEED == 1 and evaluation["split"] == "validation"
+    assert evaluation["summary"]["episodes"] == 2 and eval_seed(VALIDATION_SEED, 0) != eval_seed(0, 0)

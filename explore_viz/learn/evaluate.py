@@ -38,6 +38,7 @@ from explore_viz.learn.pareto import format_pareto_table, pareto_baseline_specs,
 from explore_viz.learn.results import nan_to_none, save_results
 
 EVAL_SEED_OFFSET = 10**6
+VALIDATION_SEED = 1  # --seed of the validation arenas: pick snapshots and settings there; seed 0 draws the test arenas
 EVAL_BLOCK = 10  # episodes per evaluation block (one batched env, one policy seed)
 
 
@@ -484,5 +485,5 @@ def quick_summary(results: Sequence[metrics.EpisodeResult]) -> dict[str, Any]:
 
 
 __all__ = ["EvaluateArgs", "run_evaluate", "run_episodes", "run_block", "evaluate_policy", "make_tasks", "eval_seed",
-           "EVAL_SEED_OFFSET", "EVAL_BLOCK", "block_seed", "format_table", "quick_summary", "mean_episode_return",
+           "EVAL_SEED_OFFSET", "VALIDATION_SEED", "EVAL_BLOCK", "block_seed", "format_table", "quick_summary", "mean_episode_return",
            "check_tasks", "write_outputs", "plot_results", "evaluate_pareto_baselines"]

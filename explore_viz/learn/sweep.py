@@ -37,10 +37,10 @@ import tyro
 from explore_viz.errors import UserError
 from explore_viz.fileio import atomic_write_text
 from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn.evaluate import VALIDATION_SEED
 from explore_viz.learn.networks import check_arch
 from explore_viz.learn.train import TrainArgs, env_config_of, happo_config_of, run_train
 
-VALIDATION_SEED = 1  # evaluation seed of the validation arenas (seed 0 draws the test arenas)
 EXPERIMENT = "sweep"  # Tune experiment name under OUT/.tune
 # Fields the sweep sets itself (its own flags, or fixed for a trial).
 NOT_SETTABLE = ("case", "seed", "out", "resume", "progress", "minutes", "eval_episodes")

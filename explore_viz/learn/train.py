@@ -82,7 +82,7 @@ class TrainArgs(HappoConfig):
     critic_warmup: int = 0  # updates that train only the critic after a warm start
     checkpoint_every: int = 5  # updates
     snapshot_every: int = 0  # also keep the policy of every N-th update in OUT/snapshots/update_NNNN (0: none)
-    eval_episodes: int = 20  # final evaluation (max_steps 1000) stored in policy.json; 0 skips
+    eval_episodes: int = 20  # final evaluation on validation arenas (seed 1, max_steps 1000) stored in policy.json; 0 skips
     threads: int = 1  # torch threads: 1 is ~10x faster than 2 when other processes share the 2 cores
     device: str = "cpu"  # auto (CUDA when present) | cpu | cuda: where the networks train and act
     progress: bool = True
@@ -234,13 +234,15 @@ class Run:
         tmp.replace(self.out / "train.png")
 
 
-def _final_eval(out: Path, config: EnvConfig, episodes: int, seed: int) -> dict[str, Any]:
-    from explore_viz.learn.evaluate import evaluate_policy, make_tasks, quick_summary
+def _final_eval(out: Path, config: EnvConfig, episodes: int) -> dict[str, Any]:
+    """On validation arenas (never the test arenas of seed 0), so a run's own figure can pick it."""
+    from explore_viz.learn.evaluate import VALIDATION_SEED, evaluate_policy, make_tasks, quick_summary
 
     eval_cfg = config.replace(max_steps=1000)
-    rs = evaluate_policy(str(out), eval_cfg, make_tasks(episodes, seed, None), seed=seed, desc="final evaluation")
-    return {"episodes": episodes, "max_steps": 1000, "seed": seed, "arenas": "generated (evaluate.eval_seed)",
-            "summary": quick_summary(rs)}
+    rs = evaluate_policy(str(out), eval_cfg, make_tasks(episodes, VALIDATION_SEED, None), seed=VALIDATION_SEED,
+                         desc="final evaluation")
+    return {"episodes": episodes, "max_steps": 1000, "seed": VALIDATION_SEED, "split": "validation",
+            "arenas": "generated (evaluate.eval_seed)", "summary": quick_summary(rs)}
 
 
 def run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None], None] | None = None) -> int:
@@ -405,10 +407,10 @@ def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None
     wall = wall_before + time.perf_counter() - t_start
     _checkpoint(run, trainer, env_config, args, rows, wall, extra)
     if reason != "interrupted" and args.eval_episodes > 0:
-        evaluation = _final_eval(out, env_config, args.eval_episodes, args.seed)
+        evaluation = _final_eval(out, env_config, args.eval_episodes)
         _write_policy(run, trainer, env_config, args, wall, extra, evaluation)
         s = evaluation["summary"]
-        print(f"evaluation ({args.eval_episodes} arenas, 1000 steps): robustness {s['robustness']:.2f}, "
+        print(f"validation ({args.eval_episodes} arenas of --seed 1, 1000 steps): robustness {s['robustness']:.2f}, "
               f"n_steps {s['n_steps_mean']}, coverage {s['final_coverage_mean']:.3f}")
     print(f"{reason}: {trainer.update_idx}/{n_updates} updates, {trainer.agent_steps} agent-steps, "
           f"{wall / 60:.1f} min; policy in {out}")
