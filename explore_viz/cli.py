@@ -150,7 +150,10 @@ def _bench(argv: list[str]) -> int:
         return _fail(f"unknown benchmark {which!r}; choose one of {', '.join(BENCHES)}")
     module, attr, _ = BENCHES[which]
     fn = _load(module, attr, f"bench {which}")
-    fn()
+    if which == "train":  # its flags (--arch, --ppo-epochs, ...) are bench_train's arguments
+        _parse_args(fn, argv[1:], "explore-viz bench train")
+    else:
+        fn()
     return 0
 
 

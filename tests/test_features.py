@@ -10,8 +10,8 @@ from explore_viz.env import BatchedExplorationEnv, EnvConfig
 from explore_viz.env.grid import MOVES
 from explore_viz.learn.baselines import FrontierBatch, frontier_distance
 from explore_viz.learn.bench_features import frontier_samples
-from explore_viz.learn.features import (DISTANCE_CAP, PLANE_NAMES, UNREACHED, VECTOR_NAMES, geodesic_distances,
-                                        geodesic_inputs)
+from explore_viz.learn.features import (COARSE_GEODESIC_NAMES, DISTANCE_CAP, PLANE_NAMES, UNREACHED, VECTOR_NAMES,
+                                        geodesic_codes, geodesic_distances, geodesic_inputs, pooled_value_counts)
 from explore_viz.learn.networks import (MASKED_LOGIT, build_actor, build_critic, egocentric_crop, local_planes,
                                         n_parameters, own_positions)
 from explore_viz.learn.policy import load_actors, load_policy, save_policy_folder
@@ -183,3 +183,49 @@ def test_frontier_samples_count_ties_only_on_steps_toward_a_frontier() -> None:
     assert (data["correct"][~toward].sum(axis=1) == 1).all()  # comm, random steps: only itself
     assert not data["correct"][toward, 8:].any()  # a tie set holds moves only
     assert (data["distance"][toward] > 0).all()
+
+
+def test_encoded_geodesic_inputs_give_the_same_actor_outputs() -> None:
+    env = BatchedExplorationEnv(EnvConfig(grid_size=20, n_agents=2), num_envs=3)
+    obs, masks = env.reset(seed=3)
+    for _ in range(5):
+        obs, masks, *_ = env.step(np.random.default_rng(1).integers(0, 8, (3, 2)))
+    o, m = torch.from_numpy(obs.reshape(6, 3, 20, 20)), torch.from_numpy(masks.reshape(6, 10))
+    for arch in ("geodesic", "geodesic_small"):
+        actor = build_actor(arch, 20)
+        codes, vector, coarse = actor.encode(o)
+        planes, vector_ref = geodesic_inputs(obs.reshape(6, 3, 20, 20), actor.spec.window)
+        assert codes.dtype == torch.uint8 and torch.equal(vector, torch.from_numpy(vector_ref))
+        assert torch.equal(codes.float() / actor.plane_divisor, torch.from_numpy(planes))
+        assert torch.allclose(actor.forward_encoded((codes, vector, coarse), m), actor(o, m))
+    old_layout = build_actor("geodesic", 20)
+    assert old_layout.encode(o)[2].shape == (6, 4 * 10 * 10)  # compact's coarse summary, as before
+
+
+def test_coarse_geodesic_planes_of_the_hand_worked_map() -> None:
+    obs = observation(MAP, (1, 0))
+    _, _, coarse = geodesic_codes(obs[None], 5, coarse=3)  # 2 x 2 blocks
+    c = dict(zip(COARSE_GEODESIC_NAMES, coarse[0]))
+    n = MAP.shape[0]
+    assert c["occupied"][0, 0] == 0.25 and c["occupied"][1, 0] == 0.5  # (1, 1); (3, 0), (3, 1)
+    assert c["unknown"][0, 2] == 1 and c["own_known"][0, 2] == 0 and c["own_known"][0, 0] == 1
+    assert c["self"][0, 0] == 0.25 and c["self"].sum() == 0.25
+    expected = np.zeros((3, 3))
+    expected[0, 1] = expected[1, 1] = 0.25  # the frontier cells (0, 3) and (2, 3)
+    assert np.array_equal(c["frontier"], expected)
+    d = c["d_self_to_frontier"]
+    assert d[0, 1] == pytest.approx(4 / n) and d[1, 1] == pytest.approx(4 / n)
+    assert (d[expected == 0] == DISTANCE_CAP).all()
+    with pytest.raises(ValueError, match="coarse"):
+        geodesic_codes(obs[None], 5, coarse=7)
+
+
+def test_pooled_value_counts_by_hand() -> None:
+    state = np.array([[[[0, 1, 2, 2], [0, 0, 5, 2], [1, 1, 1, 1], [0, 2, 1, 1]]]], dtype=np.uint8)
+    counts = pooled_value_counts(state, 3, 2)  # 5 counts as 2 (the last value)
+    assert counts.shape == (1, 3, 2, 2)
+    assert counts[0, :, 0, 0].tolist() == [3, 1, 0] and counts[0, :, 0, 1].tolist() == [0, 0, 4]
+    assert counts[0, :, 1, 0].tolist() == [1, 2, 1] and counts[0, :, 1, 1].tolist() == [0, 4, 0]
+    critic = build_critic("geodesic_small", 12, 1, 2)
+    s = torch.randint(0, 4, (3, 3, 12, 12), dtype=torch.uint8)
+    assert critic.encode(s).shape == (3, 9, 3, 3) and torch.equal(critic(s), critic.forward_encoded(critic.encode(s)))

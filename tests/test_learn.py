@@ -370,3 +370,32 @@ def test_trainer_on_cuda_matches_its_own_rerun() -> None:
         assert all(p.device.type == "cuda" for p in h.actors[0].parameters())
         runs.append(h.iteration()["ep_return"])
     assert runs[0] == runs[1] or (math.isnan(runs[0]) and math.isnan(runs[1]))
+
+
+def test_update_reuses_the_rollout_encodings_bit_for_bit() -> None:
+    """The actors' encodings kept by collect() (one BFS per sample) train exactly as re-encoding."""
+    cfg = HappoConfig(arch="geodesic_small", num_envs=2, ppo_epochs=2, critic_epochs=2, actor_minibatches=2)
+    runs = []
+    for keep in (True, False):
+        h = Happo(cfg, SMALL, seed=0, threads=1)
+        batch = h.collect()
+        assert ("encoded" in batch) and batch["encoded"][0].shape[0] == 10 * 2 * 2
+        if not keep:
+            del batch["encoded"]
+        h.train_on(batch)
+        runs.append(h)
+    for x, y in zip(runs[0].actors + [runs[0].critic], runs[1].actors + [runs[1].critic]):
+        for p, q in zip(x.parameters(), y.parameters()):
+            assert torch.equal(p, q)
+
+
+def test_bench_train_defaults_are_the_next_training_command() -> None:
+    import inspect
+
+    from explore_viz.learn.bench import NEXT_TRAINING, bench_train, next_training_command
+
+    defaults = {k: p.default for k, p in inspect.signature(bench_train).parameters.items()}
+    assert all(defaults[k] == v for k, v in NEXT_TRAINING.items())
+    command = next_training_command(2)
+    assert command.startswith("explore-viz train --case 2 --arch geodesic_small") and "--ppo-epochs 2" in command
+    assert HappoConfig().ppo_epochs == 5  # the paper's default stays HappoConfig's

@@ -88,19 +88,40 @@ def bench_policy(grid_size: int = 50, n_agents: int = 4, batch: int = 256, threa
     return out
 
 
-def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = 8, max_steps: int = 400,
-                updates: int = 1, arch: str = "compact", threads: int = 1, device: str = "cpu") -> dict[str, Any]:
+# The next training configuration (issue #15; not yet the shipped policies'): the geodesic_small
+# networks, 16 envs x 400 steps per update, 2 PPO / critic epochs of 2 minibatches. HappoConfig's
+# own defaults (the paper's 5 epochs) stay selectable; ``bench train``'s defaults are these.
+NEXT_TRAINING: dict[str, Any] = {"arch": "geodesic_small", "num_envs": 16, "max_steps": 400, "ppo_epochs": 2,
+                                 "critic_epochs": 2, "actor_minibatches": 2, "critic_minibatches": 2}
+
+
+def next_training_command(case: int, out: str = "runs/case{case}", extra: str = "") -> str:
+    """The ``explore-viz train`` command of NEXT_TRAINING for one study case."""
+    flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in NEXT_TRAINING.items())
+    return f"explore-viz train --case {case} {flags} --out {out.format(case=case)}{extra}"
+
+
+def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = NEXT_TRAINING["num_envs"],
+                max_steps: int = NEXT_TRAINING["max_steps"], updates: int = 1, arch: str = NEXT_TRAINING["arch"],
+                ppo_epochs: int = NEXT_TRAINING["ppo_epochs"], critic_epochs: int = NEXT_TRAINING["critic_epochs"],
+                actor_minibatches: int = NEXT_TRAINING["actor_minibatches"],
+                critic_minibatches: int = NEXT_TRAINING["critic_minibatches"], threads: int = 1,
+                device: str = "cpu") -> dict[str, Any]:
     """Print and return HAPPO throughput: agent-steps/s of collection, of the update, end to end.
 
-    Defaults: the configuration the shipped case-4 policy trained with (8 envs x 400 steps per
-    update, every other hyper-parameter HappoConfig's default: 5 epochs, 4 actor minibatches)."""
+    Defaults: NEXT_TRAINING, the configuration of ``next_training_command`` (every other
+    hyper-parameter HappoConfig's default). The shipped policies' configuration is
+    ``--arch compact --num-envs 8 --ppo-epochs 5 --critic-epochs 5 --actor-minibatches 4
+    --critic-minibatches 1``."""
     from explore_viz.learn.happo import Happo, HappoConfig
 
     config = EnvConfig(grid_size=grid_size, n_agents=n_agents, max_steps=max_steps)
-    cfg = HappoConfig(arch=arch, num_envs=num_envs)
+    cfg = HappoConfig(arch=arch, num_envs=num_envs, ppo_epochs=ppo_epochs, critic_epochs=critic_epochs,
+                      actor_minibatches=actor_minibatches, critic_minibatches=critic_minibatches)
     h = Happo(cfg, config, seed=0, threads=threads, device=device)
-    h.env.reset(seed=0)  # load the env's compiled kernels before timing (every rollout resets anyway)
+    obs, _ = h.env.reset(seed=0)  # load the env's and networks' compiled kernels before timing
     h.env.step(np.full((num_envs, n_agents), 8, dtype=np.int64))
+    h.actors[0](torch.from_numpy(obs[:1, 0]).to(h.device))
     collect = train = 0.0
     for _ in range(updates):
         s = h.iteration()
@@ -108,11 +129,15 @@ def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = 8, max_s
         train += s["train_s"]
     steps = updates * num_envs * max_steps * n_agents
     out = {"arch": arch, "grid_size": grid_size, "agents": n_agents, "num_envs": num_envs, "max_steps": max_steps,
-           "ppo_epochs": cfg.ppo_epochs, "actor_minibatches": cfg.actor_minibatches, "device": str(h.device),
+           "ppo_epochs": cfg.ppo_epochs, "critic_epochs": cfg.critic_epochs, "actor_minibatches": cfg.actor_minibatches,
+           "critic_minibatches": cfg.critic_minibatches, "device": str(h.device),
            "agent_steps": steps, "collect_agent_steps_per_s": steps / collect,
            "update_agent_steps_per_s": steps / train, "end_to_end_agent_steps_per_s": steps / (collect + train)}
     print(f"HAPPO ({arch}, {grid_size}x{grid_size}, {n_agents} agents, {num_envs} envs x {max_steps} steps per update, "
-          f"{cfg.ppo_epochs} epochs x {cfg.actor_minibatches} actor minibatches, {updates} update(s), {threads} thread(s), "
-          f"{h.device}): collection {out['collect_agent_steps_per_s']:,.0f}, update {out['update_agent_steps_per_s']:,.0f}, "
+          f"{cfg.ppo_epochs} epochs x {cfg.actor_minibatches} actor minibatches, {cfg.critic_epochs} critic epochs x "
+          f"{cfg.critic_minibatches} minibatches, {updates} update(s), {threads} thread(s), {h.device}): "
+          f"collection {out['collect_agent_steps_per_s']:,.0f}, update {out['update_agent_steps_per_s']:,.0f}, "
           f"end to end {out['end_to_end_agent_steps_per_s']:,.0f} agent-steps/s")
+    if all(out[k] == v for k, v in NEXT_TRAINING.items()):
+        print(f"(the configuration of: {next_training_command(4)})")
     return out

@@ -161,17 +161,33 @@ def geodesic_distances(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
     return d_front, d_self, bits.astype(np.uint8)
 
 
+# Encoded planes (``geodesic_codes``): integers, so an update's cache stays small (uint8 while
+# DISTANCE_CAP·n fits); the distance planes hold min(d, DISTANCE_CAP·n) moves, unreached = the cap.
+DISTANCE_PLANES = (PLANE_NAMES.index("d_frontier"), PLANE_NAMES.index("d_self"))
+# Coarse global-frame planes of ``geodesic_codes(..., coarse=c)``, per block of the c × c grid:
+# shares of collaborative occupied / unknown, own-known, own and frontier cells (compact's coarse
+# summary plus frontiers), and the BFS distance from the agent to the block's nearest frontier.
+COARSE_GEODESIC_NAMES = ("occupied", "unknown", "own_known", "self", "frontier", "d_self_to_frontier")
+N_COARSE_GEODESIC = len(COARSE_GEODESIC_NAMES)
+
+
 @njit(cache=True)
 def _scaled(d, n, cap):
     return cap if d == UNREACHED else min(d / n, cap)
 
 
 @njit(cache=True)
-def _inputs(obs, window, moves, planes, vector, work):
+def _codes(obs, window, moves, planes, vector, coarse, work):
     B, n = obs.shape[0], obs.shape[2]
     half = window // 2
     w = n + 2
     cap = DISTANCE_CAP
+    cap_steps = int(cap * n)
+    c = coarse.shape[2]
+    block_size = np.zeros((c, c), dtype=np.float32)
+    for y in range(n):
+        for x in range(n):
+            block_size[y * c // n, x * c // n] += 1.0
     for b in range(B):
         spec, coll, trans = obs[b, 0], obs[b, 1], obs[b, 2]
         y0, x0 = _self_cell(trans)
@@ -190,23 +206,78 @@ def _inputs(obs, window, moves, planes, vector, work):
                 x = x0 - half + j
                 if y < 0 or y >= n or x < 0 or x >= n:
                     for k in range(planes.shape[1]):
-                        p[k, i, j] = 0.0
-                    p[6, i, j] = 1.0
-                    p[8, i, j] = cap
-                    p[9, i, j] = cap
+                        p[k, i, j] = 0
+                    p[6, i, j] = 1
+                    p[8, i, j] = cap_steps
+                    p[9, i, j] = cap_steps
                     continue
                 v, t, df, ds = coll[y, x], trans[y, x], d_front[(y + 1) * w + x + 1], d_self[(y + 1) * w + x + 1]
-                p[0, i, j] = 1.0 if v == FREE else 0.0
-                p[1, i, j] = 1.0 if v == OCCUPIED else 0.0
-                p[2, i, j] = 1.0 if v == UNKNOWN else 0.0
-                p[3, i, j] = 1.0 if spec[y, x] != UNKNOWN else 0.0
-                p[4, i, j] = 1.0 if t == TM_INSIDE else 0.0
-                p[5, i, j] = 1.0 if t == TM_LINKED_AGENT else 0.0
-                p[6, i, j] = 0.0
-                p[7, i, j] = 1.0 if df == 0 else 0.0
-                p[8, i, j] = _scaled(df, n, cap)
-                p[9, i, j] = _scaled(ds, n, cap)
-                p[10, i, j] = 1.0 if d0 > 0 and df >= 0 and ds >= 0 and df + ds == d0 else 0.0
+                p[0, i, j] = v == FREE
+                p[1, i, j] = v == OCCUPIED
+                p[2, i, j] = v == UNKNOWN
+                p[3, i, j] = spec[y, x] != UNKNOWN
+                p[4, i, j] = t == TM_INSIDE
+                p[5, i, j] = t == TM_LINKED_AGENT
+                p[6, i, j] = 0
+                p[7, i, j] = df == 0
+                p[8, i, j] = cap_steps if df == UNREACHED else min(df, cap_steps)
+                p[9, i, j] = cap_steps if ds == UNREACHED else min(ds, cap_steps)
+                p[10, i, j] = d0 > 0 and df >= 0 and ds >= 0 and df + ds == d0
+        if c > 0:  # per block: shares of COARSE_GEODESIC_NAMES' cells, the nearest frontier's distance
+            cb = coarse[b]
+            cb[:] = 0.0
+            cb[5] = cap
+            for y in range(n):
+                by = y * c // n
+                for x in range(n):
+                    bx = x * c // n
+                    q = (y + 1) * w + x + 1
+                    v = coll[y, x]
+                    cb[0, by, bx] += v == OCCUPIED
+                    cb[1, by, bx] += v == UNKNOWN
+                    cb[2, by, bx] += spec[y, x] != UNKNOWN
+                    cb[3, by, bx] += trans[y, x] == TM_SELF
+                    if d_front[q] == 0:
+                        cb[4, by, bx] += 1.0
+                        cb[5, by, bx] = min(cb[5, by, bx], _scaled(d_self[q], n, cap))
+            for by in range(c):
+                for bx in range(c):
+                    for k in range(5):
+                        cb[k, by, bx] /= block_size[by, bx]
+
+
+def geodesic_codes(obs: np.ndarray, window: int, coarse: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Raw observations uint8 [B, 3, n, n] -> the geodesic inputs in encoded form:
+
+    * planes [B, 11, window, window] of integers (uint8 while DISTANCE_CAP·n < 256, else int16):
+      ``PLANE_NAMES``' 0/1 planes and, in ``DISTANCE_PLANES``, distances in moves capped at
+      DISTANCE_CAP·n (``decode_planes`` turns them into ``geodesic_inputs``' floats);
+    * vector float32 [B, 11] (``VECTOR_NAMES``);
+    * coarse float32 [B, 6, coarse, coarse] (``COARSE_GEODESIC_NAMES``, global frame, block
+      (y·coarse // n, x·coarse // n)): shares of occupied, unknown, own-known, own and frontier
+      cells, and the BFS distance from the agent to the block's nearest frontier (moves / n,
+      DISTANCE_CAP where none is reached); [B, 6, 0, 0] for coarse 0.
+    """
+    obs = _check_obs(obs)
+    B, _, n, _ = obs.shape
+    if window < 1:
+        raise ValueError(f"geodesic window must be >= 1, got {window}")
+    if not 0 <= coarse <= n:
+        raise ValueError(f"geodesic coarse size must be in 0..{n}, got {coarse}")
+    dtype = np.uint8 if DISTANCE_CAP * n < 256 else np.int16
+    planes = np.empty((B, N_GEODESIC_PLANES, window, window), dtype=dtype)
+    vector = np.empty((B, N_GEODESIC_VECTOR), dtype=np.float32)
+    coarse_planes = np.empty((B, N_COARSE_GEODESIC, coarse, coarse), dtype=np.float32)
+    _codes(obs, window, MOVES, planes, vector, coarse_planes, _workspace(n))
+    return planes, vector, coarse_planes
+
+
+def decode_planes(codes: np.ndarray, grid_size: int) -> np.ndarray:
+    """Encoded planes of ``geodesic_codes`` -> float32 planes of ``geodesic_inputs`` (numpy; the
+    actors do the same in torch)."""
+    planes = codes.astype(np.float32)
+    planes[:, DISTANCE_PLANES] /= np.float32(grid_size)
+    return planes
 
 
 def geodesic_inputs(obs: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
@@ -219,14 +290,31 @@ def geodesic_inputs(obs: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarra
     * vector float32 [B, 11] (``VECTOR_NAMES``): the first-move bits, d_frontier at the agent
       (scaled), no reachable frontier, standing on a frontier.
     """
-    obs = _check_obs(obs)
-    B, _, n, _ = obs.shape
-    if window < 1:
-        raise ValueError(f"geodesic window must be >= 1, got {window}")
-    planes = np.empty((B, N_GEODESIC_PLANES, window, window), dtype=np.float32)
-    vector = np.empty((B, N_GEODESIC_VECTOR), dtype=np.float32)
-    _inputs(obs, window, MOVES, planes, vector, _workspace(n))
-    return planes, vector
+    codes, vector, _ = geodesic_codes(obs, window)
+    return decode_planes(codes, np.shape(obs)[-1]), vector
+
+
+@njit(cache=True)
+def _block_counts(state, n_values, pool, out):
+    for b in range(state.shape[0]):
+        for c in range(state.shape[1]):
+            for y in range(state.shape[2]):
+                for x in range(state.shape[3]):
+                    out[b, c * n_values + min(state[b, c, y, x], n_values - 1), y // pool, x // pool] += 1
+
+
+def pooled_value_counts(state: np.ndarray, n_values: int, pool: int) -> np.ndarray:
+    """uint8 states [B, C, n, n] -> uint8 [B, C·n_values, ceil(n / pool), ceil(n / pool)]: per
+    pool × pool block, how many cells of channel c hold value v (values clamped to n_values − 1),
+    i.e. the sum-pooled one-hot planes (for ``networks.PooledCritic``)."""
+    state = np.ascontiguousarray(state, dtype=np.uint8)
+    if state.ndim != 4 or not 1 <= pool * pool <= 255:
+        raise ValueError(f"states must be uint8 [B, C, n, n] and pool in 1..15, got {state.shape}, {pool}")
+    B, C, n, _ = state.shape
+    side = -(-n // pool)
+    out = np.zeros((B, C * n_values, side, side), dtype=np.uint8)
+    _block_counts(state, n_values, pool, out)
+    return out
 
 
 def _check_obs(obs: np.ndarray) -> np.ndarray:

@@ -275,14 +275,18 @@ class Happo:
     # --- acting --------------------------------------------------------------------------------
 
     @torch.no_grad()
-    def sample_actions(self, obs: np.ndarray, masks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """obs [B, N, 3, n, n] -> (actions int64 [B, N], log-probs float32 [B, N])."""
+    def sample_actions(self, obs: np.ndarray, masks: np.ndarray, keep: list[enc.Encoded] | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+        """obs [B, N, 3, n, n] -> (actions int64 [B, N], log-probs float32 [B, N]); appends the
+        actors' encoding of obs (rows b·N + k) to ``keep`` when given."""
         o = torch.from_numpy(obs).to(self.device)
         m = torch.from_numpy(masks).to(self.device)
         N = o.shape[1]
         # One encoding call for all agents (encodings are weight-free, the same for every actor of
         # an architecture); rows b·N + k are agent k's.
         encoded = enc.encode(self.actors[0], o.flatten(0, 1))
+        if keep is not None:
+            keep.append(encoded)
         acts, logps = [], []
         for k, actor in enumerate(self.actors):
             logits = enc.forward_encoded(actor, enc.take(encoded, slice(k, None, N)), m[:, k])
@@ -317,13 +321,14 @@ class Happo:
         done_buf = np.zeros((T, B, 1), dtype=np.float32)
         ep_return = np.zeros(B)
         finished: list[dict[str, float]] = []
+        encoded: list[enc.Encoded] = []  # the actors' encodings, reused by the update (no second BFS)
 
         obs, masks = self.env.reset(seed=rollout_seed(self.seed, self.update_idx, B))
         state = self.env.state()
         for t in range(T):
             obs_buf[t], mask_buf[t], state_buf[t] = obs, masks, state
             val_buf[t] = self.values(state)
-            actions, logp = self.sample_actions(obs, masks)
+            actions, logp = self.sample_actions(obs, masks, encoded)
             act_buf[t], logp_buf[t] = actions, logp
             obs, masks, rewards, term, trunc, info = self.env.step(actions)
             rew_buf[t] = rewards
@@ -350,7 +355,7 @@ class Happo:
         self.episodes += len(finished)
         return {"obs": obs_buf, "masks": mask_buf, "actions": act_buf, "logp": logp_buf, "rewards": rew_buf,
                 "states": state_buf, "values": val_buf, "den_values": den_val, "next_values": next_val,
-                "dones": done_buf, "episodes": finished,
+                "dones": done_buf, "episodes": finished, "encoded": enc.cat(encoded),
                 "coverage_now": float(self.env.coverage.max(axis=1).mean())}
 
     def train_on(self, batch: dict[str, Any]) -> dict[str, float]:
@@ -369,8 +374,12 @@ class Happo:
         masks = torch.from_numpy(batch["masks"]).reshape(T * B, N, -1).to(dev)
         actions = torch.from_numpy(batch["actions"]).reshape(T * B, N).to(dev)
         logp_old = torch.from_numpy(batch["logp"]).reshape(T * B, N).to(dev)
-        # Encoded once per update (crop, one-hot codes), not once per epoch and minibatch.
-        per_obs = [enc.encode_all(actor, obs[:, k], cfg.chunk) for k, actor in enumerate(self.actors)]
+        # Encoded once per rollout sample (crop, one-hot codes, BFS), not once per epoch and
+        # minibatch: collect() keeps its encodings (rows (t·B + b)·N + k), else encode here.
+        if "encoded" in batch:
+            per_obs = [enc.take(batch["encoded"], slice(k, None, N)) for k in range(N)]
+        else:
+            per_obs = [enc.encode_all(actor, obs[:, k], cfg.chunk) for k, actor in enumerate(self.actors)]
         per_mask = [masks[:, k].contiguous() for k in range(N)]
         per_act = [actions[:, k] for k in range(N)]
         per_logp = [logp_old[:, k] for k in range(N)]

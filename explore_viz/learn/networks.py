@@ -14,6 +14,10 @@ Three architectures, chosen by name:
 * ``geodesic`` — ``compact``'s layout on exact shortest-path planes computed from the agent's own
   observation (``features.py``: BFS distance to the nearest frontier and from the agent, the route
   to it, frontier cells; the first-move set as a vector), which strided convolutions cannot compute.
+* ``geodesic_small`` — the same inputs through an 11-cell egocentric window and two convs, plus
+  coarse geodesic planes (frontier share and distance per 5 × 5 block), with a critic on the
+  state pooled to 10 × 10 (``PooledCritic``): ~20× fewer multiply-adds per agent-step, the
+  network of the next training configuration (``bench.NEXT_TRAINING``).
 
 Both actors return *masked* logits: forbidden actions get a large negative logit, so sampling and
 log-probabilities honour the action mask (an all-zero mask row is treated as all-allowed).
@@ -28,11 +32,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from explore_viz.learn.features import N_GEODESIC_PLANES, N_GEODESIC_VECTOR, geodesic_inputs
+from explore_viz.learn.features import (DISTANCE_PLANES, N_COARSE_GEODESIC, N_GEODESIC_PLANES, N_GEODESIC_VECTOR,
+                                        geodesic_codes, pooled_value_counts)
 
 N_ACTIONS = 10  # fixed by the action space (8 moves, stay, comm)
 MASKED_LOGIT = -1e8
-ARCHS = ("paper", "compact", "geodesic")
+ARCHS = ("paper", "compact", "geodesic", "geodesic_small")
 
 
 def init_layer(layer: nn.Module, gain: float = math.sqrt(2.0)) -> nn.Module:
@@ -277,14 +282,16 @@ def check_arch(arch: str) -> str:
 
 
 def build_actor(arch: str, grid_size: int) -> nn.Module:
-    if check_arch(arch) == "geodesic":
-        return GeodesicActor(grid_size)
+    if check_arch(arch) in ("geodesic", "geodesic_small"):
+        return GeodesicActor(grid_size, GeodesicSpec.for_arch(arch, grid_size))
     return PaperActor(grid_size) if arch == "paper" else CompactActor(grid_size)
 
 
 def build_critic(arch: str, grid_size: int, n_values: int = 1, n_agents: int = 4) -> nn.Module:
     if check_arch(arch) == "paper":
         return PaperCritic(grid_size, n_values)
+    if arch == "geodesic_small":
+        return PooledCritic(grid_size, n_values, n_agents)
     return CompactCritic(grid_size, n_values, n_agents)
 
 
@@ -296,36 +303,100 @@ def n_parameters(module: nn.Module) -> int:
 # geodesic architecture
 
 
+@dataclass(frozen=True)
+class GeodesicSpec:
+    """Shape of a geodesic actor: the egocentric window, the coarse global grid, the convs and FC
+    width, and whether the coarse geodesic planes (frontier share and distance per block) join."""
+
+    window: int
+    coarse: int
+    channels: tuple[int, ...] = (16, 32, 32)
+    hidden: int = 128
+    coarse_geodesic: bool = False
+
+    @staticmethod
+    def for_arch(arch: str, grid_size: int) -> "GeodesicSpec":
+        if arch == "geodesic":  # compact's layout over the whole map
+            c = CompactSpec.for_grid(grid_size)
+            return GeodesicSpec(window=c.window, coarse=c.coarse, channels=c.channels, hidden=c.hidden)
+        # geodesic_small: the BFS planes and first-move bits carry the navigation, so an 11-cell
+        # window and two convs suffice; far frontiers stay visible in the coarse geodesic planes.
+        return GeodesicSpec(window=min(11, grid_size), coarse=min(10, grid_size), channels=(16, 32), hidden=64,
+                            coarse_geodesic=True)
+
+
 class GeodesicActor(nn.Module):
-    """``compact``'s layout on the geodesic planes of ``features.geodesic_inputs``: an egocentric
+    """``compact``'s layout on the geodesic planes of ``features.geodesic_codes``: an egocentric
     crop of 11 planes (the one-hot map planes, frontier cells, BFS distance to the nearest frontier
-    and from the agent, the route between them) through three strided convs, plus compact's coarse
-    global summary and the per-sample vector (the BFS first-move set, the distance to the nearest
-    frontier, none left, standing on one) into two FC layers. The critic is compact's.
+    and from the agent, the route between them) through strided convs, plus compact's coarse
+    global summary (in ``geodesic_small``, ``features.COARSE_GEODESIC_NAMES``) and the per-sample
+    vector (the BFS first-move set, the distance to the nearest frontier, none left, standing on
+    one) into two FC layers.
 
     The planes are computed on the CPU (numba) from the uint8 observation and moved to its device,
-    so the actor takes the same input as the others."""
+    so the actor takes the same input as the others. ``encode`` (the BFS, once per rollout sample
+    in training) keeps them as small integers; ``forward_encoded`` scales the distances."""
 
-    def __init__(self, grid_size: int) -> None:
+    def __init__(self, grid_size: int, spec: GeodesicSpec | None = None) -> None:
         super().__init__()
-        spec = CompactSpec.for_grid(grid_size)
-        self.spec = spec
+        spec = spec or GeodesicSpec.for_arch("geodesic", grid_size)
+        self.spec, self.grid_size = spec, grid_size
         self.local = StridedConv(N_GEODESIC_PLANES, spec.window, spec.channels)
-        n_global = N_COARSE * spec.coarse * spec.coarse
+        n_global = (N_COARSE_GEODESIC if spec.coarse_geodesic else N_COARSE) * spec.coarse * spec.coarse
         self.fc1 = init_layer(nn.Linear(self.local.out_features + n_global + N_GEODESIC_VECTOR, spec.hidden))
         self.fc2 = init_layer(nn.Linear(spec.hidden, spec.hidden))
         self.head = init_layer(nn.Linear(spec.hidden, N_ACTIONS), gain=0.01)
+        self.register_buffer("planes_of_code", plane_table(), persistent=False)
+        divisor = torch.ones(N_GEODESIC_PLANES)
+        divisor[list(DISTANCE_PLANES)] = float(grid_size)  # distances in moves -> moves / n
+        self.register_buffer("plane_divisor", divisor.view(1, -1, 1, 1), persistent=False)
 
-    def inputs(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """(egocentric planes [B, 11, w, w], vector [B, 11]) on the observation's device."""
-        planes, vector = geodesic_inputs(obs.detach().cpu().numpy(), self.spec.window)
-        return torch.from_numpy(planes).to(obs.device), torch.from_numpy(vector).to(obs.device)
+    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(integer egocentric planes [B, 11, w, w], vector [B, 11], global summary [B, G])."""
+        spec = self.spec
+        codes, vector, geo_coarse = geodesic_codes(obs.detach().cpu().numpy(), spec.window,
+                                                   spec.coarse if spec.coarse_geodesic else 0)
+        if spec.coarse_geodesic:  # compact's summary and the frontier planes, in the same numba pass
+            coarse = torch.from_numpy(geo_coarse).flatten(1).to(obs.device)
+        else:
+            coarse = coarse_from_codes(cell_codes(obs), self.planes_of_code, spec.coarse)
+        return torch.from_numpy(codes).to(obs.device), torch.from_numpy(vector).to(obs.device), coarse
 
-    def features(self, obs: torch.Tensor) -> torch.Tensor:
-        planes, vector = self.inputs(obs)
-        coarse = coarse_planes(obs, self.spec.coarse)
+    def forward_encoded(self, encoded: tuple[torch.Tensor, ...], mask: torch.Tensor | None = None) -> torch.Tensor:
+        codes, vector, coarse = encoded
+        # true division, as features.decode_planes: the same floats as geodesic_inputs
+        planes = codes.float() / self.plane_divisor
         h = F.relu(self.fc1(torch.cat([self.local(planes), coarse, vector], dim=1)))
-        return F.relu(self.fc2(h))
+        return apply_mask(self.head(F.relu(self.fc2(h))), mask)
 
     def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        return apply_mask(self.head(self.features(obs)), mask)
+        return self.forward_encoded(self.encode(obs), mask)
+
+
+class PooledCritic(nn.Module):
+    """``geodesic_small``'s centralised critic: compact's one-hot state planes average-pooled by
+    ``pool`` (50 × 50 -> 10 × 10) before a strided conv, ~20× fewer multiply-adds than compact's.
+    ``encode`` keeps the pooled planes as uint8 counts (exact; the trainer caches them)."""
+
+    def __init__(self, grid_size: int, n_values: int = 1, n_agents: int = 4, pool: int = 5,
+                 channels: tuple[int, ...] = (32,), hidden: int = 64) -> None:
+        super().__init__()
+        self.pool = pool
+        self.n_state_values = max(3, n_agents + 1)
+        side = -(-grid_size // pool)
+        self.conv = StridedConv(3 * self.n_state_values, side, channels)
+        self.fc1 = init_layer(nn.Linear(self.conv.out_features, hidden))
+        self.fc2 = init_layer(nn.Linear(hidden, hidden))
+        self.head = init_layer(nn.Linear(hidden, n_values), gain=1.0)
+
+    def encode(self, state: torch.Tensor) -> torch.Tensor:
+        """uint8 [B, 3·v, n/pool, n/pool]: per block, how many cells take each channel's value."""
+        counts = pooled_value_counts(state.detach().cpu().numpy(), self.n_state_values, self.pool)
+        return torch.from_numpy(counts).to(state.device)
+
+    def forward_encoded(self, counts: torch.Tensor) -> torch.Tensor:
+        h = F.relu(self.fc1(self.conv(counts.float() / (self.pool * self.pool))))
+        return self.head(F.relu(self.fc2(h)))
+
+    def forward(self, state: torch.Tensor) -> torch.Tensor:
+        return self.forward_encoded(self.encode(state))
