@@ -399,3 +399,11 @@ def test_bench_train_defaults_are_the_next_training_command() -> None:
     command = next_training_command(2)
     assert command.startswith("explore-viz train --case 2 --arch geodesic_small") and "--ppo-epochs 2" in command
     assert HappoConfig().ppo_epochs == 5  # the paper's default stays HappoConfig's
+
+
+def test_env_override_of_a_string_field() -> None:
+    from explore_viz.env.config import parse_env_overrides
+
+    assert parse_env_overrides(["arena_generator=mix"]) == {"arena_generator": "mix"}  # was "expected str"
+    with pytest.raises(ValueError, match="arena_generator"):
+        EnvConfig().replace(**parse_env_overrides(["arena_generator=mazes"]))

@@ -182,6 +182,8 @@ def _parse_value(default: Any, text: str) -> Any:
         if len(parts) != len(default):
             raise ValueError(text)
         return tuple(_parse_value(d, p.strip()) for d, p in zip(default, parts))
+    if isinstance(default, str):  # e.g. arena_generator; EnvConfig checks the name
+        return text
     raise ValueError(text)
 
 
