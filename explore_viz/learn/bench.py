@@ -95,10 +95,16 @@ NEXT_TRAINING: dict[str, Any] = {"arch": "geodesic_small", "num_envs": 16, "max_
                                  "critic_epochs": 2, "actor_minibatches": 2, "critic_minibatches": 2}
 
 
-def next_training_command(case: int, out: str = "runs/case{case}", extra: str = "") -> str:
-    """The ``explore-viz train`` command of NEXT_TRAINING for one study case."""
+# The rest of the recommended run (no effect on throughput): a behaviour-cloned warm start, the
+# structured + rectangle arena mix, a < 2 h budget, snapshots to pick on validation arenas (--seed 1).
+NEXT_RUN_FLAGS = ("--imitate-frontier 100000 --critic-warmup 2 --actor-lr 1e-4 --env arena_generator=mix "
+                  "--episodes 100000 --minutes 110 --snapshot-every 50 --seed 0")
+
+
+def next_training_command(case: int, out: str = "runs/case{case}") -> str:
+    """The recommended ``explore-viz train`` command of NEXT_TRAINING for one study case."""
     flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in NEXT_TRAINING.items())
-    return f"explore-viz train --case {case} {flags} --out {out.format(case=case)}{extra}"
+    return f"explore-viz train --case {case} {flags} {NEXT_RUN_FLAGS} --out {out.format(case=case)}"
 
 
 def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = NEXT_TRAINING["num_envs"],

@@ -23,8 +23,9 @@ unfinished episode bootstraps from the critic at the end). So a checkpoint betwe
 needs no environment state, and ``--resume`` reproduces an uninterrupted run bit for bit.
 Training env seeds lie in [0, 10**6); evaluation uses seeds from 10**6 on (see evaluate.py).
 
-Speed: each network's weight-free input encoding (encoding.py) is computed once per update, not
-once per epoch and minibatch; networks and minibatches live on ``device`` (CPU or CUDA), the
+Speed: each network's weight-free input encoding (encoding.py) is computed once per sample, not
+once per epoch and minibatch (the actors' during the rollout, kept for the update; the critic's
+once per update); networks and minibatches live on ``device`` (CPU or CUDA), the
 rollout buffers in host memory.
 """
 
