@@ -22,6 +22,16 @@ def robot_poses(env: Any, agents: list[str]) -> dict[str, tuple[float, float, fl
     return None if poses is None else {a: tuple(map(float, poses[a])) for a in agents}
 
 
+def messages_sent_now(env: Any) -> int:
+    """Messages the step just taken sent with latency L: they fill ring slot step_count mod L
+    (env.core.inflight, see BatchedExplorationEnv)."""
+    latency = int(getattr(env.config, "comm_latency", 0))
+    valid = getattr(getattr(env, "core", None), "inflight_valid", None)
+    if latency == 0 or valid is None:
+        return 0
+    return int(np.count_nonzero(valid[0, int(env.step_count) % latency]))
+
+
 class Episode:
     """Readouts of one episode, from its reset on; `record` adds one step."""
 
@@ -31,6 +41,8 @@ class Episode:
         self.done = False
         self.done_step: int | None = None  # the step it finished at
         self.comm_actions = 0  # comm actions taken so far, all agents
+        self.lost_links = 0  # links in range that failed, summed over the steps (comm_loss)
+        self.late_sent = 0  # messages sent with latency (comm_latency), landed or not
         self.rewards = np.zeros(n)
         self.returns = np.zeros(n)
         self.last_actions = ["-"] * n
@@ -54,6 +66,7 @@ class Episode:
         idx = {a: i for i, a in enumerate(agents)}
         pairs = {tuple(sorted((idx[a], idx[b]))) for a in agents for b in infos.get(a, {}).get("merged_with", [])}
         self.merge_pairs = sorted(pairs)
+        self._count_comm(env)
         self.done = all(terms.get(a, False) or truncs.get(a, False) for a in agents)
         if self.done and self.done_step is None:
             self.done_step = int(env.step_count)
@@ -67,3 +80,9 @@ class Episode:
         if poses is not None and self.pose_trails is not None:
             for a, p in poses.items():
                 self.pose_trails[a].append(p)
+
+    def _count_comm(self, env: Any) -> None:
+        failed = getattr(env, "failed_links", None)
+        if failed is not None:
+            self.lost_links += int(np.count_nonzero(np.triu(np.asarray(failed), 1)))
+        self.late_sent += messages_sent_now(env)

@@ -39,6 +39,7 @@ class PanelActions(LabActions, Protocol):
     def choose_policy(self, client: Any, spec: str) -> None: ...
     def set_world(self, client: Any, world: str) -> None: ...
     def set_study_case(self, client: Any, case: int) -> None: ...
+    def set_comm(self, client: Any, loss: Any = None, latency: Any = None, bandwidth: Any = None) -> None: ...
     def all_communicate(self, client: Any) -> None: ...
     def set_always_comm(self, client: Any, on: bool) -> None: ...
     def force_comm(self, client: Any, agent: str) -> None: ...
@@ -55,6 +56,21 @@ class PanelActions(LabActions, Protocol):
     def upload_arena(self, client: Any, name: str, content: bytes) -> None: ...
     def set_recording(self, client: Any, on: bool) -> None: ...
     def export_recording(self, client: Any) -> None: ...
+
+
+COMM_LATENCY_MAX = 50  # steps (the slider; EnvConfig allows up to max_steps)
+COMM_BANDWIDTH_MAX = 2500  # cells per exchange (the slider; 50 x 50 arena)
+
+
+def comm_readout(snap: Snapshot) -> str:
+    """The comm knobs and what they did this episode; empty while every knob is 0 (the paper's
+    instant, lossless exchange)."""
+    if not (snap.comm_loss or snap.comm_latency or snap.comm_bandwidth):
+        return ""
+    flying = 0 if snap.in_flight is None else int(snap.in_flight.sum())
+    bw = snap.comm_bandwidth or "all"
+    return (f"<br>\n<b>Comm</b> loss {snap.comm_loss:g} · latency {snap.comm_latency} · bandwidth {bw} · "
+            f"<b>lost links</b> {snap.lost_links} · <b>late</b> {snap.late_sent} sent, {flying} in flight")
 
 
 def _swatch(rgb: Any) -> str:
@@ -117,6 +133,12 @@ class Panels:
             self.world = gui.add_dropdown("World", worlds, initial_value=snap.world)
             self.case = gui.add_dropdown("Study case", tuple(map(str, STUDY_CASES)), initial_value=str(snap.study_case))
             self.seed = gui.add_number("Seed", initial_value=snap.seed, min=0, step=1)
+            # The env's comm knobs (restart the episode on the same arena); bandwidth 0: unlimited.
+            self.comm_loss = gui.add_slider("Comm loss", min=0.0, max=1.0, step=0.05, initial_value=snap.comm_loss)
+            self.comm_latency = gui.add_slider("Comm latency (steps)", min=0, max=COMM_LATENCY_MAX, step=1,
+                                               initial_value=snap.comm_latency)
+            self.comm_bandwidth = gui.add_slider("Comm bandwidth (cells, 0 = all)", min=0, max=COMM_BANDWIDTH_MAX,
+                                                 step=50, initial_value=snap.comm_bandwidth)
             self.new_arena = gui.add_button("New random arena", icon=viser.Icon.DICE)
 
         self.lab = LabPanel(gui, snap, actions, policies, watch)
@@ -232,6 +254,9 @@ class Panels:
         self.world.on_update(user(lambda e: act.set_world(e.client, self.world.value)))
         self.case.on_update(user(lambda e: act.set_study_case(e.client, int(self.case.value))))
         self.seed.on_update(user(lambda e: act.new_arena(e.client, self.seed.value)))
+        self.comm_loss.on_update(user(lambda e: act.set_comm(e.client, loss=float(self.comm_loss.value))))
+        self.comm_latency.on_update(user(lambda e: act.set_comm(e.client, latency=int(self.comm_latency.value))))
+        self.comm_bandwidth.on_update(user(lambda e: act.set_comm(e.client, bandwidth=int(self.comm_bandwidth.value))))
         self.always.on_update(user(lambda e: act.set_always_comm(e.client, self.always.value)))
         self.record.on_update(user(lambda e: act.set_recording(e.client, self.record.value)))
         for h in (self.overlay, self.overlay_agent, self.squares, self.drag, self.edit_boxes, self.click_edits,
@@ -275,7 +300,8 @@ class Panels:
                      f"{_HTML_BOX}<b>Step</b> {snap.step} · {status}<br>\n"
                      f"<b>Team coverage</b> {_pct(snap.team_coverage)} · <b>J</b> {snap.jaccard:.3f} · "
                      f"<b>D_shared</b> {snap.d_shared}<br>\n"
-                     f"<b>Edits</b> {snap.edits} · seed {snap.seed} · case {snap.study_case}{forced}</div>")
+                     f"<b>Edits</b> {snap.edits} · seed {snap.seed} · case {snap.study_case}{forced}"
+                     f"{comm_readout(snap)}</div>")
         self._set_html("runs", self.runs_readout, runs_html(snap))
         self.lab.update(snap)
         main, snap = snap, snap.runs[snap.selected]  # the agent folders show the selected run
@@ -338,6 +364,9 @@ class Panels:
         for i, a in enumerate(snap.agents):
             self.manual[i].value = self.action_names[snap.manual_actions[i]]
         self.case.value = str(snap.study_case)
+        self.comm_loss.value = snap.comm_loss
+        self.comm_latency.value = snap.comm_latency
+        self.comm_bandwidth.value = snap.comm_bandwidth
         self.always.value = snap.always_comm
         self.world.value = snap.world
         if snap.policy in self.policy.options:

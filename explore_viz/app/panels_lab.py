@@ -29,8 +29,11 @@ class LabActions(Protocol):
 
 
 def run_line(i: int, run: Snapshot) -> str:
-    """One run's readout: step, coverage, J, D_shared, comm actions so far, when it finished."""
+    """One run's readout: step, coverage, J, D_shared, comm actions so far, lost links and late
+    messages (comm knobs on), when it finished."""
     done = f" · <b>done at step {run.done_step}</b>" if run.done_step is not None else ""
+    if run.comm_loss or run.comm_latency or run.comm_bandwidth:  # the comm knobs (#19) are on
+        done = f" · lost links {run.lost_links} · late {run.late_sent}{done}"
     return (f'<div data-run="{i}"><span style="color:{RUN_STROKES[i % len(RUN_STROKES)]}">&#9632;</span> '
             f"<b>{html.escape(run.run_name)}</b> · step {run.step} · coverage {100.0 * run.team_coverage:.1f} % · "
             f"J {run.jaccard:.3f} · D_shared {run.d_shared} · comm {run.comm_actions}{done}</div>")

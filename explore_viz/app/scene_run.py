@@ -13,7 +13,7 @@ from explore_viz.app.geometry import BLOCK_HEIGHT, box_mesh, grid_heading, path_
 from explore_viz.app.images import palette_png
 from explore_viz.app.snapshot import WORLD_GRID, Snapshot
 from explore_viz.app.viser_png import set_png
-from explore_viz.palette import AGENT_COLORS, MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color
+from explore_viz.palette import AGENT_COLORS, FAILED_LINK_COLOR, MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color
 
 OVERLAY_SCALE = 8  # px per cell on the ground image
 COPY_OVERLAY_SCALE = 4  # ... of runs 1..3: a quarter of the pixels to encode (~0.2 instead of ~0.8 ms)
@@ -25,6 +25,36 @@ UNKNOWN_BLOCK = (214, 219, 230)
 BLOCK_MATERIAL = "toon3"
 LINE_PX = {"trajectory": 2.5, "detection": 3.0, "comm": 1.5, "link": 3.0, "merge": 7.0}
 SCAN_BEAMS = 360  # LDS-01: one beam per degree
+DASHES = 8  # a failed link is drawn as this many short segments (dashed)
+FLIGHT_MARKER_STEP = 0.12  # m between the stacked markers of the messages in flight to one agent
+
+
+def dashed_segments(a: np.ndarray, b: np.ndarray, dashes: int = DASHES) -> np.ndarray:
+    """float32 [dashes, 2, 3]: every other piece of the line a -> b cut into 2 * dashes - 1."""
+    t = np.arange(2 * dashes - 1, dtype=np.float32) / (2 * dashes - 1)
+    step = 1.0 / (2 * dashes - 1)
+    starts = t[::2, None] * (b - a) + a
+    return np.stack([starts, starts + step * (b - a)], axis=1).astype(np.float32)
+
+
+def failed_link_segments(snap: Snapshot, centres: np.ndarray) -> np.ndarray:
+    """float32 [K, 2, 3]: the dashes of every link that failed this step (K = 0 when none)."""
+    if snap.failed_links is None or snap.comm_loss <= 0:
+        return np.zeros((0, 2, 3), np.float32)
+    n = len(snap.agents)
+    pieces = [dashed_segments(centres[i], centres[j]) for i in range(n) for j in range(i + 1, n)
+              if snap.failed_links[i, j]]
+    return np.concatenate(pieces) if pieces else np.zeros((0, 2, 3), np.float32)
+
+
+def flight_markers(snap: Snapshot, centres: np.ndarray) -> np.ndarray:
+    """float32 [M, 3]: one marker per message in flight, stacked above its receiver (the env
+    keeps a message per receiver and send step, without a single sender to draw it from)."""
+    if snap.in_flight is None:
+        return np.zeros((0, 3), np.float32)
+    pts = [centres[k] + (0.0, 0.0, 0.6 + FLIGHT_MARKER_STEP * m)
+           for k, count in enumerate(snap.in_flight) for m in range(int(count))]
+    return np.asarray(pts, np.float32).reshape(-1, 3)
 
 
 def overlay_index(snap: Snapshot, kind: str, agent: int) -> tuple[np.ndarray, np.ndarray]:
@@ -97,6 +127,8 @@ class RunLayer:
                                           thickness=LINE_PX["link"], thickness_units="screen")
         self.merges = sc.add_line_segments(f"{p}/network/merges", empty, np.zeros_like(empty, np.uint8),
                                            thickness=LINE_PX["merge"], thickness_units="screen")
+        self.failed: Any = None  # dashed failed links, made on first need (knobs at 0: no node)
+        self.flight: Any = None  # markers of the messages in flight, likewise
 
     def remove(self) -> None:
         """Drop every node of this run (a run that is closed)."""
@@ -234,3 +266,26 @@ class RunLayer:
                 mp[s, :, 2] = 0.36
         self.edges.points, self.edges.colors = lp, lc
         self.merges.points, self.merges.colors = mp, mc
+        self._draw_comm(snap, centres)
+
+    def _draw_comm(self, snap: Snapshot, centres: np.ndarray) -> None:
+        """Failed links dashed (comm_loss > 0) and the messages in flight (comm_latency > 0)."""
+        dashes = failed_link_segments(snap, centres)
+        dashes[:, :, 2] = 0.32
+        if len(dashes) or self.failed is not None:
+            if self.failed is None:
+                self.failed = self.scene.add_line_segments(
+                    f"{self.prefix}/network/failed_links", np.zeros((1, 2, 3), np.float32), FAILED_LINK_COLOR,
+                    thickness=LINE_PX["link"], thickness_units="screen")
+            self.failed.visible = len(dashes) > 0
+            if len(dashes):
+                self.failed.points = dashes
+        markers = flight_markers(snap, centres)
+        if len(markers) or self.flight is not None:
+            if self.flight is None:
+                self.flight = self.scene.add_point_cloud(
+                    f"{self.prefix}/network/in_flight", np.zeros((1, 3), np.float32), MERGE_COLOR,
+                    point_size=0.1, point_shape="diamond")
+            self.flight.visible = len(markers) > 0
+            if len(markers):
+                self.flight.points = markers  # one colour for all: any count of points

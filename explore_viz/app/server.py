@@ -258,6 +258,9 @@ class App:
     def set_study_case(self, client: Any, case: int) -> None:
         self.act(client, self.session.set_study_case, case)
 
+    def set_comm(self, client: Any, loss: Any = None, latency: Any = None, bandwidth: Any = None) -> None:
+        self.act(client, lambda: self.session.set_comm(loss, latency, bandwidth))
+
     def all_communicate(self, client: Any) -> None:
         def now() -> None:
             if not self.session.all_communicate_now():

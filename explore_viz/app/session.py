@@ -287,6 +287,20 @@ class Session:
             self.config = dataclasses.replace(self.config, study_case=case)
             self.reset()  # rebuilds the policy for the new config
 
+    def set_comm(self, loss: Any = None, latency: Any = None, bandwidth: Any = None) -> None:
+        """Change the communication knobs (None: keep) and restart the episode on the same arena
+        and starts; a bad value is refused (UserError) and nothing changes."""
+        changes = {k: v for k, v in (("comm_loss", loss), ("comm_latency", latency),
+                                     ("comm_bandwidth", bandwidth)) if v is not None}
+        with self.lock:
+            old = self.config
+            try:
+                self.config = dataclasses.replace(old, **changes)  # EnvConfig checks the ranges
+                self.reset()
+            except ValueError as err:
+                self.config = old
+                raise UserError(str(err)) from err
+
     def set_world(self, world: str) -> None:
         if world not in (WORLD_GRID, WORLD_TURTLEBOT):
             raise UserError(f"unknown world {world!r}: use grid or turtlebot")
@@ -567,4 +581,5 @@ class Session:
                 [(b.x, b.y, b.w, b.h, b.yaw) for b in self.world_data.boxes],
                 recording=rec.active, record_path=rec.path, recorded=rec.last is not None,
                 run_name=run.name, comm_actions=ep.comm_actions, done_step=ep.done_step,
+                lost_links=ep.lost_links, late_sent=ep.late_sent,
             )

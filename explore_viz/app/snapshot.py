@@ -86,6 +86,14 @@ class Snapshot:
     run_name: str = "run"  # this run's label (compare / fork)
     comm_actions: int = 0  # comm actions taken so far, all agents
     done_step: int | None = None  # the step this run finished at
+    # Communication that can fail (EnvConfig comm_loss / comm_latency / comm_bandwidth).
+    comm_loss: float = 0.0
+    comm_latency: int = 0
+    comm_bandwidth: int = 0
+    failed_links: np.ndarray | None = None  # bool [N, N]: links in range that failed this step
+    in_flight: np.ndarray | None = None  # int [N]: messages on their way to each receiver
+    lost_links: int = 0  # failed links summed over this episode's steps
+    late_sent: int = 0  # messages sent with latency this episode (landed or still in flight)
     others: list[Snapshot] = dataclasses.field(default_factory=list)  # runs 1.. (compare / fork)
     selected: int = 0  # the run whose agents the per-agent panels show
 
@@ -112,4 +120,22 @@ def env_fields(env: SimEnv, agents: list[str]) -> dict[str, Any]:
         "jaccard": float(metrics.mean_jaccard(maps[:, 0])), "d_shared": int(env.d_shared),
         "robot_poses": dict(poses) if poses is not None else None,
         "scans": None if scans is None else np.stack([np.asarray(scans[a], dtype=np.float32) for a in agents]),
+        "failed_links": failed_links_of(env), "in_flight": in_flight_of(env),
+        "comm_loss": float(env.config.comm_loss), "comm_latency": int(env.config.comm_latency),
+        "comm_bandwidth": int(env.config.comm_bandwidth),
     }
+
+
+def failed_links_of(env: Any) -> np.ndarray | None:
+    """bool [N, N] copy of the links that failed this step, or None for an env without them."""
+    failed = getattr(env, "failed_links", None)
+    return None if failed is None else np.asarray(failed, dtype=bool).copy()
+
+
+def in_flight_of(env: Any) -> np.ndarray | None:
+    """int [N]: messages in flight to each receiver (the env keeps one per receiver and send
+    step, the union of its group's maps: no single sender), or None without latency."""
+    valid = getattr(getattr(env, "core", None), "inflight_valid", None)
+    if valid is None or int(getattr(env.config, "comm_latency", 0)) == 0:
+        return None
+    return np.asarray(valid[0]).sum(axis=0).astype(int)
