@@ -831,3 +831,45 @@ def test_failed_link_colour_in_app_images_and_recording_classes():
     rgb = decode_png(map_image(tx, None, (0, 0, 0), transmission=True, scale=1))
     assert tuple(rgb[19 - 5, 8]) == tuple(TX_COLORS[4]) == FAILED_LINK_COLOR  # flipped: +y up
     assert TRANSMISSION_CLASSES[4][:2] == (4, "failed link")
+
+
+def test_entity_prefix_puts_every_entity_under_it_and_runs_merge_into_one_recording(tmp_path):
+    """Two runs, one Recorder each (one recording id, prefixes /runs/a and /runs/b; one writer in
+    its own process, one in this one), merged into one file: one recording whose two entity trees
+    each hold their run's team coverage at every step."""
+    import uuid
+
+    from explore_viz.record import merge_rrd
+
+    rid = str(uuid.uuid4())
+    histories = {}
+    files = []
+    for run, seed, background in (("a", 1, True), ("b", 2, False)):
+        path = tmp_path / f"{run}.rrd"
+        rec = Recorder(path, flush_steps=4, background=background, entity_prefix=f"/runs/{run}", recording_id=rid)
+        rec, histories[run], _ = _run(path, 10, forced=False, seed=seed, rec=rec)
+        rec.close()
+        files.append(path)
+    one = read_recording(files[0])
+    assert all(p.startswith("/runs/a/") or p == "/runs/a" for p in one if p != "/__properties"), sorted(one)
+    assert {"/runs/a/arena", "/runs/a/agents", "/runs/a/arena/ground_truth", "/runs/a/events",
+            "/runs/a/agents/agent_0/transmission", "/runs/a/metrics/team_coverage"} <= set(one)
+    merged = tmp_path / "merged.rrd"
+    merged.write_bytes(merge_rrd([f.read_bytes() for f in files]))
+    data = read_recording(merged)
+    for run, history in histories.items():
+        team = data[f"/runs/{run}/metrics/team_coverage"].rows_with(SCALARS)
+        assert [s for s, _ in team] == list(range(len(history)))
+        np.testing.assert_allclose([float(np.ravel(v)[0]) for _, v in team], [h["team"] for h in history])
+    assert histories["a"][-1]["team"] != histories["b"][-1]["team"]  # two different runs
+    assert not any(p.startswith(("/arena", "/agents", "/metrics", "/events")) for p in data)
+    if RERUN_CLI.exists():
+        out = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(merged)], capture_output=True, text=True,
+                             timeout=60)
+        assert out.returncode == 0, out.stderr
+
+
+def test_entity_prefix_must_be_a_path(tmp_path):
+    for bad in ("runs/a", "/runs/a/"):
+        with pytest.raises(ValueError, match="entity_prefix"):
+            Recorder(tmp_path / "x.rrd", entity_prefix=bad)

@@ -85,10 +85,11 @@ Reading back: ``explore_viz.record.readback.read_recording(path)`` (rerun's ``Rr
 """
 
 from explore_viz.record.blueprint import build_blueprint
-from explore_viz.record._files import check_writable
+from explore_viz.record._files import check_writable, merge_rrd
 from explore_viz.record.recorder import APP_ID, Recorder
 
-__all__ = ["APP_ID", "RecordArgs", "Recorder", "bench_record", "build_blueprint", "check_writable", "run_record"]
+__all__ = ["APP_ID", "RecordArgs", "Recorder", "bench_record", "build_blueprint", "check_writable", "merge_rrd",
+           "run_record"]
 
 
 def __getattr__(name: str):  # the CLI and benchmark pull in the env/policies only when asked for

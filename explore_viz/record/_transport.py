@@ -59,7 +59,8 @@ class ProcessSink:
     blocks_per_shape = 2
     shared = True
 
-    def __init__(self, path: str, app_id: str, name: str | None, recording_id: str) -> None:
+    def __init__(self, path: str, app_id: str, name: str | None, recording_id: str,
+                 entity_prefix: str = "") -> None:
         import socket
         from multiprocessing.connection import Connection
 
@@ -79,7 +80,7 @@ class ProcessSink:
         self._synced = 0
         self._error: str | None = None
         self._closed = False
-        self._send(("open", path, app_id, name, recording_id))
+        self._send(("open", path, app_id, name, recording_id, entity_prefix))
 
     @property
     def pid(self) -> int:

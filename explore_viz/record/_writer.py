@@ -27,9 +27,11 @@ from explore_viz.record import style
 class Writer:
     """A rerun stream to a file (``path``) or to memory (``path=None``, see ``drain``)."""
 
-    def __init__(self, path: str | None, app_id: str, name: str | None, recording_id: str) -> None:
+    def __init__(self, path: str | None, app_id: str, name: str | None, recording_id: str,
+                 entity_prefix: str = "") -> None:
         self.path = path
         self.name = name
+        self.prefix = entity_prefix  # put before every entity path ("" or "/runs/<name>")
         self._rec = rr.RecordingStream(app_id, recording_id=recording_id)
         self._rec.set_log_time_enabled(False)  # only our timelines: step (and sim_time)
         self._memory: Any = None
@@ -46,7 +48,7 @@ class Writer:
     def _attach(self, agents: list[str], n: int, scans: bool, comm: bool = False) -> None:
         """Attach the sink at the first episode, with a default blueprint for these agents."""
         key = (tuple(agents), n, scans, comm)
-        bp = build_blueprint(agents, n, scans=scans, comm=comm) if key != self._blueprint_key else None
+        bp = build_blueprint(agents, n, scans=scans, comm=comm, prefix=self.prefix) if key != self._blueprint_key else None
         if not self._attached:
             if self.path is None:
                 self._memory = self._rec.memory_recording()
@@ -56,8 +58,8 @@ class Writer:
             if self.name:
                 self._rec.send_recording_name(self.name)
             ctx = map_context()
-            self._rec.log("/arena", ctx, static=True)
-            self._rec.log("/agents", ctx, static=True)
+            self._rec.log(self.prefix + "/arena", ctx, static=True)
+            self._rec.log(self.prefix + "/agents", ctx, static=True)
             self._attached = True
         elif bp is not None:  # agents or size changed between episodes
             self._rec.send_blueprint(bp, make_active=True, make_default=True)
@@ -105,18 +107,18 @@ class Writer:
         rec.set_time("step", sequence=meta.t0)
         if meta.has_sim_time:
             rec.set_time("sim_time", duration=float(meta.sim_time))
-        rec.log("/arena/ground_truth", rr.SegmentationImage(np.ascontiguousarray(meta.arena[::-1]),
+        rec.log(self.prefix + "/arena/ground_truth", rr.SegmentationImage(np.ascontiguousarray(meta.arena[::-1]),
                                                             draw_order=style.DRAW_GROUND_TRUTH))
         key = (tuple(meta.agents), meta.n, meta.detection_pad, meta.comm_pad, meta.has_scans, meta.has_poses,
                meta.lossy, meta.latency)
         if key != self._constants_key:  # unchanged since the last episode: still in effect (latest-at)
             for path, arch in episode_constants(*key):
-                rec.log(path, arch)
+                rec.log(self.prefix + path, arch)
             self._constants_key = key
         if self._episodes == 1:
             tctx = transmission_context()
             for a in meta.agents:
-                rec.log(f"/agents/{a}/transmission", tctx, static=True)
+                rec.log(f"{self.prefix}/agents/{a}/transmission", tctx, static=True)
         rec.reset_time()
 
     # --- rows
@@ -134,7 +136,7 @@ class Writer:
 
         def send(path: str, rows: np.ndarray, columns: list[Any]) -> None:
             indexes = time_columns(steps[rows], None if sims is None else sims[rows])
-            rr.send_columns(path, indexes=indexes, columns=columns, recording=self._rec, strict=True)
+            rr.send_columns(self.prefix + path, indexes=indexes, columns=columns, recording=self._rec, strict=True)
             # Held until the next block: releasing numpy-backed arrow memory takes the GIL, and if
             # rerun's file thread dropped the last reference it would wait for the GIL of the thread
             # building rows, many times a block (profiled in-process: ~20 % of the recording's CPU).

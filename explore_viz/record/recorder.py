@@ -61,13 +61,18 @@ class Recorder:
     writer in a process of its own (``background=False`` keeps it in this one; so does a lack
     of free shared memory), so recording costs the stepping process little more than the copy.
     A crash loses at most the steps since the last hand-off; ``close`` (also run at interpreter
-    exit and on SIGTERM/SIGHUP) writes the footer. Thread-safe (one lock); every row carries
+    exit and on SIGTERM/SIGHUP) writes the footer. ``entity_prefix`` (e.g. ``"/runs/a"``) puts
+    every entity path (and the blueprint's views) under it; Recorders of one ``recording_id``
+    with a prefix each can be merged (``merge_rrd``) into one recording of several runs. Thread-safe (one lock); every row carries
     explicit times, so any thread may call it.
     """
 
     def __init__(self, path: str | os.PathLike[str] | None, app_id: str = APP_ID, *,
                  name: str | None = None, flush_steps: int = 256, flush_seconds: float = 1.0,
-                 background: bool | None = None) -> None:
+                 background: bool | None = None, entity_prefix: str = "",
+                 recording_id: str | None = None) -> None:
+        if entity_prefix and (not entity_prefix.startswith("/") or entity_prefix.endswith("/")):
+            raise ValueError(f"entity_prefix must start with '/' and not end with one, got {entity_prefix!r}")
         self.path: Path | None = None if path is None else check_writable(path)
         if flush_steps < 1:
             raise ValueError(f"flush_steps must be >= 1, got {flush_steps}")
@@ -80,12 +85,15 @@ class Recorder:
         if background is None:  # files: a writer process, when shared memory has room for its blocks
             background = self.path is not None and shared_memory_room() >= SHM_ROOM_NEEDED
         self.background = bool(background)
-        recording_id = str(uuid.uuid4())
+        # several Recorders given one recording_id (one entity_prefix each) merge into one recording
+        recording_id = recording_id or str(uuid.uuid4())
+        self.entity_prefix = entity_prefix
         self._writer: Writer | None = None
         if self.background:
-            self._sink: Any = ProcessSink(str(self.path), app_id, name, recording_id)
+            self._sink: Any = ProcessSink(str(self.path), app_id, name, recording_id, entity_prefix)
         else:
-            self._writer = Writer(None if self.path is None else str(self.path), app_id, name, recording_id)
+            self._writer = Writer(None if self.path is None else str(self.path), app_id, name, recording_id,
+                                  entity_prefix)
             self._sink = InlineSink(self._writer)
         self._lock = threading.RLock()
         self._last_flush = time.monotonic()

@@ -4,7 +4,8 @@ Started by ``Recorder`` (``_transport.ProcessSink``) with one end of a socket pa
 plain-data messages (``multiprocessing.connection`` framing, pickles built by the recorder
 only) and reads the captured steps from the recorder's shared-memory blocks:
 
-- ``("open", path, app_id, name, recording_id)``: the rerun stream (file sink at the first reset);
+- ``("open", path, app_id, name, recording_id, entity_prefix)``: the rerun stream (file sink at the
+  first reset; every entity path under ``entity_prefix``);
 - ``("block", shm_name, key)``: attach a block;
 - ``("reset", meta)``: start an episode;
 - ``("rows", shm_name, count, end, notes)``: turn the block's steps into rows (``end``, ``notes``:
@@ -62,8 +63,8 @@ def serve(conn: Connection) -> int:
                 _, name, key = msg
                 blocks[name] = Block(*key, shm_name=name)
             elif kind == "open":
-                _, path, app_id, name, recording_id = msg
-                writer = Writer(path, app_id, name, recording_id)
+                _, path, app_id, name, recording_id, entity_prefix = msg
+                writer = Writer(path, app_id, name, recording_id, entity_prefix)
             elif kind == "sync":
                 if writer is not None:
                     writer.sync()
