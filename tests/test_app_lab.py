@@ -312,3 +312,38 @@ def test_serve_refuses_a_bad_watch_folder_or_compare_before_starting(tmp_path: P
         run_serve(ServeArgs(port=0, watch=str(tmp_path)))
     with pytest.raises(UserError, match="2 to 4 policies"):
         run_serve(ServeArgs(port=0, policy="random", compare="random"))
+
+
+@pytest.mark.parametrize("to_file", [True, False])
+def test_compare_session_records_every_run_under_runs_name(tmp_path: Path, to_file: bool) -> None:
+    """A compare session of 2 runs recorded for 5 steps (and a fork made after 3, recorded from its first step on): one
+    recording with a /runs/<name> tree per run, each holding its run's team coverage per step."""
+    from explore_viz.record.readback import read_recording
+
+    s = Session(policy="random", seed=3, grid_size=20)
+    s.compare(["random", "frontier"])
+    out = tmp_path / "cmp.rrd"
+    s.start_recording(str(out) if to_file else None)
+    for _ in range(3):
+        assert s.step()
+    s.fork(0)
+    for _ in range(2):
+        assert s.step()
+    snap = s.snapshot()
+    s.stop_recording()
+    if to_file:
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["cmp.rrd"]  # the runs' files merged
+    else:
+        out.write_bytes(s.recording_bytes())
+    data = read_recording(out)
+    assert not any(p.startswith(("/arena", "/agents", "/metrics", "/events")) for p in data)
+    names = {"random": "random", "frontier": "frontier"}
+    for run in snap.runs[:2]:
+        team = data[f"/runs/{names[run.run_name]}/metrics/team_coverage"].rows_with("Scalars:scalars")
+        assert [s for s, _ in team] == list(range(6))
+        np.testing.assert_allclose([float(np.ravel(v)[0]) for _, v in team], run.history["team"])
+    fork = [p for p in data if p.startswith("/runs/") and p.endswith("/metrics/team_coverage")]
+    assert len(fork) == 3  # the fork joins the recording at its first step
+    (fork_path,) = set(fork) - {"/runs/random/metrics/team_coverage", "/runs/frontier/metrics/team_coverage"}
+    steps = [s for s, _ in data[fork_path].rows_with("Scalars:scalars")]
+    assert steps == [4, 5]

@@ -154,7 +154,7 @@ class Session:
         for r in self.runs:
             if r.policy is not None:
                 r.policy.reset()
-        self.recording.log_reset(env, infos)
+        self.recording.log_reset(env, infos, self.runs)
         self.arena_version += 1
         self.step_version += 1
 
@@ -207,7 +207,7 @@ class Session:
             if self.done:
                 self.playing = False
                 return False
-            for k, run in enumerate(self.runs):
+            for run in self.runs:
                 if run.episode.done:
                     continue  # a finished run waits for the others
                 actions = self._actions(run)
@@ -215,8 +215,7 @@ class Session:
                 run.obs = obs
                 run.forced.clear()
                 run.episode.record(run.env, actions, rewards, terms, truncs, infos)
-                if k == 0:
-                    self.recording.log_step(run.env, actions, rewards, infos, terms, truncs, obs)
+                self.recording.log_step(run.env, actions, rewards, infos, terms, truncs, obs, run)
             if self.done:
                 self.playing = False
             self.step_version += 1
@@ -459,7 +458,7 @@ class Session:
         The episode so far is not replayed: the recording starts at the current state.
         """
         with self.lock:
-            self.recording.start(self.env, path)
+            self.recording.start(self.runs, path)
 
     def stop_recording(self) -> None:
         """Finish the recording (file footer written); it stays exportable."""
