@@ -296,6 +296,16 @@ def test_turtlebot_world_boxes(tmp_path: Path) -> None:
     assert s.snapshot().pose_trails[0].shape == (2, 3)
 
 
+def test_world_dropdown_lists_shipped_worlds(app) -> None:
+    """The World dropdown offers the grid and every shipped TurtleBot3 world, and shows the
+    one chosen."""
+    assert list(app.panels.world.options) == ["grid", "turtlebot", "turtlebot:paper-noisy", "turtlebot:rooms",
+                                              "turtlebot:warehouse"]
+    app.session.set_world("turtlebot:rooms")
+    app.panels.sync_inputs(app.session.snapshot())
+    assert app.panels.world.value == "turtlebot:rooms"
+
+
 def test_drag_start_snaps_to_cell(app) -> None:
     app.drag_start(None, "agent_2", 5.3, 7.9)  # metres -> cell (y 15, x 10)
     assert app.session.starts[2] == (15, 10)

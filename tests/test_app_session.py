@@ -378,3 +378,29 @@ def test_world_bytes_round_trip(tmp_path: Path) -> None:
     with pytest.raises(UserError, match="world.json: box 0"):
         other.load_arena_bytes("world.json", b'{"boxes": [{"x": 1}]}')
     assert other.snapshot().boxes == boxes  # JSON floats round-trip exactly
+
+
+def test_world_choice_loads_that_shipped_world() -> None:
+    """The World dropdown's "turtlebot:rooms" loads static/worlds/rooms.json (its boxes and
+    setup 1 starts); "turtlebot" stays the paper's world; a bad name changes nothing."""
+    from explore_viz.paths import STATIC_DIR
+    from explore_viz.robots import load_world
+
+    rooms = json.loads((STATIC_DIR / "worlds" / "rooms.json").read_text())
+    paper = json.loads((STATIC_DIR / "worlds" / "paper.json").read_text())
+    s = Session(policy="manual", seed=0)
+    s.set_world("turtlebot:rooms")
+    snap = s.snapshot()
+    assert (snap.world, snap.world_choice) == ("turtlebot", "turtlebot:rooms")
+    assert len(snap.boxes) == len(rooms["boxes"]) == 22
+    assert snap.boxes[0][:2] == (rooms["boxes"][0]["x"], rooms["boxes"][0]["y"])
+    assert s.starts == load_world("rooms").start_cells(1)
+    with pytest.raises(UserError, match="unknown world 'turtlebot:nowhere'"):
+        s.set_world("turtlebot:nowhere")
+    assert s.snapshot().world_choice == "turtlebot:rooms" and len(s.world_data.boxes) == 22
+    s.set_world("turtlebot")
+    assert s.snapshot().world_choice == "turtlebot" and len(s.snapshot().boxes) == len(paper["boxes"]) == 6
+    s.set_world("grid")
+    assert s.snapshot().world_choice == "grid" and s.snapshot().boxes == []
+    assert Session(policy="manual", seed=0, world="turtlebot:warehouse").snapshot().world_choice \
+        == "turtlebot:warehouse"

@@ -114,7 +114,7 @@ class Panels:
             self.speed = gui.add_slider("Speed (steps/s)", min=1, max=60, step=1, initial_value=_slider_speed(snap.speed))
             choices = policies if snap.policy in policies else [snap.policy, *policies]
             self.policy = gui.add_dropdown("Policy", choices, initial_value=snap.policy)
-            self.world = gui.add_dropdown("World", worlds, initial_value=snap.world)
+            self.world = gui.add_dropdown("World", worlds, initial_value=snap.world_choice)
             self.case = gui.add_dropdown("Study case", tuple(map(str, STUDY_CASES)), initial_value=str(snap.study_case))
             self.seed = gui.add_number("Seed", initial_value=snap.seed, min=0, step=1)
             self.new_arena = gui.add_button("New random arena", icon=viser.Icon.DICE)
@@ -339,7 +339,7 @@ class Panels:
             self.manual[i].value = self.action_names[snap.manual_actions[i]]
         self.case.value = str(snap.study_case)
         self.always.value = snap.always_comm
-        self.world.value = snap.world
+        self.world.value = snap.world_choice
         if snap.policy in self.policy.options:
             self.policy.value = snap.policy
         self.record_status.content = record_text(snap)

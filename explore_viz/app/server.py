@@ -26,8 +26,9 @@ from explore_viz.app.policies import policy_choices
 from explore_viz.app.scene import ArenaEdits, SceneView, ViewOptions
 from explore_viz.app.session import Session
 from explore_viz.app.settings import checked_scene_hz
-from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT
+from explore_viz.app.snapshot import WORLD_GRID
 from explore_viz.app.watch import POLL_S, TrainingWatch, checked_watch_folder, describe, training_curve
+from explore_viz.app.worlds import available_worlds
 from explore_viz.env.config import check_study_case
 from explore_viz.errors import UserError
 
@@ -88,14 +89,6 @@ def check_listen(host: str, port: int) -> None:
     if problem is not None and problem.errno == errno.EACCES:
         raise UserError(f"--port {port}: not allowed to listen on it ({why})")
     raise UserError(f"--host {host}: this machine cannot listen on that address ({why})")
-
-
-def available_worlds() -> list[str]:
-    try:
-        from explore_viz.robots import TurtleBotEnv  # noqa: F401
-    except ImportError:
-        return [WORLD_GRID]
-    return [WORLD_GRID, WORLD_TURTLEBOT]
 
 
 class App:

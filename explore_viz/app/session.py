@@ -3,7 +3,8 @@
 One `Session` owns the environment, the policy, the edited arena and the per-step history.
 Every public method takes `self.lock`, so the simulation thread and the GUI request threads
 can call it concurrently. The view reads a `Snapshot` (copied arrays) and never touches the env.
-Edits are computed by `layout`, files by `arena_files`, the recording by `recording`.
+Edits are computed by `layout` and applied by `session_edit`, files read by `arena_files`, the
+recording kept by `recording`, compare / fork by `runs`.
 
 Design decisions (where the issue is silent):
 - An arena or start edit restarts the episode at step 0 with the edited arena: maps learned
@@ -23,22 +24,20 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import os
 import threading
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 import explore_viz.app.arena_files as arena_files
-import explore_viz.app.layout as layout
 from explore_viz.app.episode import Episode
-from explore_viz.app.layout import EditRefused, check_layout
 from explore_viz.app.policies import default_policy, make_policy
 from explore_viz.app.recording import SessionRecording
-from explore_viz.app.runs import MAX_RUNS, Run, forked, run_name
+from explore_viz.app.runs import Run, RunsControl, run_name
+from explore_viz.app.session_edit import LayoutEditing
 from explore_viz.app.settings import checked_seed, checked_speed
 from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT, SimEnv, Snapshot, env_fields
+from explore_viz.app.worlds import parse_world_choice, world_choice
 from explore_viz.env import EnvConfig, ExplorationEnv
 from explore_viz.env.config import check_study_case
 from explore_viz.env.grid import COMM, N_ACTIONS, STAY
@@ -47,7 +46,7 @@ from explore_viz.errors import UserError
 APP_MAX_STEPS = 1000
 
 
-class Session:
+class Session(LayoutEditing, RunsControl):
     """Shared, thread-safe live session (grid world; TurtleBot3 world when robots exists)."""
 
     def __init__(
@@ -67,7 +66,7 @@ class Session:
             grid_size=grid_size, n_agents=n_agents, study_case=study_case or 4, max_steps=APP_MAX_STEPS
         )
         self.agents = [f"agent_{i}" for i in range(n_agents)]
-        self.world = world
+        self.world, self.world_name = parse_world_choice(world)  # kind, and the shipped world chosen
         self.playing = False
         self.speed = 10.0
         self.always_comm = False
@@ -83,11 +82,11 @@ class Session:
 
         self.config = dataclasses.replace(self.config, study_case=run_study_case(study_case, first))
         self.world_data: Any = None  # TurtleBot3 world (boxes) in turtlebot mode
-        if world == WORLD_TURTLEBOT:
-            self.world_data = arena_files.read_world("paper")
-        env = self._make_env()
+        if self.world == WORLD_TURTLEBOT:
+            self.world_data = arena_files.read_world(self.world_name)
+        env = self.make_env()
         self.runs: list[Run] = [Run(run_name(spec, []), spec, first, env, {}, Episode(env, self.agents))]
-        self._reset_env(env, options={})
+        self.reset_env(env, options={})
         self.starts = self._env_starts()
 
     # ----- run 0, the single run of a plain session -----
@@ -126,10 +125,10 @@ class Session:
         return self.recording.recorder
 
     # ----- internals (caller holds the lock) -----
-    def _make_env(self) -> SimEnv:
-        return self._env_for(self.world_data)
+    def make_env(self) -> SimEnv:
+        return self.env_for(self.world_data)
 
-    def _env_for(self, world_data: Any) -> SimEnv:
+    def env_for(self, world_data: Any) -> SimEnv:
         if self.world == WORLD_TURTLEBOT:
             from explore_viz.robots import TurtleBotEnv
 
@@ -139,13 +138,13 @@ class Session:
     def _env_starts(self) -> list[tuple[int, int]]:
         return [tuple(map(int, self.env.positions[a])) for a in self.agents]
 
-    def _reset_env(self, env: SimEnv, options: dict, world_data: Any = None, fresh_policies: bool = False) -> None:
+    def reset_env(self, env: SimEnv, options: dict, world_data: Any = None, fresh_policies: bool = False) -> None:
         """Run 0 restarts on `env`; every other run on a new env of `world_data` with the same
         options (arena, starts) and seed. Nothing is assigned unless every reset succeeds."""
         obs, infos = env.reset(seed=self.seed, options=options)
         others = []
         for r in self.runs[1:]:
-            e = self._env_for(self.world_data if world_data is None else world_data)
+            e = self.env_for(self.world_data if world_data is None else world_data)
             o, _ = e.reset(seed=self.seed, options=copy.deepcopy(options))
             policy = make_policy(r.policy_spec, self.config, self.seed) if fresh_policies else r.policy
             others.append(Run(r.name, r.policy_spec, policy, e, o, Episode(e, self.agents)))
@@ -162,32 +161,6 @@ class Session:
     def done(self) -> bool:
         """Every run has finished."""
         return all(r.episode.done for r in self.runs)
-
-    def _apply_layout(self, arena: np.ndarray | None, starts: list[tuple[int, int]],
-                      world_data: Any = None) -> None:
-        """Validate, then restart the episode on a fresh env; on any error nothing changes.
-
-        Grid world: `arena` is the new grid. TurtleBot3 world: `world_data` the new boxes
-        (rasterized and checked by robots.validate_world).
-        """
-        options: dict[str, Any] = {"starts": [tuple(s) for s in starts]}
-        world_data = self.world_data if world_data is None else world_data
-        try:
-            if self.world == WORLD_GRID:
-                grid = np.asarray(self.env.arena if arena is None else arena, dtype=np.uint8)
-                options["arena"] = grid
-            else:
-                from explore_viz.robots import validate_world
-
-                grid = validate_world(world_data)
-            check_layout(grid, starts, self.agents)
-            env = self._env_for(world_data)
-            self._reset_env(env, options, world_data)  # assigns nothing unless env.reset succeeds
-        except (ValueError, UserError) as err:
-            raise EditRefused(str(err)) from err
-        self.world_data = world_data
-        self.starts = [tuple(map(int, s)) for s in starts]
-        self.edits += 1
 
     def _actions(self, run: Run) -> dict[str, int]:
         if run.policy is None:
@@ -226,18 +199,18 @@ class Session:
         """Replay: same arena, same starts, policy reseeded."""
         with self.lock:
             # Fresh policy objects: their RNGs restart, so the episode replays exactly.
-            self._replay(make_policy(self.policy_spec, self.config, self.seed), fresh_policies=True)
+            self.replay(make_policy(self.policy_spec, self.config, self.seed), fresh_policies=True)
 
-    def _replay(self, policy: Any, fresh_policies: bool = False) -> None:
+    def replay(self, policy: Any, fresh_policies: bool = False) -> None:
         """Restart the episode on the same arena and starts with a freshly loaded `policy`."""
         with self.lock:
             self.playing = False
             self.policy = policy
-            env = self._make_env()
+            env = self.make_env()
             opts: dict[str, Any] = {"starts": list(self.starts)}
             if self.world == WORLD_GRID:
                 opts["arena"] = self.env.arena.copy()
-            self._reset_env(env, opts, fresh_policies=fresh_policies)
+            self.reset_env(env, opts, fresh_policies=fresh_policies)
 
     def new_random_arena(self, seed: Any = None) -> None:
         """Arena and starts drawn from `seed` (default: current seed + 1); a bad seed changes nothing."""
@@ -248,7 +221,7 @@ class Session:
             policy = make_policy(self.policy_spec, self.config, seed)
             self.seed, self.policy = seed, policy
             self.playing = False
-            self._reset_env(self._make_env(), options={}, fresh_policies=True)
+            self.reset_env(self.make_env(), options={}, fresh_policies=True)
             self.starts = self._env_starts()
 
     def set_policy(self, spec: str) -> None:
@@ -263,7 +236,7 @@ class Session:
             case = getattr(policy, "study_case", None)
             if case is not None and case != self.config.study_case:
                 self.config = dataclasses.replace(self.config, study_case=int(case))
-                self._replay(policy)  # just loaded, its RNG at the start: no second load
+                self.replay(policy)  # just loaded, its RNG at the start: no second load
             elif policy is not None:
                 policy.reset()
 
@@ -279,7 +252,7 @@ class Session:
             case = getattr(policy, "study_case", None)
             if case is not None and case != self.config.study_case:
                 self.config = dataclasses.replace(self.config, study_case=int(case))
-            self._replay(policy, fresh_policies=True)
+            self.replay(policy, fresh_policies=True)
 
     def set_study_case(self, case: Any) -> None:
         case = check_study_case(case)
@@ -288,19 +261,20 @@ class Session:
             self.reset()  # rebuilds the policy for the new config
 
     def set_world(self, world: str) -> None:
-        if world not in (WORLD_GRID, WORLD_TURTLEBOT):
-            raise UserError(f"unknown world {world!r}: use grid or turtlebot")
+        """Switch to a World dropdown entry: "grid", "turtlebot" (paper) or "turtlebot:NAME"."""
+        kind, name = parse_world_choice(world)
         with self.lock:
-            if world == self.world:
+            name = name or self.world_name  # the grid keeps the TurtleBot3 world last shown, edits too
+            if (kind, name) == (self.world, self.world_name):
                 return
-            old = self.world
-            self.world = world
+            old = self.world, self.world_name, self.world_data
+            self.world, self.world_name = kind, name
             try:
-                if world == WORLD_TURTLEBOT and self.world_data is None:
-                    self.world_data = arena_files.read_world("paper")
-                self._reset_env(self._make_env(), options={})
+                if kind == WORLD_TURTLEBOT and (self.world_data is None or name != old[1]):
+                    self.world_data = arena_files.read_world(name)
+                self.reset_env(self.make_env(), options={})
             except ImportError as err:
-                self.world = old
+                self.world, self.world_name, self.world_data = old
                 raise UserError(f"the TurtleBot3 simulation is not available: {err}") from err
             self.starts = self._env_starts()
 
@@ -316,7 +290,7 @@ class Session:
     # ----- communication overrides -----
     def force_comm(self, agent: str) -> None:
         with self.lock:
-            self._check_agent(agent)
+            self.check_agent(agent)
             self.forced.add(agent)
 
     def all_communicate_now(self) -> bool:
@@ -332,125 +306,14 @@ class Session:
 
     def set_manual_action(self, agent: str, action: int) -> None:
         with self.lock:
-            self._check_agent(agent)
+            self.check_agent(agent)
             if not 0 <= int(action) < N_ACTIONS:
                 raise UserError(f"action {action} is not in 0..{N_ACTIONS - 1}")
             self.manual_actions[agent] = int(action)
 
-    def _check_agent(self, agent: str) -> None:
+    def check_agent(self, agent: str) -> None:
         if agent not in self.agents:
             raise UserError(f"unknown agent {agent!r}")
-
-    # ----- editing (layout computes, _apply_layout checks and applies) -----
-    def toggle_cell(self, y: int, x: int, brush: int = 1) -> int:
-        """Flip cell (y, x) (and the brush square around it) to the opposite of (y, x).
-
-        Returns the new value. Refused (EditRefused, nothing changed) when it would put an
-        obstacle on a start or split free space.
-        """
-        with self.lock:
-            if self.world != WORLD_GRID:
-                raise EditRefused("cells are edited in the grid world; move boxes in TurtleBot3 mode")
-            grid, value = layout.toggled(self.env.arena, int(y), int(x), brush)
-            self._apply_layout(grid, list(self.starts))
-            return value
-
-    def move_block(self, y: int, x: int, dy: int, dx: int) -> None:
-        """Move the connected obstacle block holding cell (y, x) by (dy, dx) cells as one;
-        refused (nothing changed) when it would cover a start or split free space."""
-        with self.lock:
-            if self.world != WORLD_GRID:
-                raise EditRefused("obstacle blocks are moved in the grid world; move boxes in TurtleBot3 mode")
-            if (dy, dx) == (0, 0):
-                return
-            self._apply_layout(layout.moved_block(self.env.arena, int(y), int(x), int(dy), int(dx)),
-                               list(self.starts))
-
-    def paint_cells(self, cells: list[tuple[int, int]], value: int) -> None:
-        """Set every cell of a drag path to obstacle (1) or free (0), as one edit."""
-        with self.lock:
-            if self.world != WORLD_GRID:
-                raise EditRefused("cells are painted in the grid world; move boxes in TurtleBot3 mode")
-            self._apply_layout(layout.painted(self.env.arena, cells, value), list(self.starts))
-
-    def set_start(self, agent: str, y: int, x: int) -> None:
-        with self.lock:
-            self._check_agent(agent)
-            self._apply_layout(None, layout.with_start(self.starts, self.agents.index(agent), y, x))
-
-    def _boxes(self) -> list[Any]:
-        if self.world != WORLD_TURTLEBOT:
-            raise EditRefused("boxes exist in the TurtleBot3 world; edit cells in the grid world")
-        return list(self.world_data.boxes)
-
-    def _with_boxes(self, boxes: list[Any]) -> None:
-        self._apply_layout(None, list(self.starts), dataclasses.replace(self.world_data, boxes=boxes))
-
-    def set_box(self, index: int, x: float | None, y: float | None, yaw: float | None = None,
-                w: float | None = None, h: float | None = None) -> None:
-        """Move / rotate / resize box `index` (metres, radians); refused if the world breaks."""
-        with self.lock:
-            self._with_boxes(layout.with_box_changed(self._boxes(), int(index), x=x, y=y, yaw=yaw, w=w, h=h))
-
-    def add_box(self, x: float, y: float, w: float = 1.0, h: float = 1.0, yaw: float = 0.0) -> int:
-        from explore_viz.robots import Box
-
-        with self.lock:
-            boxes = self._boxes() + [Box(float(x), float(y), float(w), float(h), float(yaw))]
-            self._with_boxes(boxes)
-            return len(boxes) - 1
-
-    def delete_box(self, index: int) -> None:
-        with self.lock:
-            self._with_boxes(layout.without_box(self._boxes(), int(index)))
-
-    # ----- arena files -----
-    def load_arena_file(self, path: str | os.PathLike) -> None:
-        """Grid world: an arena JSON (its starts, else starts drawn from the seed). TurtleBot3
-        world: a world JSON (its setup 1 starts, else the current ones)."""
-        with self.lock:
-            if self.world == WORLD_TURTLEBOT:
-                self._load_world(arena_files.read_world(path))
-            else:
-                self._load_grid(arena_files.json_from_file(path, "arena"), str(path))
-
-    def load_arena_bytes(self, name: str, content: bytes) -> None:
-        """Load an uploaded arena (or world) JSON."""
-        source = Path(name).name or "upload"
-        data = arena_files.json_from_bytes(content, source)
-        with self.lock:
-            if self.world == WORLD_TURTLEBOT:
-                self._load_world(arena_files.world_layout(data, source))
-            else:
-                self._load_grid(data, source)
-
-    def _load_grid(self, data: Any, source: str) -> None:
-        grid, starts = arena_files.grid_layout(data, source, self.config.grid_size, len(self.agents))
-        if starts is None:
-            starts = layout.seeded_starts(grid, len(self.agents), self.seed)
-        self._apply_layout(grid, starts)
-
-    def _load_world(self, world: Any) -> None:
-        starts = world.start_cells(1) if 1 in world.setups else list(self.starts)
-        self._apply_layout(None, starts, world)
-
-    def save_arena_file(self, path: str | os.PathLike, name: str | None = None) -> Path:
-        """Grid world: arena JSON with the starts. TurtleBot3 world: world JSON (boxes). Atomic."""
-        with self.lock:
-            p = arena_files.save_target(path)
-            if self.world == WORLD_TURTLEBOT:
-                arena_files.save_world_file(p, self.world_data, name or p.stem)
-            else:
-                arena_files.save_grid_arena(p, self.env.arena, self.starts, self.config.cell_size, name or p.stem)
-            return p
-
-    def arena_json_bytes(self) -> bytes:
-        """What Save would write, as bytes for a download."""
-        with self.lock:
-            name = f"explore-viz-seed{self.seed}"
-            if self.world == WORLD_TURTLEBOT:
-                return arena_files.world_bytes(self.world_data, name)
-            return arena_files.grid_arena_bytes(self.env.arena, self.starts, self.config.cell_size, name)
 
     # ----- recording -----
     def start_recording(self, path: str | None = None) -> None:
@@ -476,64 +339,6 @@ class Session:
             self.playing = False
             self.recording.stop()
 
-    # ----- compare and fork -----
-    def compare(self, specs: list[str]) -> None:
-        """Run 2-4 policies side by side from step 0 on this arena and starts; run 0 takes the
-        first. Every policy is loaded first: one that cannot load changes nothing."""
-        specs = [str(p).strip() for p in specs if str(p).strip()]
-        if not 2 <= len(specs) <= MAX_RUNS:
-            raise UserError(f"compare needs 2 to {MAX_RUNS} policies, got {len(specs)}")
-        with self.lock:
-            policies = [make_policy(p, self.config, self.seed) for p in specs]
-            names: list[str] = []
-            for p in specs:
-                names.append(run_name(p, names))
-            env0 = self.runs[0].env
-            self.runs = [Run(n, p, pol, env0, {}, self.episode) for n, p, pol in zip(names, specs, policies)]
-            self.selected = 0
-            self._replay(policies[0])
-
-    def fork(self, source: int | None = None, policy: str | None = None) -> int:
-        """A new run beside the others in exactly run `source`'s current state (default: the
-        selected run), stepping with `policy` (default: the same). Returns its index."""
-        with self.lock:
-            src_index = self.selected if source is None else int(source)
-            if not 0 <= src_index < len(self.runs):
-                raise UserError(f"there is no run {src_index} to fork")
-            if len(self.runs) >= MAX_RUNS:
-                raise UserError(f"at most {MAX_RUNS} runs side by side: close the others first")
-            if self.world != WORLD_GRID:
-                raise UserError("forks copy the grid world's state; switch World to grid")
-            src = self.runs[src_index]
-            if src.episode.done:
-                raise UserError(f"{src.name} has finished: fork it before its last step")
-            spec = src.policy_spec if policy in (None, "") else str(policy)
-            new_policy = None if spec == src.policy_spec else make_policy(spec, self.config, self.seed)
-            name = run_name(f"{src.name} fork@{src.env.step_count}"
-                            + ("" if spec == src.policy_spec else f" {Path(spec).name or spec}"),
-                            [r.name for r in self.runs])
-            self.runs.append(forked(src, self._make_env(), name, spec, new_policy))
-            self.selected = len(self.runs) - 1
-            self.step_version += 1
-            self.arena_version += 1  # the scene grows a copy of the arena
-            return self.selected
-
-    def single_run(self) -> None:
-        """Back to run 0 alone (the others are dropped; run 0 goes on where it is)."""
-        with self.lock:
-            self.runs = self.runs[:1]
-            self.selected = 0
-            self.arena_version += 1
-            self.step_version += 1
-
-    def select_run(self, index: Any) -> None:
-        with self.lock:
-            i = int(index)
-            if not 0 <= i < len(self.runs):
-                raise UserError(f"there is no run {index}")
-            self.selected = i
-            self.step_version += 1
-
     # ----- reading -----
     def snapshot(self) -> Snapshot:
         """Run 0's state and, in `others`, every other run's."""
@@ -549,7 +354,8 @@ class Session:
             ep, rec = run.episode, self.recording
             return Snapshot(
                 **env_fields(run.env, self.agents),
-                world=self.world, n=self.config.grid_size, cell_size=self.config.cell_size,
+                world=self.world, world_choice=world_choice(self.world, self.world_name),
+                n=self.config.grid_size, cell_size=self.config.cell_size,
                 agents=list(self.agents), done=ep.done,
                 arena_version=self.arena_version, step_version=self.step_version,
                 starts=list(self.starts), merge_pairs=list(ep.merge_pairs),

@@ -88,6 +88,7 @@ class Snapshot:
     done_step: int | None = None  # the step this run finished at
     others: list[Snapshot] = dataclasses.field(default_factory=list)  # runs 1.. (compare / fork)
     selected: int = 0  # the run whose agents the per-agent panels show
+    world_choice: str = WORLD_GRID  # the World dropdown entry ("turtlebot:rooms"; see worlds)
 
     @property
     def runs(self) -> list[Snapshot]:
