@@ -8,9 +8,6 @@ never show states out of order. Lock order is always render_lock -> session.lock
 
 from __future__ import annotations
 
-import dataclasses
-import errno
-import socket
 import threading
 import time
 from collections.abc import Callable
@@ -24,74 +21,23 @@ from explore_viz.app.layout import EditRefused
 from explore_viz.app.panels import Panels
 from explore_viz.app.policies import policy_choices
 from explore_viz.app.scene import ArenaEdits, SceneView, ViewOptions
+from explore_viz.app.serve_args import DEFAULT_SCENE_HZ, ServeArgs, check_listen
+from explore_viz.app.server_lab import LabBenchActions
 from explore_viz.app.session import Session
 from explore_viz.app.settings import checked_scene_hz
 from explore_viz.app.snapshot import WORLD_GRID
-from explore_viz.app.watch import POLL_S, TrainingWatch, checked_watch_folder, describe, training_curve
+from explore_viz.app.watch import TrainingWatch, checked_watch_folder
 from explore_viz.app.worlds import available_worlds
 from explore_viz.env.config import check_study_case
 from explore_viz.errors import UserError
 
 
-DEFAULT_SCENE_HZ = 10.0  # 3-D redraws per second while playing (readouts and maps: every step)
 MAX_DRAW_HZ = 60.0  # at most this many drawn steps per second while playing faster
 SPLIT_WAIT_S = 0.004  # viser's window generator needs a moment to take the GUI window alone
 EPISODE_OVER = "the episode is over: press Reset or New random arena"
 
 
-@dataclasses.dataclass
-class ServeArgs:
-    """Serve the live browser app."""
-
-    host: str = "127.0.0.1"
-    """Interface to bind (loopback unless asked; 0.0.0.0 exposes the app to the network)."""
-    port: int = 8080
-    """TCP port (0 picks a free one; a busy port makes viser try the next)."""
-    policy: str | None = None
-    """Policy folder, 'frontier', 'random' or 'manual' (default: policies/case4 if it exists, else frontier)."""
-    record: str | None = None
-    """Stream the session to this .rrd file from the start."""
-    seed: int = 0
-    """Seed of the first random arena and of the policy."""
-    study_case: int | None = None
-    """Reward study case 1-4 (default: the policy's own, else 4)."""
-    scene_hz: float = DEFAULT_SCENE_HZ
-    """3-D scene redraws per second while playing (1-60; readouts and maps update every step).
-    1-2 keeps a browser without a GPU (software WebGL) showing every step."""
-    compare: str | None = None
-    """Run 2-4 policies side by side from the start, comma-separated (e.g. 'policies/case4,frontier')."""
-    watch: str | None = None
-    """A training run's folder (train --out): show its train.csv live and reload its newest policy
-    at every checkpoint (the episode restarts on the same arena)."""
-
-
-def check_listen(host: str, port: int) -> None:
-    """UserError naming `host` (or `port`) unless this machine can listen there.
-
-    viser, given an address it cannot bind, retries 1000 ports and then waits forever, so the
-    address is tried here first: a bind sends no traffic. A busy port is fine (viser takes the next).
-    """
-    try:
-        addrs = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
-    except (socket.gaierror, UnicodeError) as err:
-        raise UserError(f"--host {host}: cannot resolve it ({getattr(err, 'strerror', None) or err})") from None
-    problem: OSError | None = None
-    for family, kind, proto, _, addr in addrs:
-        try:
-            with socket.socket(family, kind, proto) as sock:
-                sock.bind((addr[0], port, *addr[2:]))
-            return
-        except OSError as err:
-            if err.errno == errno.EADDRINUSE:  # the address is ours, the port busy: viser takes the next
-                return
-            problem = problem or err
-    why = problem.strerror if problem is not None else "no address"
-    if problem is not None and problem.errno == errno.EACCES:
-        raise UserError(f"--port {port}: not allowed to listen on it ({why})")
-    raise UserError(f"--host {host}: this machine cannot listen on that address ({why})")
-
-
-class App:
+class App(LabBenchActions):
     """The viser server, scene, panels and simulation thread around one `Session`.
 
     Its public methods taking `client` first are the panel's `PanelActions`: each runs through
@@ -326,56 +272,6 @@ class App:
         data = self.act(client, self.session.recording_bytes)
         if data is not None:
             self.server.send_file_download("explore-viz.rrd", data, save_immediately=True)
-
-    # ----- lab bench (LabActions) -----
-    def compare(self, client: Any, specs: list[str]) -> None:
-        self.act(client, self.session.compare, specs)
-
-    def fork(self, client: Any, policy: str | None) -> None:
-        self.act(client, self.session.fork, None, policy)
-
-    def single_run(self, client: Any) -> None:
-        self.act(client, self.session.single_run)
-
-    def select_run(self, client: Any, index: int) -> None:
-        self.act(client, self.session.select_run, index)
-
-    def watch(self, client: Any, folder: str) -> None:
-        """Watch a training folder: its newest policy now, and again at each new checkpoint."""
-        def start() -> None:
-            w = TrainingWatch(folder)
-            self.session.reload_policy(str(w.folder))
-            self.watcher = w
-        self.act(client, start)
-        if self.watcher is not None and Path(str(folder).strip()).expanduser() == self.watcher.folder:
-            self._show_watch()
-            self.notify(client, "Watching", f"{self.watcher.folder}: {describe(self.watcher.loaded)} loaded",
-                        color="blue")
-
-    def _show_watch(self) -> None:
-        w = self.watcher
-        if w is not None:
-            self.panels.lab.show_training(f"watching <code>{w.folder}</code> · running {describe(w.loaded)}",
-                                          training_curve(w.folder))
-
-    def poll_watch(self) -> None:
-        """The simulation thread, every POLL_S: a new checkpoint -> reload it, restart, notify."""
-        w = self.watcher
-        if w is None or time.perf_counter() < w.next_poll:
-            return
-        w.next_poll = time.perf_counter() + POLL_S
-        key = w.new_checkpoint()
-        if key is not None:
-            try:
-                self.session.reload_policy(str(w.folder))
-            except UserError:
-                return  # mid-write: the next poll tries again
-            w.loaded = key
-            self.notify(None, "Policy updated", f"{w.folder.name}: {describe(key)} loaded; the episode "
-                        "restarted on the same arena", color="blue")
-            self.refresh(sync_inputs=True)
-        with self.render_lock:
-            self._show_watch()
 
     # ----- scene events -----
     def click_cell(self, client: Any, y: int, x: int) -> None:

@@ -1,0 +1,63 @@
+"""`explore-viz serve`'s arguments and the listen check run before anything starts."""
+
+from __future__ import annotations
+
+import dataclasses
+import errno
+import socket
+
+from explore_viz.errors import UserError
+
+DEFAULT_SCENE_HZ = 10.0  # 3-D redraws per second while playing (readouts and maps: every step)
+
+
+@dataclasses.dataclass
+class ServeArgs:
+    """Serve the live browser app."""
+
+    host: str = "127.0.0.1"
+    """Interface to bind (loopback unless asked; 0.0.0.0 exposes the app to the network)."""
+    port: int = 8080
+    """TCP port (0 picks a free one; a busy port makes viser try the next)."""
+    policy: str | None = None
+    """Policy folder, 'frontier', 'random' or 'manual' (default: policies/case4 if it exists, else frontier)."""
+    record: str | None = None
+    """Stream the session to this .rrd file from the start."""
+    seed: int = 0
+    """Seed of the first random arena and of the policy."""
+    study_case: int | None = None
+    """Reward study case 1-4 (default: the policy's own, else 4)."""
+    scene_hz: float = DEFAULT_SCENE_HZ
+    """3-D scene redraws per second while playing (1-60; readouts and maps update every step).
+    1-2 keeps a browser without a GPU (software WebGL) showing every step."""
+    compare: str | None = None
+    """Run 2-4 policies side by side from the start, comma-separated (e.g. 'policies/case4,frontier')."""
+    watch: str | None = None
+    """A training run's folder (train --out): show its train.csv live and reload its newest policy
+    at every checkpoint (the episode restarts on the same arena)."""
+
+
+def check_listen(host: str, port: int) -> None:
+    """UserError naming `host` (or `port`) unless this machine can listen there.
+
+    viser, given an address it cannot bind, retries 1000 ports and then waits forever, so the
+    address is tried here first: a bind sends no traffic. A busy port is fine (viser takes the next).
+    """
+    try:
+        addrs = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as err:
+        raise UserError(f"--host {host}: cannot resolve it ({getattr(err, 'strerror', None) or err})") from None
+    problem: OSError | None = None
+    for family, kind, proto, _, addr in addrs:
+        try:
+            with socket.socket(family, kind, proto) as sock:
+                sock.bind((addr[0], port, *addr[2:]))
+            return
+        except OSError as err:
+            if err.errno == errno.EADDRINUSE:  # the address is ours, the port busy: viser takes the next
+                return
+            problem = problem or err
+    why = problem.strerror if problem is not None else "no address"
+    if problem is not None and problem.errno == errno.EACCES:
+        raise UserError(f"--port {port}: not allowed to listen on it ({why})")
+    raise UserError(f"--host {host}: this machine cannot listen on that address ({why})")
