@@ -130,7 +130,7 @@ class Panels:
             self.speed = gui.add_slider("Speed (steps/s)", min=1, max=60, step=1, initial_value=_slider_speed(snap.speed))
             choices = policies if snap.policy in policies else [snap.policy, *policies]
             self.policy = gui.add_dropdown("Policy", choices, initial_value=snap.policy)
-            self.world = gui.add_dropdown("World", worlds, initial_value=snap.world)
+            self.world = gui.add_dropdown("World", worlds, initial_value=snap.world_choice)
             self.case = gui.add_dropdown("Study case", tuple(map(str, STUDY_CASES)), initial_value=str(snap.study_case))
             self.seed = gui.add_number("Seed", initial_value=snap.seed, min=0, step=1)
             # The env's comm knobs (restart the episode on the same arena); bandwidth 0: unlimited.
@@ -368,7 +368,7 @@ class Panels:
         self.comm_latency.value = snap.comm_latency
         self.comm_bandwidth.value = snap.comm_bandwidth
         self.always.value = snap.always_comm
-        self.world.value = snap.world
+        self.world.value = snap.world_choice
         if snap.policy in self.policy.options:
             self.policy.value = snap.policy
         self.record_status.content = record_text(snap)

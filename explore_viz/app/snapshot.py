@@ -96,6 +96,7 @@ class Snapshot:
     late_sent: int = 0  # messages sent with latency this episode (landed or still in flight)
     others: list[Snapshot] = dataclasses.field(default_factory=list)  # runs 1.. (compare / fork)
     selected: int = 0  # the run whose agents the per-agent panels show
+    world_choice: str = WORLD_GRID  # the World dropdown entry ("turtlebot:rooms"; see worlds)
 
     @property
     def runs(self) -> list[Snapshot]:
