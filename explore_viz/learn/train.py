@@ -103,9 +103,9 @@ def env_config_of(args: TrainArgs) -> EnvConfig:
         base = EnvConfig(grid_size=args.grid_size, n_agents=args.agents, study_case=args.case, max_steps=args.max_steps)
     except ValueError as e:
         message = str(e)
-        for field, flag in FLAG_OF_FIELD.items():
-            if message.startswith(field + " "):
-                message = flag + message[len(field):]
+        for name, flag in FLAG_OF_FIELD.items():
+            if message.startswith(name + " "):
+                message = flag + message[len(name):]
         raise UserError(message) from None
     try:
         return base.replace(**overrides)
