@@ -500,7 +500,11 @@ def test_crash_or_forgotten_close_keeps_the_recording(tmp_path, how, expected):
 
 
 _SIGNAL_SCRIPT = """
-import sys, time
+import signal, sys, time
+# A process started from a terminal: default dispositions, also when the test run itself ignores
+# SIGHUP (nohup) or SIGTERM, which a child would inherit (the recorder only hooks default ones).
+signal.signal(signal.SIGHUP, signal.SIG_DFL)
+signal.signal(signal.SIGTERM, signal.SIG_DFL)
 from explore_viz.env import EnvConfig, ExplorationEnv
 from explore_viz.record import Recorder
 env = ExplorationEnv(EnvConfig(max_steps=1_000_000))
