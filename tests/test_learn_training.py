@@ -448,3 +448,17 @@ def test_final_evaluation_runs_on_validation_arenas(tmp_path) -> None:
     evaluation = json.loads((tmp_path / "run" / "policy.json").read_text())["evaluation"]
     assert evaluation["seed"] == VALIDATION_SEED == 1 and evaluation["split"] == "validation"
     assert evaluation["summary"]["episodes"] == 2 and eval_seed(VALIDATION_SEED, 0) != eval_seed(0, 0)
+
+
+def test_evaluation_arenas_do_not_follow_a_policys_training_generator(tmp_path) -> None:
+    """A policy trained on `--env arena_generator=mix` is evaluated on the usual (rectangles)
+    arenas unless --env says otherwise: its test figures stay comparable."""
+    from explore_viz.learn.evaluate import resolve_config
+
+    args = _small_args(tmp_path / "mix", 2)
+    args.env = ["arena_generator=mix"]
+    assert run_train(args) == 0
+    meta = json.loads((tmp_path / "mix" / "policy.json").read_text())
+    assert meta["env_config"]["arena_generator"] == "mix"
+    config = resolve_config(EvaluateArgs(policy=[str(tmp_path / "mix")]))
+    assert config.arena_generator == "rectangles" and config.grid_size == 12

@@ -170,7 +170,9 @@ def resolve_config(args: EvaluateArgs) -> EnvConfig:
             raise UserError(f"--agents {args.agents} does not match policy {folders[0]} ({base.n_agents})")
     else:
         base = EnvConfig(grid_size=args.grid_size or 50, n_agents=args.agents or 4)
-    changes: dict[str, Any] = {"max_steps": args.max_steps}
+    # Evaluation arenas stay the test (or validation) arenas whatever a policy trained on: its
+    # training generator (e.g. "mix") is not inherited; --env arena_generator=... still sets one.
+    changes: dict[str, Any] = {"max_steps": args.max_steps, "arena_generator": EnvConfig().arena_generator}
     if args.case is not None:
         changes["study_case"] = args.case
     try:

@@ -238,7 +238,7 @@ def _final_eval(out: Path, config: EnvConfig, episodes: int) -> dict[str, Any]:
     """On validation arenas (never the test arenas of seed 0), so a run's own figure can pick it."""
     from explore_viz.learn.evaluate import VALIDATION_SEED, evaluate_policy, make_tasks, quick_summary
 
-    eval_cfg = config.replace(max_steps=1000)
+    eval_cfg = config.replace(max_steps=1000, arena_generator=EnvConfig().arena_generator)  # the usual arenas
     rs = evaluate_policy(str(out), eval_cfg, make_tasks(episodes, VALIDATION_SEED, None), seed=VALIDATION_SEED,
                          desc="final evaluation")
     return {"episodes": episodes, "max_steps": 1000, "seed": VALIDATION_SEED, "split": "validation",
