@@ -239,7 +239,7 @@ def test_record_toggle_and_export_download(live: Live) -> None:
     page = live.page
     page.get_by_text("Recording", exact=True).click()  # the folder starts collapsed
     page.get_by_label("Record", exact=True).check()
-    page.wait_for_function("() => /recording in memory/.test(document.body.innerText)", timeout=TIMEOUT_MS)
+    page.wait_for_function("() => /recording in memory \\(Export/.test(document.body.innerText)", timeout=TIMEOUT_MS)
     assert live.session.recorder is not None
     _button(page, "Step").click()
     _wait_text(page, r"Step\s+1\b")
