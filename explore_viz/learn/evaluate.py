@@ -1,18 +1,7 @@
 """Evaluation on held-out arenas: the paper's Table 5 columns, per-episode CSV, plots (``explore-viz
-evaluate``); the episodes themselves run in :mod:`explore_viz.learn.episodes`.
-
-Test arenas: episode j of evaluation seed S runs in the arena (and starts) that
-``BatchedExplorationEnv.reset_env(seed=EVAL_SEED_OFFSET + 100_000·S + j)`` generates (the same
-seed gives ``ExplorationEnv.reset(seed=...)`` the same arena). Training only ever seeds envs with
-values below 10**6 (happo.TRAIN_SEED_SPACE), so test arenas are disjoint from training ones.
-With ``--arenas DIR|FILE`` episode j uses arena file j mod k (its starts if it has them, else
-starts drawn from the same seed).
-
-Episodes run in blocks of EVAL_BLOCK consecutive indices, each block in its own batched env with the
-policy seeded from (seed, block index): an episode's result depends only on the seed and its index,
-bit for bit, however the blocks are spread (``--workers`` processes, or ``--ray``: one Ray task per
-block, embedded Ray or ``--address`` of a cluster). Stochastic policies sample (``--deterministic``
-takes the argmax).
+evaluate``). Which arenas (test seeds, validation seeds, ``--arenas`` files) and how episodes run in
+blocks over processes or Ray tasks is :mod:`explore_viz.learn.episodes`'s docstring. Stochastic
+policies sample (``--deterministic`` takes the argmax).
 """
 
 from __future__ import annotations
