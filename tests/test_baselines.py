@@ -8,7 +8,8 @@ import pytest
 from explore_viz.env import BatchedExplorationEnv, EnvConfig
 from explore_viz.env.grid import COMM, FREE, MOVES, OCCUPIED, TM_INSIDE, TM_LINKED_AGENT, TM_SELF, UNKNOWN
 from explore_viz.errors import UserError
-from explore_viz.learn.baselines import CoordinatedBatch, FrontierBatch, _coordinated_moves, _first_moves
+from explore_viz.learn.baselines import (CoordinatedBatch, FrontierBatch, _coordinated_moves, _first_moves,
+                                        coordinated_first_moves)
 from explore_viz.learn.policy import BUILTIN, available_policies, baseline_spec, is_baseline, load_policy
 
 
@@ -46,6 +47,25 @@ def test_frontier_sends_both_one_way_and_coordinated_splits_them() -> None:
         coordinated = CoordinatedBatch(1, 2, seed=seed).act(obs, masks)[0]
         # robots in cell-index order: (6, 6) takes the nearer west frontier, (7, 6) the east one
         assert heading(coordinated) == [-1, 1]
+
+
+def test_the_experts_action_distribution_is_what_they_draw_from() -> None:
+    obs, masks, _ = corridor_observation()
+    expert = CoordinatedBatch(1, 2, seed=0, comm_every=2)
+    actions = expert.act(obs, masks)[0]
+    dist = expert.last_distribution[0]
+    assert np.allclose(dist.sum(axis=1), 1.0)
+    for k, dx in enumerate([-1, 1]):  # its target's side (see the test above)
+        support = np.flatnonzero(dist[k])
+        assert dist[k, actions[k]] > 0 and all(a < 8 and MOVES[a, 1] == dx for a in support)
+        assert np.allclose(dist[k, support], 1.0 / support.size)
+    # (6, 6) in the corridor's top row: W and SW both start 4-move paths; NW is a wall
+    assert set(np.flatnonzero(dist[0])) == {a for a in range(8) if tuple(MOVES[a]) in ((0, -1), (1, -1))}
+    assert expert.act(obs, masks)[0].tolist() == [COMM, COMM]  # comm is due on the 2nd step
+    assert np.array_equal(expert.last_distribution[0], np.eye(10)[[COMM, COMM]])
+    trans = obs[0, :, 2]
+    assert np.array_equal(coordinated_first_moves(obs[0, :, 1], trans),
+                          _coordinated_moves(np.ascontiguousarray(obs[0, :, 1]), trans, MOVES, 0.05, 10.0))
 
 
 def test_coordinated_without_comm_still_splits_and_never_communicates() -> None:

@@ -7,9 +7,11 @@ import pytest
 import torch
 
 from explore_viz.env import BatchedExplorationEnv, EnvConfig
-from explore_viz.env.grid import MOVES
-from explore_viz.learn.baselines import FrontierBatch, frontier_distance
+from explore_viz.env.grid import COMM, MOVES
+from explore_viz.learn.baselines import FrontierBatch, coordinated_first_moves, frontier_distance
 from explore_viz.learn.bench_features import frontier_samples
+from explore_viz.learn.memory import CLOCK_CAP, COMM_PHASES, MEMORY_SIZE, CommClock
+from explore_viz.learn.policy import NetworkPolicy
 from explore_viz.learn.features import (COARSE_GEODESIC_NAMES, DISTANCE_CAP, PLANE_NAMES, UNREACHED, VECTOR_NAMES,
                                         geodesic_codes, geodesic_distances, geodesic_inputs, pooled_value_counts)
 from explore_viz.learn.networks import (MASKED_LOGIT, build_actor, build_critic, egocentric_crop, local_planes,
@@ -198,6 +200,16 @@ def test_encoded_geodesic_inputs_give_the_same_actor_outputs() -> None:
         assert codes.dtype == torch.uint8 and torch.equal(vector, torch.from_numpy(vector_ref))
         assert torch.equal(codes.float() / actor.plane_divisor, torch.from_numpy(planes))
         assert torch.allclose(actor.forward_encoded((codes, vector, coarse), m), actor(o, m))
+    assigned = build_actor("assigned_small", 20)
+    codes, vector, _ = assigned.encode(o)
+    bits = coordinated_first_moves(obs.reshape(6, 3, 20, 20)[:, 1], obs.reshape(6, 3, 20, 20)[:, 2])
+    assert torch.equal(vector[:, :11], actor.encode(o)[1])  # geodesic_small's vector, then the bits
+    assert vector[:, 11:19].tolist() == [[(int(b) >> a) & 1 for a in range(8)] for b in bits]
+    linked = (obs.reshape(6, 3, 400)[:, 2] == 2).sum(axis=1)
+    assert vector[:, 19].tolist() == (linked > 0).tolist() and vector[:, 20].tolist() == (linked / 4).tolist()
+    known = (obs.reshape(6, 3, 400)[:, 1] != 2).mean(axis=1)
+    assert np.allclose(vector[:, 23].numpy(), known) and (vector[:, 22] <= vector[:, 23]).all()
+    assert assigned(o, m).shape == (6, 10)
     old_layout = build_actor("geodesic", 20)
     assert old_layout.encode(o)[2].shape == (6, 4 * 10 * 10)  # compact's coarse summary, as before
 
@@ -229,3 +241,47 @@ def test_pooled_value_counts_by_hand() -> None:
     critic = build_critic("geodesic_small", 12, 1, 2)
     s = torch.randint(0, 4, (3, 3, 12, 12), dtype=torch.uint8)
     assert critic.encode(s).shape == (3, 9, 3, 3) and torch.equal(critic(s), critic.forward_encoded(critic.encode(s)))
+
+
+def test_the_comm_clock_counts_steps_since_each_agents_last_comm() -> None:
+    clock = CommClock(2, 2)
+    assert clock.since.tolist() == [[CLOCK_CAP] * 2] * 2  # no comm yet
+    clock.update(np.array([[COMM, 0], [COMM, COMM]]))
+    clock.update(np.array([[3, COMM], [8, COMM]]))
+    assert clock.since.tolist() == [[1, 0], [1, 0]]
+    for _ in range(10):
+        clock.update(np.zeros((2, 2), dtype=np.int64))
+    assert clock.since.tolist() == [[CLOCK_CAP] * 2] * 2  # capped
+    clock.update(np.array([[COMM, 0], [COMM, 0]]))
+    clock.reset(np.array([1]))
+    assert clock.since.tolist() == [[0, CLOCK_CAP], [CLOCK_CAP, CLOCK_CAP]]
+    assert clock.step.tolist() == [[13, 13], [0, 0]]
+    features = clock.features()
+    assert np.flatnonzero(features[0, 0]).tolist() == [13 % COMM_PHASES, COMM_PHASES + 0]
+    assert np.flatnonzero(features[1, 1]).tolist() == [0, COMM_PHASES + CLOCK_CAP] and features.shape[-1] == MEMORY_SIZE
+
+
+def test_a_policy_with_memory_feeds_its_actors_its_own_comm_clock() -> None:
+    """NetworkPolicy keeps one clock per env and agent: the same actor, given the clock by hand,
+    gives the same logits; reset() clears one env's clock."""
+    env = BatchedExplorationEnv(EnvConfig(grid_size=20, n_agents=2), num_envs=2)
+    obs, masks = env.reset(seed=5)
+    actors = [build_actor("assigned_small", 20) for _ in range(2)]
+    with torch.no_grad():
+        actors[0].head.bias[COMM] = 100.0  # agent 0 always communicates: its clock stays at 0
+    policy = NetworkPolicy(actors, "assigned_small", deterministic=True)
+    clock = CommClock(2, 2)
+    for _ in range(4):
+        o, m = torch.from_numpy(obs), torch.from_numpy(masks)
+        mem = torch.from_numpy(clock.features())
+        with torch.no_grad():
+            expected = np.stack([actors[k](o[:, k], m[:, k], mem[:, k]).argmax(-1).numpy() for k in range(2)], 1)
+        actions = policy.act_batch(obs, masks)
+        assert np.array_equal(actions, expected)
+        clock.update(actions)
+        assert np.array_equal(policy.clock.since, clock.since) and np.array_equal(policy.clock.step, clock.step)
+        obs, masks, *_ = env.step(actions)
+    assert policy.clock.since[:, 0].tolist() == [0, 0] and (policy.clock.since[:, 1] > 0).all()
+    policy.reset(np.array([0]))
+    assert policy.clock.since[0].tolist() == [CLOCK_CAP, CLOCK_CAP] and policy.clock.since[1, 0] == 0
+    assert policy.clock.step[:, 0].tolist() == [0, 4]

@@ -389,6 +389,28 @@ def test_update_reuses_the_rollout_encodings_bit_for_bit() -> None:
             assert torch.equal(p, q)
 
 
+def test_rollouts_give_an_actor_with_memory_its_clock() -> None:
+    """assigned_small's kept encodings end with the comm clock of memory.py: the step's phase and
+    the steps since the agent's own last comm, as its sampled actions make them."""
+    from explore_viz.learn.memory import CLOCK_CAP, COMM_PHASES, MEMORY_SIZE
+
+    cfg = HappoConfig(arch="assigned_small", num_envs=2, ppo_epochs=1, critic_epochs=1, actor_minibatches=1)
+    h = Happo(cfg, SMALL, seed=0, threads=1)
+    batch = h.collect()
+    T, B, N = batch["actions"].shape
+    clock = batch["encoded"][1][:, -MEMORY_SIZE:].reshape(T, B, N, MEMORY_SIZE).numpy()
+    since = np.full((B, N), CLOCK_CAP)
+    for t in range(T):
+        assert (clock[t, :, :, t % COMM_PHASES] == 1).all() and clock[t, :, :, :COMM_PHASES].sum() == B * N
+        assert np.array_equal(clock[t, :, :, COMM_PHASES:].argmax(-1), since)
+        since = np.where(batch["actions"][t] == 9, 0, np.minimum(since + 1, CLOCK_CAP))
+    assert (batch["actions"] == 9).any()  # the clock was exercised
+    h.train_on(batch)
+    del batch["encoded"]
+    with pytest.raises(ValueError, match="memory"):
+        h.train_on(batch)
+
+
 def test_bench_train_defaults_are_the_next_training_command() -> None:
     import inspect
 
@@ -397,7 +419,7 @@ def test_bench_train_defaults_are_the_next_training_command() -> None:
     defaults = {k: p.default for k, p in inspect.signature(bench_train).parameters.items()}
     assert all(defaults[k] == v for k, v in NEXT_TRAINING.items())
     command = next_training_command(2)
-    assert command.startswith("explore-viz train --case 2 --arch geodesic_small") and "--ppo-epochs 2" in command
+    assert command.startswith("explore-viz train --case 2 --arch assigned_small") and "--ppo-epochs 2" in command
     assert HappoConfig().ppo_epochs == 5  # the paper's default stays HappoConfig's
 
 

@@ -196,6 +196,24 @@ def test_imitation_warm_start_and_init_from(tmp_path) -> None:
         run_train(bad)
 
 
+def test_coordinated_imitation_on_soft_labels(tmp_path) -> None:
+    args = _small_args(tmp_path / "bc", 2)
+    args.arch, args.imitate_coordinated, args.env = "assigned_small", 600, ["arena_generator=rooms"]
+    assert run_train(args) == 0
+    meta = json.loads((tmp_path / "bc" / "imitation" / "policy.json").read_text())
+    assert meta["arch"] == "assigned_small" and meta["training"]["algorithm"].endswith("coordinated baseline")
+    imitation = meta["training"]["imitation"]
+    assert imitation["samples"] >= 600 and 0.0 <= imitation["bc_accuracy"] <= 1.0
+    command = json.loads((tmp_path / "bc" / "policy.json").read_text())["training"]["command"]
+    assert "--imitate-coordinated 600" in command and command.endswith("--env arena_generator=rooms")
+    assert command.count("--env") == 1
+    both = _small_args(tmp_path / "both", 2)
+    both.imitate_frontier = both.imitate_coordinated = 10
+    with pytest.raises(UserError, match="give one"):
+        run_train(both)
+    assert not (tmp_path / "both").exists()
+
+
 class _Killed(BaseException):
     """Stands for a kill: nothing of the run's own error handling catches it."""
 

@@ -235,6 +235,30 @@ COORDINATED_COST_PER_CELL = 0.05  # 20 cells of travel are worth a whole unassig
 COORDINATED_RADIUS = 10.0  # cells: an assigned target devalues the frontier around it
 
 
+def _action_distribution(toward: np.ndarray, any_move: np.ndarray, comm_now: np.ndarray) -> np.ndarray:
+    """The distribution ``FrontierBatch.act`` drew each action from, float32 [M, N_ACTIONS]: comm
+    where it is due, else uniform over the moves ``toward`` the target ([M, 8]) where there are
+    any, else uniform over the allowed moves (``any_move`` [M, 10]), else stay."""
+    M = toward.shape[0]
+    toward_all = np.zeros_like(any_move)
+    toward_all[:, :N_MOVES] = toward
+    choice = np.where(toward.any(axis=1)[:, None], toward_all, any_move).astype(np.float32)
+    none = choice.sum(axis=1) == 0
+    choice[none, N_MOVES] = 1.0  # stay
+    choice[comm_now] = 0.0
+    choice[comm_now, COMM] = 1.0
+    return choice / choice.sum(axis=1, keepdims=True).reshape(M, 1)
+
+
+def coordinated_first_moves(coll: np.ndarray, trans: np.ndarray, cost_per_cell: float = COORDINATED_COST_PER_CELL,
+                            radius: float = COORDINATED_RADIUS) -> np.ndarray:
+    """uint8[M]: for each agent's own collaborative map ``coll`` [M, n, n] and transmission map
+    ``trans`` [M, n, n], the first-move bits of its shortest paths to the frontier target the
+    coordinated assignment gives it (0: no reachable frontier)."""
+    return _coordinated_moves(np.ascontiguousarray(coll), np.ascontiguousarray(trans), MOVES, float(cost_per_cell),
+                              float(radius))
+
+
 class FrontierBatch:
     """Nearest-frontier actions for ``[B, N]`` agents; keeps per-agent memory between steps."""
 
@@ -247,6 +271,8 @@ class FrontierBatch:
         self.steps = np.zeros((num_envs, n_agents), dtype=np.int64)
         self.last_pos = np.full((num_envs, n_agents, 2), -1, dtype=np.int64)
         self.last_action = np.full((num_envs, n_agents), -1, dtype=np.int64)
+        # What the last ``act`` drew each action from (behaviour cloning's soft labels).
+        self.last_distribution = np.zeros((num_envs, n_agents, N_ACTIONS), dtype=np.float32)
 
     def reset(self, envs: np.ndarray | None = None) -> None:
         """Forget the memory of the given envs (all when None): a new episode begins there."""
@@ -291,7 +317,8 @@ class FrontierBatch:
         random_move = np.argmax(np.where(any_move, keys, -1.0), axis=1)
         random_move[~any_move.any(axis=1)] = 8  # nothing allowed but stay / comm
         toward = np.argmax(np.where(closer, keys[:, :N_MOVES], -1.0), axis=1)
-        actions = np.where(closer.any(axis=1), toward, random_move).reshape(B, N)
+        heading = closer.any(axis=1)
+        actions = np.where(heading, toward, random_move).reshape(B, N)
 
         # After a failed move: one random allowed move.
         tried = (self.last_action >= 0) & (self.last_action < N_MOVES)
@@ -304,6 +331,8 @@ class FrontierBatch:
         else:
             comm_now = linked & (self.steps % self.comm_every == self.comm_every - 1)
         actions = np.where(comm_now, COMM, actions)
+        self.last_distribution = _action_distribution(closer & heading[:, None] & ~stuck.reshape(-1)[:, None],
+                                                      any_move, comm_now.reshape(-1)).reshape(B, N, N_ACTIONS)
 
         self.steps += 1
         self.last_pos = pos
@@ -325,5 +354,5 @@ class CoordinatedBatch(FrontierBatch):
         self.cost_per_cell, self.radius = float(cost_per_cell), float(radius)
 
     def first_move_bits(self, coll: np.ndarray, trans: np.ndarray, py: np.ndarray, px: np.ndarray) -> np.ndarray:
-        return _coordinated_moves(coll, np.ascontiguousarray(trans), MOVES, self.cost_per_cell, self.radius)
+        return coordinated_first_moves(coll, trans, self.cost_per_cell, self.radius)
 

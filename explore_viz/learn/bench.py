@@ -88,23 +88,27 @@ def bench_policy(grid_size: int = 50, n_agents: int = 4, batch: int = 256, threa
     return out
 
 
-# The next training configuration (issue #15; not yet the shipped policies'): the geodesic_small
-# networks, 16 envs x 400 steps per update, 2 PPO / critic epochs of 2 minibatches. HappoConfig's
-# own defaults (the paper's 5 epochs) stay selectable; ``bench train``'s defaults are these.
-NEXT_TRAINING: dict[str, Any] = {"arch": "geodesic_small", "num_envs": 16, "max_steps": 400, "ppo_epochs": 2,
+# The shipped policies' training configuration: the assigned_small networks, 16 envs x 400 steps
+# per update, 2 PPO / critic epochs of 2 minibatches. HappoConfig's own defaults (the paper's 5
+# epochs) stay selectable; ``bench train``'s defaults are these.
+NEXT_TRAINING: dict[str, Any] = {"arch": "assigned_small", "num_envs": 16, "max_steps": 400, "ppo_epochs": 2,
                                  "critic_epochs": 2, "actor_minibatches": 2, "critic_minibatches": 2}
 
 
-# The rest of the recommended run (no effect on throughput): a behaviour-cloned warm start, the
-# structured + rectangle arena mix, a < 2 h budget, snapshots to pick on validation arenas (--seed 1).
-NEXT_RUN_FLAGS = ("--imitate-frontier 100000 --critic-warmup 2 --actor-lr 1e-4 --env arena_generator=mix "
-                  "--episodes 100000 --minutes 110 --snapshot-every 50 --seed 0")
+# The rest of a shipped policy's run (no effect on throughput): behaviour cloning of the
+# coordinated baseline, the structured + rectangle arena mix, snapshots to pick on validation
+# arenas (--seed 1); case 4 trains --minutes 80 --snapshot-every 20, cases 1-3 --minutes 22
+# --snapshot-every 10 (README "Training the shipped policies").
+NEXT_RUN_FLAGS = ("--imitate-coordinated 400000 --critic-warmup 5 --actor-lr 1e-4 --env arena_generator=mix "
+                  "--episodes 100000 --seed 0")
+RUN_BUDGET = {1: "--minutes 22 --snapshot-every 10", 2: "--minutes 22 --snapshot-every 10",
+              3: "--minutes 22 --snapshot-every 10", 4: "--minutes 80 --snapshot-every 20"}
 
 
 def next_training_command(case: int, out: str = "runs/case{case}") -> str:
-    """The recommended ``explore-viz train`` command of NEXT_TRAINING for one study case."""
+    """The ``explore-viz train`` command of a shipped policy (NEXT_TRAINING) for one study case."""
     flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in NEXT_TRAINING.items())
-    return f"explore-viz train --case {case} {flags} {NEXT_RUN_FLAGS} --out {out.format(case=case)}"
+    return f"explore-viz train --case {case} {flags} {NEXT_RUN_FLAGS} {RUN_BUDGET[case]} --out {out.format(case=case)}"
 
 
 def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = NEXT_TRAINING["num_envs"],
@@ -116,7 +120,7 @@ def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = NEXT_TRA
     """Print and return HAPPO throughput: agent-steps/s of collection, of the update, end to end.
 
     Defaults: NEXT_TRAINING, the configuration of ``next_training_command`` (every other
-    hyper-parameter HappoConfig's default). The shipped policies' configuration is
+    hyper-parameter HappoConfig's default). The previous release's policies trained with
     ``--arch compact --num-envs 8 --ppo-epochs 5 --critic-epochs 5 --actor-minibatches 4
     --critic-minibatches 1``."""
     from explore_viz.learn.happo import Happo, HappoConfig

@@ -40,9 +40,18 @@ def module_device(module: nn.Module) -> torch.device:
     return torch.device("cpu")
 
 
-def encode(module: nn.Module, x: torch.Tensor) -> Encoded:
+def memory_size(module: nn.Module) -> int:
+    """Width of the actor's memory input (memory.py); 0 for a memoryless network."""
+    return int(getattr(module, "memory_size", 0))
+
+
+def encode(module: nn.Module, x: torch.Tensor, memory: torch.Tensor | None = None) -> Encoded:
+    """The module's weight-free encoding of ``x``; ``memory`` [B, memory_size] joins it for an
+    actor with memory (None there: every agent's clock at its episode start)."""
     fn = getattr(module, "encode", None)
-    return x if fn is None else fn(x)
+    if fn is None:
+        return x
+    return fn(x, memory) if memory_size(module) else fn(x)
 
 
 def forward_encoded(module: nn.Module, encoded: Encoded, *rest: Any) -> torch.Tensor:
@@ -62,7 +71,8 @@ def cat(parts: list[Encoded]) -> Encoded:
 
 
 @torch.no_grad()
-def encode_all(module: nn.Module, x: torch.Tensor, chunk: int) -> Encoded:
+def encode_all(module: nn.Module, x: torch.Tensor, chunk: int, memory: torch.Tensor | None = None) -> Encoded:
     """``encode`` of a large (CPU) batch in chunks, each moved to the module's device first."""
     device = module_device(module)
-    return cat([encode(module, x[i:i + chunk].to(device)) for i in range(0, x.shape[0], chunk)])
+    return cat([encode(module, x[i:i + chunk].to(device), None if memory is None else memory[i:i + chunk].to(device))
+                for i in range(0, x.shape[0], chunk)])

@@ -44,6 +44,7 @@ from torch import nn
 from explore_viz.env import BatchedExplorationEnv, EnvConfig
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn import encoding as enc
+from explore_viz.learn.memory import CommClock
 from explore_viz.learn.networks import build_actor, build_critic
 
 TRAIN_SEED_SPACE = 10**6  # training env seeds are < this; evaluation seeds start here
@@ -276,16 +277,18 @@ class Happo:
     # --- acting --------------------------------------------------------------------------------
 
     @torch.no_grad()
-    def sample_actions(self, obs: np.ndarray, masks: np.ndarray, keep: list[enc.Encoded] | None = None
-                       ) -> tuple[np.ndarray, np.ndarray]:
-        """obs [B, N, 3, n, n] -> (actions int64 [B, N], log-probs float32 [B, N]); appends the
-        actors' encoding of obs (rows b·N + k) to ``keep`` when given."""
+    def sample_actions(self, obs: np.ndarray, masks: np.ndarray, keep: list[enc.Encoded] | None = None,
+                       memory: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """obs [B, N, 3, n, n] (and the comm clock's features [B, N, M] for an actor with memory)
+        -> (actions int64 [B, N], log-probs float32 [B, N]); appends the actors' encoding of obs
+        (rows b·N + k) to ``keep`` when given."""
         o = torch.from_numpy(obs).to(self.device)
         m = torch.from_numpy(masks).to(self.device)
         N = o.shape[1]
+        mem = None if memory is None else torch.from_numpy(memory).flatten(0, 1).to(self.device)
         # One encoding call for all agents (encodings are weight-free, the same for every actor of
         # an architecture); rows b·N + k are agent k's.
-        encoded = enc.encode(self.actors[0], o.flatten(0, 1))
+        encoded = enc.encode(self.actors[0], o.flatten(0, 1), mem)
         if keep is not None:
             keep.append(encoded)
         acts, logps = [], []
@@ -326,12 +329,16 @@ class Happo:
 
         obs, masks = self.env.reset(seed=rollout_seed(self.seed, self.update_idx, B))
         state = self.env.state()
+        clock = CommClock(B, N) if enc.memory_size(self.actors[0]) else None
         for t in range(T):
             obs_buf[t], mask_buf[t], state_buf[t] = obs, masks, state
             val_buf[t] = self.values(state)
-            actions, logp = self.sample_actions(obs, masks, encoded)
+            actions, logp = self.sample_actions(obs, masks, encoded, None if clock is None else clock.features())
             act_buf[t], logp_buf[t] = actions, logp
             obs, masks, rewards, term, trunc, info = self.env.step(actions)
+            if clock is not None:
+                clock.update(actions)
+                clock.reset(np.flatnonzero(term | trunc))
             rew_buf[t] = rewards
             ep_return += rewards.mean(axis=1)
             done = term | trunc
@@ -379,6 +386,8 @@ class Happo:
         # minibatch: collect() keeps its encodings (rows (t·B + b)·N + k), else encode here.
         if "encoded" in batch:
             per_obs = [enc.take(batch["encoded"], slice(k, None, N)) for k in range(N)]
+        elif enc.memory_size(self.actors[0]):
+            raise ValueError("an actor with memory trains on the encodings collect() keeps")
         else:
             per_obs = [enc.encode_all(actor, obs[:, k], cfg.chunk) for k, actor in enumerate(self.actors)]
         per_mask = [masks[:, k].contiguous() for k in range(N)]

@@ -1,6 +1,6 @@
 """Actor and critic networks.
 
-Three architectures, chosen by name:
+Five architectures, chosen by name:
 
 * ``paper`` — the network of the paper (§3.3, Fig. 6, Table 4), exactly: Conv2d(3→64, k3, s1) + ReLU
   → flatten 64·(n−2)² → FC 128 + ReLU → FC 128 + ReLU → 10 logits (actor) or 1 value (critic).
@@ -18,6 +18,14 @@ Three architectures, chosen by name:
   coarse geodesic planes (frontier share and distance per 5 × 5 block), with a critic on the
   state pooled to 10 × 10 (``PooledCritic``): ~20× fewer multiply-adds per agent-step, the
   network of the next training configuration (``bench.NEXT_TRAINING``).
+* ``assigned_small`` — ``geodesic_small`` plus 13 more vector inputs (``assigned_vector``): the
+  first-move bits towards the frontier target the coordinated assignment
+  (``baselines.coordinated_first_moves``, Burgard et al.) gives the agent among the agents its own
+  transmission map shows linked, whether and how many agents are linked, and how much of the map
+  it knows alone and with what it received. Still computed from the agent's own observation;
+  navigation and the split of the frontier come as inputs, what to do with them — and when to
+  communicate — is learned. Its actor also takes a clock (memory.py): the episode step's phase
+  and the steps since its own last comm, which the observation lacks.
 
 Both actors return *masked* logits: forbidden actions get a large negative logit, so sampling and
 log-probabilities honour the action mask (an all-zero mask row is treated as all-allowed).
@@ -28,16 +36,24 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from explore_viz.env.grid import TM_FAILED_LINK, TM_LINKED_AGENT, UNKNOWN
+from explore_viz.learn.baselines import coordinated_first_moves
 from explore_viz.learn.features import (DISTANCE_PLANES, N_COARSE_GEODESIC, N_GEODESIC_PLANES, N_GEODESIC_VECTOR,
                                         geodesic_codes, pooled_value_counts)
+from explore_viz.learn.memory import MEMORY_SIZE, CommClock
 
 N_ACTIONS = 10  # fixed by the action space (8 moves, stay, comm)
 MASKED_LOGIT = -1e8
-ARCHS = ("paper", "compact", "geodesic", "geodesic_small")
+ARCHS = ("paper", "compact", "geodesic", "geodesic_small", "assigned_small")
+GEODESIC_ARCHS = ("geodesic", "geodesic_small", "assigned_small")  # GeodesicActor
+# assigned_small's extra vector: the coordinated first-move bits, then these.
+ASSIGNED_EXTRA_NAMES = ("any_linked", "linked_share", "failed_link", "own_known_share", "known_share")
+N_ASSIGNED_VECTOR = 8 + len(ASSIGNED_EXTRA_NAMES)
 
 
 def init_layer(layer: nn.Module, gain: float = math.sqrt(2.0)) -> nn.Module:
@@ -282,7 +298,7 @@ def check_arch(arch: str) -> str:
 
 
 def build_actor(arch: str, grid_size: int) -> nn.Module:
-    if check_arch(arch) in ("geodesic", "geodesic_small"):
+    if check_arch(arch) in GEODESIC_ARCHS:
         return GeodesicActor(grid_size, GeodesicSpec.for_arch(arch, grid_size))
     return PaperActor(grid_size) if arch == "paper" else CompactActor(grid_size)
 
@@ -290,7 +306,7 @@ def build_actor(arch: str, grid_size: int) -> nn.Module:
 def build_critic(arch: str, grid_size: int, n_values: int = 1, n_agents: int = 4) -> nn.Module:
     if check_arch(arch) == "paper":
         return PaperCritic(grid_size, n_values)
-    if arch == "geodesic_small":
+    if arch in ("geodesic_small", "assigned_small"):
         return PooledCritic(grid_size, n_values, n_agents)
     return CompactCritic(grid_size, n_values, n_agents)
 
@@ -313,6 +329,8 @@ class GeodesicSpec:
     channels: tuple[int, ...] = (16, 32, 32)
     hidden: int = 128
     coarse_geodesic: bool = False
+    assigned_moves: bool = False  # append the coordinated assignment's first-move bits to the vector
+    memory: bool = False  # take the comm clock (memory.py) as input too
 
     @staticmethod
     def for_arch(arch: str, grid_size: int) -> "GeodesicSpec":
@@ -322,7 +340,27 @@ class GeodesicSpec:
         # geodesic_small: the BFS planes and first-move bits carry the navigation, so an 11-cell
         # window and two convs suffice; far frontiers stay visible in the coarse geodesic planes.
         return GeodesicSpec(window=min(11, grid_size), coarse=min(10, grid_size), channels=(16, 32), hidden=64,
-                            coarse_geodesic=True)
+                            coarse_geodesic=True, assigned_moves=arch == "assigned_small",
+                            memory=arch == "assigned_small")
+
+
+def assigned_vector(obs: np.ndarray, bits: np.ndarray) -> np.ndarray:
+    """float32 [B, N_ASSIGNED_VECTOR] of raw observations [B, 3, n, n] and their coordinated
+    first-move bits: the 8 bits, then ``ASSIGNED_EXTRA_NAMES`` — whether any agent is linked (the
+    comm square reaches past the egocentric window), linked agents per cell of the comm square's
+    side, a failed link in range, and the shares of the map the agent knows by itself and in its
+    collaborative map (what a comm could still add)."""
+    B, n = obs.shape[0], obs.shape[-1]
+    trans = obs[:, 2].reshape(B, -1)
+    linked = (trans == TM_LINKED_AGENT).sum(axis=1)
+    out = np.empty((B, N_ASSIGNED_VECTOR), dtype=np.float32)
+    out[:, :8] = (bits[:, None] >> np.arange(8, dtype=np.uint8)) & 1
+    out[:, 8] = linked > 0
+    out[:, 9] = linked / 4.0
+    out[:, 10] = (trans == TM_FAILED_LINK).any(axis=1)
+    out[:, 11] = (obs[:, 0].reshape(B, -1) != UNKNOWN).mean(axis=1)
+    out[:, 12] = (obs[:, 1].reshape(B, -1) != UNKNOWN).mean(axis=1)
+    return out
 
 
 class GeodesicActor(nn.Module):
@@ -343,7 +381,9 @@ class GeodesicActor(nn.Module):
         self.spec, self.grid_size = spec, grid_size
         self.local = StridedConv(N_GEODESIC_PLANES, spec.window, spec.channels)
         n_global = (N_COARSE_GEODESIC if spec.coarse_geodesic else N_COARSE) * spec.coarse * spec.coarse
-        self.fc1 = init_layer(nn.Linear(self.local.out_features + n_global + N_GEODESIC_VECTOR, spec.hidden))
+        self.memory_size = MEMORY_SIZE if spec.memory else 0
+        n_vector = N_GEODESIC_VECTOR + (N_ASSIGNED_VECTOR if spec.assigned_moves else 0) + self.memory_size
+        self.fc1 = init_layer(nn.Linear(self.local.out_features + n_global + n_vector, spec.hidden))
         self.fc2 = init_layer(nn.Linear(spec.hidden, spec.hidden))
         self.head = init_layer(nn.Linear(spec.hidden, N_ACTIONS), gain=0.01)
         self.register_buffer("planes_of_code", plane_table(), persistent=False)
@@ -351,11 +391,21 @@ class GeodesicActor(nn.Module):
         divisor[list(DISTANCE_PLANES)] = float(grid_size)  # distances in moves -> moves / n
         self.register_buffer("plane_divisor", divisor.view(1, -1, 1, 1), persistent=False)
 
-    def encode(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """(integer egocentric planes [B, 11, w, w], vector [B, 11], global summary [B, G])."""
+    def encode(self, obs: torch.Tensor, memory: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(integer egocentric planes [B, 11, w, w], vector [B, 11 (+13 +8)], global summary [B, G]);
+        ``memory`` [B, memory_size] (memory.py; None: no comm yet) is the vector's last part."""
         spec = self.spec
-        codes, vector, geo_coarse = geodesic_codes(obs.detach().cpu().numpy(), spec.window,
-                                                   spec.coarse if spec.coarse_geodesic else 0)
+        raw = obs.detach().cpu().numpy()
+        codes, vector, geo_coarse = geodesic_codes(raw, spec.window, spec.coarse if spec.coarse_geodesic else 0)
+        if spec.assigned_moves:
+            bits = coordinated_first_moves(raw[:, 1], raw[:, 2])
+            vector = np.concatenate([vector, assigned_vector(raw, bits)], axis=1)
+        if self.memory_size:
+            if memory is None:
+                clock = CommClock(raw.shape[0], 1).features()[:, 0]  # an episode's first step
+            else:
+                clock = memory.detach().cpu().numpy().astype(np.float32)
+            vector = np.concatenate([vector, clock], axis=1)
         if spec.coarse_geodesic:  # compact's summary and the frontier planes, in the same numba pass
             coarse = torch.from_numpy(geo_coarse).flatten(1).to(obs.device)
         else:
@@ -369,8 +419,9 @@ class GeodesicActor(nn.Module):
         h = F.relu(self.fc1(torch.cat([self.local(planes), coarse, vector], dim=1)))
         return apply_mask(self.head(F.relu(self.fc2(h))), mask)
 
-    def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
-        return self.forward_encoded(self.encode(obs), mask)
+    def forward(self, obs: torch.Tensor, mask: torch.Tensor | None = None,
+                memory: torch.Tensor | None = None) -> torch.Tensor:
+        return self.forward_encoded(self.encode(obs, memory), mask)
 
 
 class PooledCritic(nn.Module):

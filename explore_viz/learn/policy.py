@@ -36,7 +36,8 @@ from explore_viz.env.grid import random_actions
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.baselines import CoordinatedBatch, FrontierBatch
-from explore_viz.learn.encoding import module_device
+from explore_viz.learn.encoding import memory_size, module_device
+from explore_viz.learn.memory import CommClock
 from explore_viz.learn.networks import ARCHS, build_actor
 
 POLICY_FORMAT = "explore-viz-policy"
@@ -173,18 +174,32 @@ class NetworkPolicy(_BasePolicy):
         case = self.meta.get("study_case")
         self.study_case = int(case) if case in STUDY_CASES else None
 
+        self.clock: CommClock | None = None  # an actor with memory: its comm clock per env and agent
+
+    def reset(self, envs: np.ndarray | None = None) -> None:
+        if self.clock is not None:
+            self.clock.reset(envs)
+
     @torch.no_grad()
     def act_batch(self, obs: np.ndarray, masks: np.ndarray) -> np.ndarray:
         o = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.uint8)).to(self.device)
         m = torch.from_numpy(np.ascontiguousarray(masks, dtype=np.int8)).to(self.device)
+        memory = None
+        if memory_size(self.actors[0]):
+            if self.clock is None or self.clock.since.shape != o.shape[:2]:
+                self.clock = CommClock(o.shape[0], o.shape[1])
+            memory = torch.from_numpy(self.clock.features()).to(self.device)
         out = []
         for k, actor in enumerate(self.actors):
-            logits = actor(o[:, k], m[:, k])
+            logits = actor(o[:, k], m[:, k]) if memory is None else actor(o[:, k], m[:, k], memory[:, k])
             if self.deterministic:
                 out.append(logits.argmax(-1))
             else:
                 out.append(torch.multinomial(F.softmax(logits, -1), 1, generator=self.gen).squeeze(-1))
-        return torch.stack(out, 1).cpu().numpy().astype(np.int64)
+        actions = torch.stack(out, 1).cpu().numpy().astype(np.int64)
+        if self.clock is not None:
+            self.clock.update(actions)
+        return actions
 
 
 # ---------------------------------------------------------------------------------------------

@@ -52,12 +52,13 @@ HAPPO_FIELDS = tuple(f.name for f in dataclasses.fields(HappoConfig))
 # Flags command_line() writes when they differ from their defaults (this order first: the shipped
 # policies' commands), then the other HAPPO hyper-parameters.
 _COMMAND_ORDER = ("num_envs", "minutes", "grid_size", "agents", "max_steps", "arch", "advantage", "actor_minibatches",
-                  "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "critic_warmup", "env")
-COMMAND_FLAGS = _COMMAND_ORDER + tuple(k for k in HAPPO_FIELDS if k not in _COMMAND_ORDER)
+                  "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "imitate_coordinated",
+                  "critic_warmup")
+COMMAND_FLAGS = _COMMAND_ORDER + tuple(k for k in HAPPO_FIELDS if k not in _COMMAND_ORDER)  # --env: added last
 # Arguments that must match to resume a run: everything that shapes the result (``chunk`` only
 # batches no-grad passes).
 RUN_IDENTITY = ("case", "seed", "grid_size", "agents", "max_steps", *(k for k in HAPPO_FIELDS if k != "chunk"),
-                "init_from", "imitate_frontier", "critic_warmup", "env")
+                "init_from", "imitate_frontier", "imitate_coordinated", "critic_warmup", "env")
 
 
 @dataclass
@@ -79,6 +80,9 @@ class TrainArgs(HappoConfig):
     max_steps: int = 200  # training episode length (paper: 200)
     init_from: Path | None = None  # warm start: actors from this policy folder
     imitate_frontier: int = 0  # warm start: behaviour-clone the frontier baseline on N samples first
+    # warm start: behaviour-clone the coordinated baseline on N samples first (its action
+    # distribution as soft labels); not with --imitate-frontier
+    imitate_coordinated: int = 0
     critic_warmup: int = 0  # updates that train only the critic after a warm start
     checkpoint_every: int = 5  # updates
     snapshot_every: int = 0  # also keep the policy of every N-th update in OUT/snapshots/update_NNNN (0: none)
@@ -265,7 +269,7 @@ def _check_numbers(args: TrainArgs) -> None:
     """Values the run would otherwise take silently (or fail on later, naming no flag)."""
     if args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
-    for name in ("imitate_frontier", "critic_warmup", "eval_episodes"):
+    for name in ("imitate_frontier", "imitate_coordinated", "critic_warmup", "eval_episodes"):
         if getattr(args, name) < 0:
             raise UserError(f"--{name.replace('_', '-')} must be >= 0, got {getattr(args, name)}")
     for name in ("actor_lr", "critic_lr"):
@@ -273,6 +277,8 @@ def _check_numbers(args: TrainArgs) -> None:
             raise UserError(f"--{name.replace('_', '-')} must be a positive number, got {getattr(args, name)}")
     if not (math.isfinite(args.entropy_coef) and args.entropy_coef >= 0):
         raise UserError(f"--entropy-coef must be >= 0, got {args.entropy_coef}")
+    if args.imitate_frontier > 0 and args.imitate_coordinated > 0:
+        raise UserError("--imitate-frontier and --imitate-coordinated are two warm starts: give one")
     if args.minutes is not None and not (args.minutes > 0):
         raise UserError(f"--minutes must be positive, got {args.minutes}")
 
@@ -341,8 +347,10 @@ def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None
             for a, src in zip(trainer.actors, init_actors):
                 a.load_state_dict(src.state_dict())
             extra["init_from"] = str(args.init_from)
-        if args.imitate_frontier > 0:
-            bar = tqdm(total=args.imitate_frontier, desc="imitating frontier", unit="sample", disable=not args.progress)
+        expert = "coordinated" if args.imitate_coordinated > 0 else "frontier"
+        samples = args.imitate_coordinated or args.imitate_frontier
+        if samples > 0:
+            bar = tqdm(total=samples, desc=f"imitating {expert}", unit="sample", disable=not args.progress)
             last = [0]
 
             def prog(s: dict[str, float]) -> None:
@@ -350,14 +358,14 @@ def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None
                 last[0] = int(s["samples"])
                 bar.set_postfix(loss=f"{s['bc_loss']:.3f}", acc=f"{s['bc_accuracy']:.2f}")
 
-            bc = behaviour_clone(trainer.actors, env_config, ImitationConfig(samples=args.imitate_frontier),
-                                 seed=args.seed, progress=prog)
+            imitation = ImitationConfig(samples=samples, expert=expert, soft_labels=expert == "coordinated")
+            bc = behaviour_clone(trainer.actors, env_config, imitation, seed=args.seed, progress=prog)
             bar.close()
             extra["imitation"] = bc
             # Keep the pure behaviour-cloning policy for comparison with the fine-tuned one.
             save_policy_folder(out / "imitation", trainer.actors, cfg.arch, env_config,
-                               {"command": command_line(args), "seed": args.seed, "algorithm": "behaviour cloning "
-                                "of the frontier baseline", "imitation": bc})
+                               {"command": command_line(args), "seed": args.seed,
+                                "algorithm": f"behaviour cloning of the {expert} baseline", "imitation": bc})
         # The RNG streams of the HAPPO phase start from here in both fresh and resumed runs.
         run.save(trainer, 0.0, extra)
         _write_policy(run, trainer, env_config, args, 0.0, extra)  # --policy OUT works from the start
