@@ -11,6 +11,8 @@ from explore_viz.env import BatchedExplorationEnv, EnvConfig, ExplorationEnv, ge
 from explore_viz.env.arena import free_components, obstacle_grid, rectangles_grid, repair_connectivity
 from explore_viz.env.structured import rooms_grid
 
+from episode_helpers import targets_reached
+
 ROOMS = EnvConfig(arena_generator="rooms")
 
 
@@ -112,18 +114,4 @@ def test_mix_draws_one_generator_per_episode_from_the_env_rng() -> None:
 
 def test_frontier_explores_generated_rooms() -> None:
     # VMAS-style heuristic check: the frontier baseline reaches the target on rooms arenas.
-    from explore_viz.learn.policy import load_policy
-
-    c = ROOMS.replace(max_steps=1000)
-    env = BatchedExplorationEnv(c, num_envs=4, autoreset=False)
-    env.reset(seed=[2_000_000 + j for j in range(4)])
-    policy = load_policy("frontier", c, seed=0)
-    reached = np.zeros(4, dtype=bool)
-    live = np.ones(4, dtype=bool)
-    while live.any():
-        _, _, _, term, trunc, _ = env.step(policy.act_batch(env.maps, env.action_masks))
-        reached |= term & live
-        live &= ~(term | trunc)
-        for b in np.flatnonzero(term | trunc):
-            env.reset_env(int(b), seed=0)  # keeps the batch stepping; no longer counted
-    assert reached.all()
+    assert targets_reached("frontier", ROOMS.replace(max_steps=1000), [2_000_000 + j for j in range(4)]).all()

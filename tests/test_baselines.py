@@ -5,12 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from explore_viz.env import BatchedExplorationEnv, EnvConfig
+from explore_viz.env import EnvConfig
 from explore_viz.env.grid import COMM, FREE, MOVES, OCCUPIED, TM_INSIDE, TM_LINKED_AGENT, TM_SELF, UNKNOWN
 from explore_viz.errors import UserError
 from explore_viz.learn.baselines import (CoordinatedBatch, FrontierBatch, _coordinated_moves, _first_moves,
                                         coordinated_first_moves)
 from explore_viz.learn.policy import BUILTIN, available_policies, baseline_spec, is_baseline, load_policy
+
+from episode_helpers import targets_reached
 
 
 def corridor_observation() -> tuple[np.ndarray, np.ndarray, list[tuple[int, int]]]:
@@ -103,18 +105,7 @@ def test_coordinated_alone_heads_for_a_nearest_frontier() -> None:
 @pytest.mark.parametrize("generator", ["rooms", "rectangles"])
 def test_coordinated_explores_generated_arenas(generator: str) -> None:
     c = EnvConfig(arena_generator=generator, max_steps=1000)
-    B = 3
-    env = BatchedExplorationEnv(c, num_envs=B, autoreset=False)
-    env.reset(seed=[2_100_000 + j for j in range(B)])
-    policy = load_policy("coordinated", c, seed=0)
-    reached, live = np.zeros(B, dtype=bool), np.ones(B, dtype=bool)
-    while live.any():
-        _, _, _, term, trunc, _ = env.step(policy.act_batch(env.maps, env.action_masks))
-        reached |= term & live
-        live &= ~(term | trunc)
-        for b in np.flatnonzero(term | trunc):
-            env.reset_env(int(b), seed=0)  # keeps the batch stepping; no longer counted
-    assert reached.all()
+    assert targets_reached("coordinated", c, [2_100_000 + j for j in range(3)]).all()
 
 
 def test_baseline_specs() -> None:

@@ -9,45 +9,23 @@ agents start at (1,1), (1,3), (40,40), (40,44).
 from __future__ import annotations
 
 import io
-import json
 import re
-import shutil
 from collections.abc import Iterator
-from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from browser_helpers import STARTS, Live, button, live_app, skip_without_chromium, wait_text, write_ring_arena
+
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
-STARTS = [(1, 1), (1, 3), (40, 40), (40, 44)]
 TIMEOUT_MS = 15_000
 
-sync_api = pytest.importorskip("playwright.sync_api")
-if shutil.which(CHROMIUM) is None:
-    pytest.skip(f"{CHROMIUM} not installed", allow_module_level=True)
-
-
-@dataclass
-class Live:
-    app: Any
-    session: Any
-    browser: Any
-    page: Any
-    arena_file: Path
-
-
-def _ring_file(path: Path) -> Path:
-    g = np.zeros((50, 50), np.uint8)
-    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
-    rows = ["".join("#" if v else "." for v in row) for row in g[::-1]]
-    path.write_text(json.dumps({"name": "ring", "cell_size": 0.5, "rows": rows, "starts": [list(s) for s in STARTS]}))
-    return path
+skip_without_chromium()
+_wait_text = partial(wait_text, timeout_ms=TIMEOUT_MS)
 
 
 def _read_int(page: Any, label: str) -> int:
@@ -56,35 +34,11 @@ def _read_int(page: Any, label: str) -> int:
     return int(m.group(1))
 
 
-def _wait_text(page: Any, pattern: str) -> None:
-    page.get_by_text(re.compile(pattern)).first.wait_for(timeout=TIMEOUT_MS)
-
-
-def _button(page: Any, name: str) -> Any:
-    return page.get_by_role("button", name=name, exact=True)
-
-
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
-    from explore_viz.app.server import App
-    from explore_viz.app.session import Session
-
-    arena_file = _ring_file(tmp_path_factory.mktemp("arena") / "ring.json")
-    session = Session(policy="manual", seed=0)
-    session.load_arena_file(arena_file)
-    app = App(session, port=0)
-    pw = sync_api.sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
-    page.goto(app.url)
-    _wait_text(page, r"Step\s+0\b")
-    page.wait_for_timeout(1500)  # first WebGL frames (software rendering) before any input
-    try:
-        yield Live(app, session, browser, page, arena_file)
-    finally:
-        browser.close()
-        pw.stop()
-        app.stop()
+    tmp = tmp_path_factory.mktemp("arena")
+    with live_app(write_ring_arena(tmp / "ring.json", "ring"), tmp, TIMEOUT_MS) as live:
+        yield live
 
 
 def _restart(live: Live, policy: str = "manual") -> None:
@@ -102,16 +56,16 @@ def test_page_connects(live: Live) -> None:
     body = live.page.inner_text("body")
     assert "Step 0" in body and "Team coverage" in body
     for name in ("Play", "Pause", "Step", "Reset", "New random arena", "All communicate now"):
-        assert _button(live.page, name).count() == 1, name
+        assert button(live.page, name).count() == 1, name
     for a in live.session.agents:
-        assert _button(live.page, f"Force comm {a}").count() == 1
+        assert button(live.page, f"Force comm {a}").count() == 1
 
 
 def test_step_button_advances_readout(live: Live) -> None:
     _restart(live)
-    _button(live.page, "Step").click()
+    button(live.page, "Step").click()
     _wait_text(live.page, r"Step\s+1\b")
-    _button(live.page, "Step").click()
+    button(live.page, "Step").click()
     _wait_text(live.page, r"Step\s+2\b")
     assert live.session.snapshot().step == 2
 
@@ -148,7 +102,7 @@ def test_agent_maps_shown_crisp_and_live(live: Live) -> None:
     before = maps[f"agent_1/{MAP_LABELS[k]}"][0]
     assert base64.b64decode(before.split(",", 1)[1]) == live.app.panels.map_pngs[1][k]
     live.session.set_manual_action("agent_1", 0)  # up: (1, 3) -> (2, 3)
-    _button(live.page, "Step").click()
+    button(live.page, "Step").click()
     _wait_text(live.page, r"Step\s+1\b")
     live.page.wait_for_function(
         "([key, old]) => document.querySelector(`img[data-map='${key}']`).getAttribute('src') !== old",
@@ -160,11 +114,11 @@ def test_agent_maps_shown_crisp_and_live(live: Live) -> None:
 
 def test_play_moves_agents(live: Live) -> None:
     _restart(live, policy="random")
-    _button(live.page, "Play").click()
+    button(live.page, "Play").click()
     live.page.wait_for_function(
         "() => { const m = /Step\\s+(\\d+)/.exec(document.body.innerText); return m && +m[1] >= 5; }",
         timeout=TIMEOUT_MS)
-    _button(live.page, "Pause").click()
+    button(live.page, "Pause").click()
     live.page.wait_for_function("() => /Step\\s+\\d+ · paused/.test(document.body.innerText)", timeout=TIMEOUT_MS)
     snap = live.session.snapshot()
     assert snap.step >= 5 and not snap.playing
@@ -202,10 +156,10 @@ def test_edit_in_one_tab_appears_in_another(live: Live) -> None:
 
 def test_force_comm_makes_next_action_comm_and_merges(live: Live) -> None:
     _restart(live)
-    _button(live.page, "Force comm agent_0").click()
-    _button(live.page, "Force comm agent_1").click()
+    button(live.page, "Force comm agent_0").click()
+    button(live.page, "Force comm agent_1").click()
     _wait_text(live.page, r"forced comm: agent_0, agent_1")
-    _button(live.page, "Step").click()
+    button(live.page, "Step").click()
     _wait_text(live.page, r"Step\s+1\b")
     # agent_0 at (1,1) gains 8 cells, agent_1 at (1,3) gains 4 (see test_app_session).
     _wait_text(live.page, r"D_shared\s+12\b")
@@ -219,7 +173,7 @@ def test_invalid_start_is_refused_with_message(live: Live) -> None:
     _restart(live)
     field = live.page.locator('input[value="1, 1"]').first
     field.fill("0, 0")
-    _button(live.page, "Set start agent_0").click()
+    button(live.page, "Set start agent_0").click()
     _wait_text(live.page, r"agent_0's start \(0, 0\) would be on an obstacle")
     assert live.session.starts[0] == (1, 1)
 
@@ -241,10 +195,10 @@ def test_record_toggle_and_export_download(live: Live) -> None:
     page.get_by_label("Record", exact=True).check()
     page.wait_for_function("() => /recording in memory \\(Export/.test(document.body.innerText)", timeout=TIMEOUT_MS)
     assert live.session.recorder is not None
-    _button(page, "Step").click()
+    button(page, "Step").click()
     _wait_text(page, r"Step\s+1\b")
     with page.expect_download(timeout=TIMEOUT_MS) as dl:
-        _button(page, "Export recording").click()
+        button(page, "Export recording").click()
     data = Path(dl.value.path()).read_bytes()
     assert dl.value.suggested_filename == "explore-viz.rrd" and data[:4] == b"RRF2" and len(data) > 1000
     page.get_by_label("Record", exact=True).uncheck()
@@ -332,6 +286,6 @@ def test_a_negative_seed_typed_in_is_refused_and_step_still_works(live: Live) ->
     field.press("Enter")
     _wait_text(page, r"seed must be a whole number")
     assert live.session.seed == 0
-    _button(page, "Step").click()
+    button(page, "Step").click()
     _wait_text(page, r"Step\s+1\b")
     assert live.session.snapshot().step == 1

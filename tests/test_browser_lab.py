@@ -7,51 +7,24 @@ block at rows 20-22, columns 20-22; agents start at (1,1), (1,3), (40,40), (40,4
 
 from __future__ import annotations
 
-import json
 import math
 import re
-import shutil
 from collections.abc import Iterator
-from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from browser_helpers import Live, button, live_app, skip_without_chromium, wait_text, write_ring_arena
+
 pytestmark = pytest.mark.browser
 
-CHROMIUM = "/usr/bin/chromium"
-ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
-        "--disable-sync", "--no-first-run"]
-STARTS = [(1, 1), (1, 3), (40, 40), (40, 44)]
 TIMEOUT_MS = 20_000
 
-sync_api = pytest.importorskip("playwright.sync_api")
-if shutil.which(CHROMIUM) is None:
-    pytest.skip(f"{CHROMIUM} not installed", allow_module_level=True)
-
-
-@dataclass
-class Live:
-    app: Any
-    session: Any
-    page: Any
-    arena_file: Path
-    tmp: Path
-
-
-def _arena_file(path: Path) -> Path:
-    g = np.zeros((50, 50), np.uint8)
-    g[0, :] = g[-1, :] = g[:, 0] = g[:, -1] = 1
-    g[20:23, 20:23] = 1
-    rows = ["".join("#" if v else "." for v in row) for row in g[::-1]]
-    path.write_text(json.dumps({"name": "block", "cell_size": 0.5, "rows": rows, "starts": [list(s) for s in STARTS]}))
-    return path
-
-
-def _wait_text(page: Any, pattern: str) -> None:
-    page.get_by_text(re.compile(pattern)).first.wait_for(timeout=TIMEOUT_MS)
+skip_without_chromium()
+_wait_text = partial(wait_text, timeout_ms=TIMEOUT_MS)
 
 
 def _input(page: Any, label: str) -> Any:
@@ -60,33 +33,13 @@ def _input(page: Any, label: str) -> Any:
     return lab.locator("xpath=ancestor::div[.//input][1]//input").first
 
 
-def _button(page: Any, name: str) -> Any:
-    return page.get_by_role("button", name=name, exact=True)
-
-
 @pytest.fixture(scope="module")
 def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
-    from explore_viz.app.server import App
-    from explore_viz.app.session import Session
-
     tmp = tmp_path_factory.mktemp("lab")
-    arena_file = _arena_file(tmp / "block.json")
-    session = Session(policy="manual", seed=0)
-    session.load_arena_file(arena_file)
-    app = App(session, port=0)
-    pw = sync_api.sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=CHROMIUM, args=ARGS)
-    page = browser.new_page(viewport={"width": 1280, "height": 800})
-    page.goto(app.url)
-    _wait_text(page, r"Step\s+0\b")
-    page.wait_for_timeout(1500)  # first WebGL frames (software rendering) before any input
-    page.get_by_text("Lab bench", exact=True).click()  # the folder starts collapsed
-    try:
-        yield Live(app, session, page, arena_file, tmp)
-    finally:
-        browser.close()
-        pw.stop()
-        app.stop()
+    arena_file = write_ring_arena(tmp / "block.json", "block", block=np.s_[20:23, 20:23])
+    with live_app(arena_file, tmp, TIMEOUT_MS) as live:
+        live.page.get_by_text("Lab bench", exact=True).click()  # the folder starts collapsed
+        yield live
 
 
 def _restart(live: Live, policy: str = "manual") -> None:
@@ -115,10 +68,10 @@ def test_compare_two_policies_both_readouts_and_curves_advance(live: Live) -> No
     field = _input(page, "Compare policies")
     field.fill("random, frontier")
     field.press("Enter")
-    _button(page, "Compare").click()
+    button(page, "Compare").click()
     page.locator('[data-run="1"]').first.wait_for(timeout=TIMEOUT_MS)
     for k in (1, 2, 3):
-        _button(page, "Step").click()
+        button(page, "Step").click()
         _wait_text(page, rf"frontier · step {k}\b")
     assert re.search(r"random · step 3 · coverage", _run_line(page, 0))
     assert re.search(r"frontier · step 3 · coverage", _run_line(page, 1))
@@ -133,14 +86,14 @@ def test_fork_at_step_k_starts_from_the_originals_state(live: Live) -> None:
     _restart(live, policy="random")
     page = live.page
     for k in (1, 2, 3, 4):
-        _button(page, "Step").click()
+        button(page, "Step").click()
         _wait_text(page, rf"Step\s+{k}\b")
     at_k = _state(live.session.snapshot())
-    _button(page, "Fork here").click()
+    button(page, "Fork here").click()
     _wait_text(page, r"random fork@4 · step 4\b")
     orig, fork = live.session.snapshot().runs
     assert _state(fork) == _state(orig) == at_k
-    _button(page, "Step").click()
+    button(page, "Step").click()
     _wait_text(page, r"random fork@4 · step 5\b")
     orig, fork = live.session.snapshot().runs
     assert _state(fork) == _state(orig)  # the same policy, copied: the same step
@@ -167,10 +120,10 @@ def test_watch_a_training_folder_reloads_at_a_new_checkpoint(live: Live) -> None
     field = _input(page, "Watch training run")
     field.fill(str(folder))
     field.press("Enter")
-    _button(page, "Watch").click()
+    button(page, "Watch").click()
     _wait_text(page, r"running update 3")
     assert live.session.policy_spec == str(folder)
-    _button(page, "Step").click()
+    button(page, "Step").click()
     _wait_text(page, r"Step\s+1\b")
     _policy_folder(folder, updates=4)  # the trainer's next checkpoint
     _wait_text(page, r"training: update 4 loaded; the episode restarted")
@@ -185,7 +138,7 @@ def test_watch_a_missing_folder_is_one_message(live: Live) -> None:
     field = _input(page, "Watch training run")
     field.fill(str(live.tmp / "nowhere"))
     field.press("Enter")
-    _button(page, "Watch").click()
+    button(page, "Watch").click()
     _wait_text(page, r"nowhere: no such folder")
     assert live.app.watcher is None and live.session.policy_spec == "manual"
 

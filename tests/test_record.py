@@ -726,18 +726,6 @@ def test_one_recording_switches_between_worlds(tmp_path):
 
 # ---------------------------------------------------------------- communication that can fail
 
-class _NoCore:
-    """The env seen through its documented views only (no batched core): the generic capture."""
-
-    def __init__(self, env: ExplorationEnv) -> None:
-        self._env = env
-
-    def __getattr__(self, name: str):
-        if name == "core":
-            raise AttributeError(name)
-        return getattr(self._env, name)
-
-
 def _comm_run(tmp_path: Path, steps: int, comm_steps: set[int], mode: str = "process", **knobs):
     """Two agents 3 cells apart (linked: comm range is 10 cells) on an empty 20 x 20 arena, both
     staying, both taking comm at ``comm_steps``; returns (recording, per-step env facts).
@@ -747,7 +735,7 @@ def _comm_run(tmp_path: Path, steps: int, comm_steps: set[int], mode: str = "pro
     path = tmp_path / "comm.rrd"
     # several blocks: facts kept across hand-offs
     rec = Recorder(path, flush_steps=2, background=None if mode == "process" else False)
-    logged = _NoCore(env) if mode == "generic" else env
+    logged = _WithoutCore(env) if mode == "generic" else env
     obs, infos = env.reset(seed=1, options={"starts": [(5, 5), (5, 8)]})
     rec.log_reset(logged, infos)
     facts = [{"failed": env.failed_links.copy(), "in_flight": env.messages_in_flight, "gain": None,

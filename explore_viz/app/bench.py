@@ -20,12 +20,10 @@ import shutil
 import statistics
 import time
 
+from explore_viz.app.chromium import CHROMIUM, open_app_page
 from explore_viz.errors import UserError
 
-CHROMIUM = "/usr/bin/chromium"
 VIEWPORT = {"width": 1280, "height": 800}
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 
 _OBSERVER_JS = """
 () => {
@@ -107,8 +105,6 @@ def _fork_ms(repeats: int = 20) -> float:
 
 def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
                   scene_hz: float | None = None) -> dict[str, float]:
-    from playwright.sync_api import sync_playwright
-
     from explore_viz.app.server import DEFAULT_SCENE_HZ, App
     from explore_viz.app.session import Session
 
@@ -118,11 +114,7 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
     app = App(s, port=0, scene_hz=DEFAULT_SCENE_HZ if scene_hz is None else scene_hz)
     out: dict[str, float] = {}
     try:
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport=VIEWPORT)
-            page.goto(app.url)
-            page.get_by_text("Team coverage").first.wait_for(timeout=30_000)
+        with open_app_page(app.url, VIEWPORT, timeout_ms=30_000) as page:
             page.wait_for_timeout(2000)  # first software-WebGL frames
             page.evaluate(_OBSERVER_JS)
             n_img = page.evaluate("() => document.querySelectorAll('img[data-map]').length")
@@ -170,7 +162,6 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
             out["edit_latency_ms_median"] = statistics.median(lat) if lat else float("nan")
             out["edit_latency_ms_max"] = max(lat) if lat else float("nan")
             out["edits_timed"] = float(len(lat))
-            browser.close()
     finally:
         app.stop()
     return out

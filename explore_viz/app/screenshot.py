@@ -16,11 +16,9 @@ import shutil
 import sys
 from pathlib import Path
 
+from explore_viz.app.chromium import CHROMIUM, open_app_page
 from explore_viz.errors import UserError
 
-CHROMIUM = "/usr/bin/chromium"
-CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
-                 "--disable-component-update", "--disable-sync", "--no-first-run"]
 VIEWPORT = {"width": 1500, "height": 1850}  # tall: scene, readouts, plots and maps in one picture
 MAX_BYTES = 400_000  # what the README can carry
 
@@ -40,7 +38,6 @@ def _session(world: str):  # noqa: ANN202
 def take_screenshot(path: str | Path, world: str = "grid") -> Path:
     """Serve a prepared session, open it in Chromium, save a PNG (palette-quantized to stay small)."""
     from PIL import Image
-    from playwright.sync_api import sync_playwright
 
     from explore_viz.app.server import App
 
@@ -53,11 +50,7 @@ def take_screenshot(path: str | Path, world: str = "grid") -> Path:
         session.step()
     app = App(session, port=0)
     try:
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport=VIEWPORT)
-            page.goto(app.url)
-            page.get_by_text("Team coverage").first.wait_for(timeout=60_000)
+        with open_app_page(app.url, VIEWPORT, timeout_ms=60_000) as page:
             # The panel is long: fold the folders a newcomer needs least so plots and maps show.
             for title in ("Communication", "View"):
                 page.get_by_text(title, exact=True).first.click()
@@ -68,7 +61,6 @@ def take_screenshot(path: str | Path, world: str = "grid") -> Path:
             app.refresh(sync_inputs=True, force_agents=True)
             page.wait_for_timeout(4000)  # software WebGL: a few slow frames
             png = page.screenshot()
-            browser.close()
     finally:
         app.stop()
     img = Image.open(io.BytesIO(png)).convert("RGB")
