@@ -20,9 +20,9 @@ if shutil.which("/usr/bin/chromium") is None:
 def test_bench_app_browser_side_counts_what_the_page_showed() -> None:
     """`bench app`'s browser half on a short run: the page counted steps and map changes, and it
     cannot have shown more map changes than the server sent, nor steps faster than it played."""
-    from explore_viz.app.bench import _browser_side
+    from explore_viz.app.bench import browser_side
 
-    out = _browser_side(play_s=1.5, speed=20.0, clicks=1)
+    out = browser_side(play_s=1.5, speed=20.0, clicks=1)
     assert out["map_images"] == 12
     assert 0 < out["browser_steps_per_s"] <= out["server_steps_per_s_while_viewed"] + 1.0
     assert out["server_steps_per_s_while_viewed"] <= 22.0  # 20 steps/s, plus the first one at once

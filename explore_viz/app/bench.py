@@ -57,7 +57,7 @@ _OBSERVER_JS = """
 """
 
 
-def _server_side(steps: int = 150, runs: int = 1) -> dict[str, float]:
+def server_side(steps: int = 150, runs: int = 1) -> dict[str, float]:
     """Per displayed step with `runs` random-policy runs side by side (compare)."""
     from explore_viz.app.server import App
     from explore_viz.app.session import Session
@@ -103,7 +103,7 @@ def _fork_ms(repeats: int = 20) -> float:
     return 1e3 * statistics.median(times)
 
 
-def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
+def browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
                   scene_hz: float | None = None) -> dict[str, float]:
     from explore_viz.app.server import DEFAULT_SCENE_HZ, App
     from explore_viz.app.session import Session
@@ -169,21 +169,21 @@ def _browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
 
 def bench_app(browser: bool = True) -> dict[str, float]:
     """Figures for the live app; prints a small table and returns them."""
-    res = _server_side()
+    res = server_side()
     for runs in (2, 4):  # compare: every run steps; 12 maps of the selected run, a scene copy per run
-        side = _server_side(runs=runs)
+        side = server_side(runs=runs)
         res[f"server_ms_per_step_{runs}_runs"] = side["server_ms_per_step"]
         res[f"server_max_steps_per_s_{runs}_runs"] = side["server_max_steps_per_s"]
     res["fork_ms_50x50"] = _fork_ms()
     if browser:
-        res.update(_browser_side(speed=30.0))
-        fast = _browser_side(speed=240.0, clicks=0)
+        res.update(browser_side(speed=30.0))
+        fast = browser_side(speed=240.0, clicks=0)
         res.update({f"{k}_unthrottled": v for k, v in fast.items()
                     if k in ("browser_steps_per_s", "server_steps_per_s_while_viewed", "slowest_map_updates_per_s",
                              "map_changes_shown_share")})
         # Software WebGL spends ~100 ms per 3-D frame: what the maps and readouts get when the
         # 3-D scene redraws once a second while playing (the "3-D updates/s" slider at 1)
-        slow3d = _browser_side(speed=30.0, clicks=0, scene_hz=1.0)
+        slow3d = browser_side(speed=30.0, clicks=0, scene_hz=1.0)
         res.update({f"{k}_3d_at_1hz": v for k, v in slow3d.items()
                     if k in ("browser_steps_per_s", "slowest_map_updates_per_s", "map_changes_shown_share")})
     try:
