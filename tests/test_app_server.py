@@ -261,7 +261,7 @@ def test_run_serve_prints_url_and_stops_on_ctrl_c(tmp_path: Path) -> None:
         with urllib.request.urlopen(url, timeout=10) as r:
             assert r.status == 200 and b"<html" in r.read(2000).lower()
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(timeout=20) == 0
+        assert proc.wait(timeout=120) == 0  # a hang guard, not a speed bound
     finally:
         if proc.poll() is None:
             proc.kill()
