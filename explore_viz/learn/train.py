@@ -238,13 +238,13 @@ class Run:
         tmp.replace(self.out / "train.png")
 
 
-def _final_eval(out: Path, config: EnvConfig, episodes: int) -> dict[str, Any]:
+def _final_eval(out: Path, config: EnvConfig, episodes: int, progress: bool = True) -> dict[str, Any]:
     """On validation arenas (never the test arenas of seed 0), so a run's own figure can pick it."""
     from explore_viz.learn.evaluate import VALIDATION_SEED, evaluate_policy, make_tasks, quick_summary
 
     eval_cfg = config.replace(max_steps=1000, arena_generator=EnvConfig().arena_generator)  # the usual arenas
     rs = evaluate_policy(str(out), eval_cfg, make_tasks(episodes, VALIDATION_SEED, None), seed=VALIDATION_SEED,
-                         desc="final evaluation")
+                         desc="final evaluation", show_progress=progress)
     return {"episodes": episodes, "max_steps": 1000, "seed": VALIDATION_SEED, "split": "validation",
             "arenas": "generated (evaluate.eval_seed)", "summary": quick_summary(rs)}
 
@@ -415,7 +415,7 @@ def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None
     wall = wall_before + time.perf_counter() - t_start
     _checkpoint(run, trainer, env_config, args, rows, wall, extra)
     if reason != "interrupted" and args.eval_episodes > 0:
-        evaluation = _final_eval(out, env_config, args.eval_episodes)
+        evaluation = _final_eval(out, env_config, args.eval_episodes, args.progress)
         _write_policy(run, trainer, env_config, args, wall, extra, evaluation)
         s = evaluation["summary"]
         print(f"validation ({args.eval_episodes} arenas of --seed 1, 1000 steps): robustness {s['robustness']:.2f}, "
