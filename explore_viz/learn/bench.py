@@ -97,12 +97,11 @@ NEXT_TRAINING: dict[str, Any] = {"arch": "assigned_small", "num_envs": 16, "max_
 
 # The rest of a shipped policy's run (no effect on throughput): behaviour cloning of the
 # coordinated baseline, the structured + rectangle arena mix, snapshots to pick on validation
-# arenas (--seed 1); case 4 trains --minutes 80 --snapshot-every 20, cases 1-3 --minutes 22
-# --snapshot-every 10 (README "Training the shipped policies").
+# arenas (--seed 1); the budgets each shipped run had (README "Training the shipped policies").
 NEXT_RUN_FLAGS = ("--imitate-coordinated 400000 --critic-warmup 5 --actor-lr 1e-4 --env arena_generator=mix "
                   "--episodes 100000 --seed 0")
-RUN_BUDGET = {1: "--minutes 22 --snapshot-every 10", 2: "--minutes 22 --snapshot-every 10",
-              3: "--minutes 22 --snapshot-every 10", 4: "--minutes 80 --snapshot-every 20"}
+RUN_BUDGET = {1: "--minutes 22 --snapshot-every 10", 2: "--minutes 15 --snapshot-every 5",
+              3: "--minutes 15 --snapshot-every 5", 4: "--minutes 80 --snapshot-every 20"}
 
 
 def next_training_command(case: int, out: str = "runs/case{case}") -> str:
