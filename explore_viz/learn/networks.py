@@ -17,7 +17,7 @@ Five architectures, chosen by name:
 * ``geodesic_small`` — the same inputs through an 11-cell egocentric window and two convs, plus
   coarse geodesic planes (frontier share and distance per 5 × 5 block), with a critic on the
   state pooled to 10 × 10 (``PooledCritic``): ~20× fewer multiply-adds per agent-step, the
-  network of the next training configuration (``bench.NEXT_TRAINING``).
+  network of the previous training configuration.
 * ``assigned_small`` — ``geodesic_small`` plus 13 more vector inputs (``assigned_vector``): the
   first-move bits towards the frontier target the coordinated assignment
   (``baselines.coordinated_first_moves``, Burgard et al.) gives the agent among the agents its own
