@@ -246,8 +246,11 @@ def test_scene_redraws_at_most_scene_hz_while_playing_maps_every_step() -> None:
 
 def test_run_serve_prints_url_and_stops_on_ctrl_c(tmp_path: Path) -> None:
     code = "from explore_viz.app import ServeArgs, run_serve; raise SystemExit(run_serve(ServeArgs(port=0)))"
+    # Ctrl-C as from a terminal: a parent that runs the suite in the background (no job control)
+    # hands its children SIGINT ignored, and Python then installs no KeyboardInterrupt handler.
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            text=True, cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         url = None
         deadline = time.time() + 60

@@ -323,11 +323,11 @@ def test_compact_actor_equals_the_per_sample_reference(n: int) -> None:
     assert torch.equal(new, split)
 
 
-def test_shipped_actor_outputs_are_unchanged() -> None:
-    from pathlib import Path
-
-    folder = Path(__file__).resolve().parents[1] / "policies" / "case4"
-    actors, _ = load_actors(folder, EnvConfig())
+def test_compact_actor_outputs_equal_the_reference_encoding() -> None:
+    """The compact actor's table-lookup encoding against the reference one (the previous release's
+    shipped policies were compact; seeded weights stand in for them)."""
+    torch.manual_seed(3)
+    actors = [build_actor("compact", 50) for _ in range(2)]
     obs, mask = _random_observations(32, 50, seed=1)
     with torch.no_grad():
         for actor in actors:

@@ -331,10 +331,7 @@ class App(LabBenchActions):
     def stop(self) -> None:
         self._stop.set()
         self._wake.set()
-        # Wait out the step in progress however long a loaded machine makes it: viser stopped
-        # under a running refresh can leave that thread blocked while it holds the session lock,
-        # and close() below would then wait for ever (a Ctrl-C that never exits).
-        self._thread.join()
+        self._thread.join(timeout=2.0)
         self.server.stop()
         self.session.close()
 
