@@ -53,8 +53,8 @@ class GeodesicSpec:
 def assigned_vector(obs: np.ndarray, bits: np.ndarray) -> np.ndarray:
     """float32 [B, N_ASSIGNED_VECTOR] of raw observations [B, 3, n, n] and their coordinated
     first-move bits: the 8 bits, then ``ASSIGNED_EXTRA_NAMES`` — whether any agent is linked (the
-    comm square reaches past the egocentric window), linked agents per cell of the comm square's
-    side, a failed link in range, and the shares of the map the agent knows by itself and in its
+    comm square reaches past the egocentric window), the number of linked agents / 4, a failed link
+    in range, and the shares of the map the agent knows by itself and in its
     collaborative map (what a comm could still add)."""
     B = obs.shape[0]
     trans = obs[:, 2].reshape(B, -1)
