@@ -231,6 +231,7 @@ def _coordinated_moves(coll: np.ndarray, trans: np.ndarray, moves: np.ndarray, c
     return out
 
 
+DEFAULT_COMM_EVERY = 5  # steps between the frontier baselines' comm actions while linked
 COORDINATED_COST_PER_CELL = 0.05  # 20 cells of travel are worth a whole unassigned target
 COORDINATED_RADIUS = 10.0  # cells: an assigned target devalues the frontier around it
 
@@ -262,7 +263,8 @@ def coordinated_first_moves(coll: np.ndarray, trans: np.ndarray, cost_per_cell: 
 class FrontierBatch:
     """Nearest-frontier actions for ``[B, N]`` agents; keeps per-agent memory between steps."""
 
-    def __init__(self, num_envs: int, n_agents: int, seed: int = 0, comm_every: int | None = 5) -> None:
+    def __init__(self, num_envs: int, n_agents: int, seed: int = 0,
+                 comm_every: int | None = DEFAULT_COMM_EVERY) -> None:
         if comm_every is not None and comm_every < 1:
             raise ValueError(f"comm_every must be a positive number of steps or None (never), got {comm_every!r}")
         self.B, self.N = num_envs, n_agents
@@ -348,7 +350,7 @@ class CoordinatedBatch(FrontierBatch):
     ``cost_per_cell`` weighs travel against utility (one unit of utility = 1 / cost_per_cell cells of
     travel); ``radius`` is how far (cells) an assigned target lowers the utility of others."""
 
-    def __init__(self, num_envs: int, n_agents: int, seed: int = 0, comm_every: int | None = 5,
+    def __init__(self, num_envs: int, n_agents: int, seed: int = 0, comm_every: int | None = DEFAULT_COMM_EVERY,
                  cost_per_cell: float = COORDINATED_COST_PER_CELL, radius: float = COORDINATED_RADIUS) -> None:
         super().__init__(num_envs, n_agents, seed=seed, comm_every=comm_every)
         self.cost_per_cell, self.radius = float(cost_per_cell), float(radius)

@@ -15,9 +15,10 @@ from __future__ import annotations
 import numpy as np
 
 from explore_viz.env.grid import COMM
+from explore_viz.learn.baselines import DEFAULT_COMM_EVERY
 
 CLOCK_CAP = 7  # steps since the last comm are told apart up to 7 ("7 or more", also "never")
-COMM_PHASES = 5  # the baselines' comm period (policy.DEFAULT_COMM_EVERY)
+COMM_PHASES = DEFAULT_COMM_EVERY  # the baselines' comm period
 MEMORY_SIZE = COMM_PHASES + CLOCK_CAP + 1  # two one-hots: t mod COMM_PHASES, steps since the last comm
 
 

@@ -35,6 +35,7 @@ from explore_viz.env.config import STUDY_CASES
 from explore_viz.env.grid import random_actions
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn.baselines import DEFAULT_COMM_EVERY as DEFAULT_COMM_EVERY  # re-exported
 from explore_viz.learn.baselines import CoordinatedBatch, FrontierBatch
 from explore_viz.learn.encoding import memory_size, module_device
 from explore_viz.learn.memory import CommClock
@@ -43,7 +44,6 @@ from explore_viz.learn.networks import ARCHS, build_actor
 POLICY_FORMAT = "explore-viz-policy"
 POLICY_VERSION = 1
 BUILTIN = ("frontier", "coordinated", "random")
-DEFAULT_COMM_EVERY = 5  # steps between the frontier baselines' comm actions while linked
 
 
 def baseline_spec(spec: str | os.PathLike) -> tuple[str, dict[str, Any]] | None:
