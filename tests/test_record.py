@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from explore_viz.env import EnvConfig, ExplorationEnv, metrics
-from explore_viz.env.grid import COMM, N_MOVES, STAY
+from explore_viz.env.grid import COMM, N_MOVES, STAY, random_agent_actions
 from explore_viz.errors import UserError
 from explore_viz.record import Recorder
 from explore_viz.record.readback import decode_map, read_recording, scene_to_cell
@@ -211,9 +213,12 @@ def test_streams_while_running(tmp_path):
         deadline = time.monotonic() + 60.0  # waits for the flushes, however slow the machine
         while True:
             snapshot = tmp_path / "snapshot.rrd"
-            shutil.copyfile(path, snapshot)
-            steps = [s for s, _ in read_recording(snapshot).get("/metrics/team_coverage", None).rows_with(SCALARS)] \
-                if "/metrics/team_coverage" in read_recording(snapshot) else []
+            steps = []
+            if path.exists():  # the writer process creates it when it gets to the first episode
+                shutil.copyfile(path, snapshot)
+                data = read_recording(snapshot)
+                if "/metrics/team_coverage" in data:
+                    steps = [s for s, _ in data["/metrics/team_coverage"].rows_with(SCALARS)]
             if len(steps) >= 16 or time.monotonic() > deadline:
                 break
             time.sleep(0.05)
@@ -377,7 +382,7 @@ def test_recording_started_mid_episode(tmp_path):
 def test_bench_record_smoke():
     from explore_viz.record.bench import bench_record
 
-    out = bench_record(episodes=1, repeats=1, verbose=False, policy_episodes=1)
+    out = bench_record(episodes=1, rounds=1, verbose=False, policy_episodes=1)
     assert out["step_alone_us"] > 0 and out["step_recorded_us"] > 0
     assert 100 < out["bytes_per_step"] < 20_000  # compressed maps that changed + geometry
     assert out["frontier_step_alone_us"] > out["step_alone_us"]  # BFS planning on top of the step
@@ -427,7 +432,7 @@ def _rows_by_entity(data: dict) -> dict:
 
 def test_background_writer_writes_what_the_inline_writer_writes(tmp_path):
     """File recordings run the writer in its own process; the rows must be the same as with the
-    writer in this process (two episodes, several flushes, double-buffered blocks)."""
+    writer in this process (two episodes, several flushes, rotating shared blocks)."""
     files = {}
     for background in (True, False):
         path = tmp_path / f"{'bg' if background else 'inline'}.rrd"
@@ -865,3 +870,56 @@ def test_entity_prefix_must_be_a_path(tmp_path):
     for bad in ("runs/a", "/runs/a/"):
         with pytest.raises(ValueError, match="entity_prefix"):
             Recorder(tmp_path / "x.rrd", entity_prefix=bad)
+
+
+def test_direct_links_of_many_rows_at_once():
+    """The link rule over a batch of rows (the recorder derives a block's links with it) is
+    the rule row by row: hand-worked, comm_pad 3."""
+    from explore_viz.env.grid import direct_links
+
+    rows = np.array([[[0, 0], [0, 3], [5, 5]],     # 0-1 at distance 3: linked; 2 too far from both
+                     [[2, 2], [5, 5], [9, 9]],     # 0-1 at Chebyshev 3: linked; 1-2 at 4: not
+                     [[4, 4], [4, 5], [5, 4]]])    # all within 1: every pair
+    expected = np.array([[[0, 1, 0], [1, 0, 0], [0, 0, 0]],
+                         [[0, 1, 0], [1, 0, 0], [0, 0, 0]],
+                         [[0, 1, 1], [1, 0, 1], [1, 1, 0]]], bool)
+    np.testing.assert_array_equal(direct_links(rows, 3), expected)
+    for r in range(3):
+        np.testing.assert_array_equal(direct_links(rows[r], 3), expected[r])
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2 if hasattr(os, "sched_getaffinity") else True,
+                    reason="needs Linux and two CPUs")
+def test_every_writer_thread_is_kept_to_one_cpu(tmp_path):
+    """The writer process and all its threads (rerun's and numpy's, started at import before the
+    writer pins itself) run on one CPU, so none of them preempts the run being recorded."""
+    env = ExplorationEnv(EnvConfig(max_steps=5))
+    with Recorder(tmp_path / "pinned.rrd", background=True) as rec:
+        obs, infos = env.reset(seed=0)
+        rec.log_reset(env, infos)
+        rec.flush()  # the writer is up, its stream open
+        cpus = set()
+        for tid in os.listdir(f"/proc/{rec.writer_pid}/task"):
+            status = Path(f"/proc/{rec.writer_pid}/task/{tid}/status").read_text()
+            cpus.add(next(line.split()[1] for line in status.splitlines() if line.startswith("Cpus_allowed_list")))
+    assert cpus == {str(max(os.sched_getaffinity(0)))}
+
+
+def test_a_slow_run_hands_its_steps_over_before_the_block_is_full(tmp_path):
+    """With the writer process, a block that holds EAGER_ROWS steps taken over EAGER_SECONDS or
+    more goes to the writer then (its next block is free), not when full: steps 1-64 of a slow
+    run are in the writer's hands after step 64."""
+    from explore_viz.record.recorder import EAGER_ROWS, EAGER_SECONDS
+
+    env = ExplorationEnv(EnvConfig(max_steps=100))
+    rng = np.random.default_rng(0)
+    with Recorder(tmp_path / "slow.rrd", background=True, flush_steps=256, flush_seconds=60.0) as rec:
+        obs, infos = env.reset(seed=0)
+        rec.log_reset(env, infos)
+        rec.flush()  # the reset row handed over: the block is empty
+        time.sleep(EAGER_SECONDS)
+        for t in range(1, EAGER_ROWS + 1):
+            actions = random_agent_actions(obs, rng)
+            obs, rewards, terms, truncs, infos = env.step(actions)
+            rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
+            assert rec._block.count == (t if t < EAGER_ROWS else 0)  # handed over at the 64th step

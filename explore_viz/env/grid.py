@@ -40,13 +40,12 @@ def merge_maps(maps: np.ndarray, axis: int = 0) -> np.ndarray:
 
 
 def direct_links(positions: np.ndarray, comm_pad: int) -> np.ndarray:
-    """``bool[N, N]``: i and j are linked iff each lies in the other's square of padding
-    ``comm_pad`` cells (Chebyshev distance <= comm_pad, a symmetric relation). No self-links."""
+    """``bool[..., N, N]`` of positions ``[..., N, 2]``: i and j are linked iff each lies in the
+    other's square of padding ``comm_pad`` cells (Chebyshev distance <= comm_pad, a symmetric
+    relation). No self-links."""
     p = np.asarray(positions, dtype=np.int64)
-    chebyshev = np.abs(p[:, None, :] - p[None, :, :]).max(axis=-1)
-    links = chebyshev <= comm_pad
-    np.fill_diagonal(links, False)
-    return links
+    d = np.abs(p[..., :, None, :] - p[..., None, :, :])
+    return (np.maximum(d[..., 0], d[..., 1]) <= comm_pad) & ~np.eye(p.shape[-2], dtype=bool)
 
 
 def reachability(links: np.ndarray) -> np.ndarray:

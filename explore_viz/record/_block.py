@@ -15,7 +15,7 @@ import numpy as np
 ALIGN = 64  # bytes: every array of a block starts on a cache line
 
 SHM_ROOM_NEEDED = 64 * 2**20  # bytes free in /dev/shm to use a writer process by default
-# (two 50x50, 4-agent blocks of 256 steps take 16 MiB; containers often have only 64 MiB, and a
+# (three 50x50, 4-agent blocks of 256 steps take 23 MiB; containers often have only 64 MiB, and a
 # write to shared memory beyond what is free kills the process with SIGBUS)
 
 
@@ -32,9 +32,9 @@ def block_layout(cap: int, n_agents: int, n: int, beams: int) -> list[tuple[str,
     """The numeric arrays of a block: what the capture writes per step, nothing derived."""
     N = n_agents
     return [
-        # entity-major [agent*3 + kind, step, cell], in the env's [y, x] order (flipped when sent):
-        # an entity's rows are contiguous in time, compared as whole words by the writer
-        ("maps", (N * 3, cap, n * n), np.uint8),
+        # step-major [step, agent*3 + kind, cell], in the env's [y, x] order (flipped when sent): a
+        # step's maps are one contiguous copy of the core's (~1 µs less per step than entity-major)
+        ("maps", (cap, N * 3, n * n), np.uint8),
         ("scans", (cap, N, max(beams, 1)), np.float32),
         ("raw", (cap, N, 3), np.float32),  # (y, x, 0) cells or (x, y, yaw) metres
         ("links", (cap, N, N), np.bool_),
@@ -91,18 +91,25 @@ class Block:
         self.word = next(w for w in (np.uint64, np.uint32, np.uint16, np.uint8) if nn % np.dtype(w).itemsize == 0)
         self.end: list[str | None] = [None] * cap
         self.notes: list[list[tuple[str, str]]] = [[] for _ in range(cap)]
-        # (row, step, env step, core info, rewards) of rows captured by reference, not yet in the
+        # (row, step, env step, core info arrays, rewards) of rows captured by reference, not yet in the
         # arrays (Recorder's fast capture; _capture.settle)
-        self.pending: list[tuple[int, int, int, dict[str, Any], list[float] | None]] = []
+        self.pending: list[tuple[int, int, int, tuple[np.ndarray, ...], tuple[float, ...] | None]] = []
         self._row_views: list[tuple[np.ndarray, ...]] | None = None
 
     def row_views(self, i: int) -> tuple[np.ndarray, ...]:
         """Row i's maps ``[N*3, n*n]``, positions ``[N, 2]``, links and failed links ``[N, N]``
         (views, made once)."""
         if self._row_views is None:
-            self._row_views = [(self.maps[:, r], self.raw[r, :, :2], self.links[r], self.failed[r])
+            self._row_views = [(self.maps[r], self.raw[r, :, :2], self.links[r], self.failed[r])
                                for r in range(self.cap)]
         return self._row_views[i]
+
+    def clear_events(self, count: int) -> None:
+        """After a hand-off: the first ``count`` rows' ends and notes are taken (sent or written)."""
+        self.end[:count] = [None] * count
+        for notes in self.notes[:count]:
+            if notes:
+                notes.clear()
 
     @property
     def name(self) -> str:

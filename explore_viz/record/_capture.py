@@ -7,45 +7,50 @@ positions or robot poses, links, coverage; TurtleBot3: scans, sim_time). Both gi
 
 from __future__ import annotations
 
+from operator import itemgetter
 from typing import Any, Mapping, Sequence
 
 import numpy as np
 
 from explore_viz.env.core import network_of, team_coverage_of
-from explore_viz.env.grid import network_ids
+from explore_viz.env.grid import direct_links, network_ids
 from explore_viz.env.metrics import reaches_target
 from explore_viz.record._block import Block
 
-# (block field, core info key): per-step infos written at the hand-off (settle)
-_INFO_FIELDS = (("merged", "exchange"), ("collided", "collided"), ("net", "network"), ("gain", "comm_gain"),
-                ("team", "team_coverage"), ("cov", "coverage"), ("dsh", "d_shared"), ("action", "actions"))
+# The block fields written at the hand-off (settle) from the core's per-step info arrays, and
+# the info keys they come from (team coverage follows from coverage there)
+_INFO_FIELDS = ("merged", "collided", "net", "gain", "cov", "dsh", "action")
+step_info = itemgetter("exchange", "collided", "network", "comm_gain", "coverage", "d_shared", "actions")
+"""The core's per-step info arrays a fast row keeps (``fast_row``'s ``info``): a tuple of arrays,
+which Python's garbage collector does not track -- keeping the info dicts themselves until the
+hand-off cost ~3-6 µs per step in collections (measured under the frontier baseline)."""
 
 
-def fast_row(blk: Block, i: int, t: int, env_step: int, info: dict[str, Any],
-             rewards: list[float] | None, core_views: tuple[np.ndarray, ...],
+def fast_row(blk: Block, i: int, t: int, env_step: int, info: tuple[np.ndarray, ...],
+             rewards: tuple[float, ...] | None, core_views: tuple[np.ndarray, ...],
              in_flight: np.ndarray | None = None) -> None:
-    """Row i from a batched core: what it updates in place -- maps, positions, links, failed
-    links, the in-flight count of ``in_flight`` (its ``inflight_valid[0]``; None: no latency) --
-    is copied now (``core_views``: its B = 0 arrays as ``Block.row_views`` shapes them); its info
-    arrays and the rewards are fresh objects every step, kept by reference and written into
-    the block all at once at the hand-off (``settle``: a few array ops per block instead of a
-    dozen per step). Profiled: work here runs ~2x slower between env steps than in a loop of
-    its own; the maps copy is ~4 µs of a ~50 µs step."""
+    """Row i from a batched core: what it updates in place is copied now (``core_views``: its
+    B = 0 maps and positions, and its links and failed links when they cannot be told from the
+    positions -- see ``settle`` -- in ``Block.row_views`` order), and the in-flight count of
+    ``in_flight`` (its ``inflight_valid[0]``; None: no latency); its info arrays and the
+    rewards are fresh objects every step, kept by reference and written into the block all at
+    once at the hand-off (``settle``: a few array ops per block instead of a dozen per step).
+    Rows' ends and notes are cleared after each hand-off (``Block.clear_events``), not here.
+    Profiled: work here runs ~2x slower between env steps than in a loop of its own; the maps
+    copy is ~5 µs of a ~60 µs step. ``info``: ``step_info(core.last_info)``."""
     for dst, src in zip(blk.row_views(i), core_views):
         np.copyto(dst, src)
-    blk.in_flight[i] = 0 if in_flight is None else np.count_nonzero(in_flight)
-    blk.end[i] = None
+    if in_flight is not None:
+        blk.in_flight[i] = np.count_nonzero(in_flight)
     blk.pending.append((i, t, env_step, info, rewards))
-    notes = blk.notes[i]
-    if notes:
-        notes.clear()
 
 
 def fast_reset_row(blk: Block, i: int, t: int, env_step: int, core: Any,
-                   core_views: tuple[np.ndarray, ...], in_flight: np.ndarray | None = None) -> None:
+                   in_flight: np.ndarray | None = None) -> None:
     """An episode's first row (or a recording's) from a batched core: what ``generic_row``
     reads through the env's views, without its per-agent calls."""
-    for dst, src in zip(blk.row_views(i), core_views):
+    for dst, src in zip(blk.row_views(i), (core.maps[0].reshape(blk.maps.shape[1], -1), core.positions[0],
+                                            core.links[0], core.failed_links[0])):
         np.copyto(dst, src)
     coverage = core.coverage[0]
     blk.merged[i] = False
@@ -61,12 +66,13 @@ def fast_reset_row(blk: Block, i: int, t: int, env_step: int, core: Any,
     blk.step[i] = t
     blk.env_step[i] = env_step
     blk.sim[i] = 0.0
-    blk.end[i] = None
-    blk.notes[i] = []
 
 
-def settle(blk: Block) -> None:
-    """Write the kept per-step infos of ``fast_row`` rows into the block."""
+def settle(blk: Block, comm_pad: int | None = None, in_flight: bool = False) -> None:
+    """Write the kept per-step infos of ``fast_row`` rows into the block. ``comm_pad`` given:
+    the rows' links were not copied (no link can fail): they are the positions' direct links
+    (``grid.direct_links``, the link rule), and no link failed. ``in_flight`` False: no
+    latency, no message in flight."""
     pending = blk.pending
     if not pending:
         return
@@ -74,9 +80,9 @@ def settle(blk: Block) -> None:
     rows: Any = slice(first, first + count)
     if pending[-1][0] != first + count - 1:  # not one run of rows (a reset row in between)
         rows = np.fromiter((p[0] for p in pending), np.int64, count)
-    infos = [p[3] for p in pending]
-    for field, key in _INFO_FIELDS:
-        getattr(blk, field)[rows] = np.concatenate([info[key] for info in infos])  # each [1, ...]: B = 1
+    for field, arrays in zip(_INFO_FIELDS, zip(*[p[3] for p in pending])):
+        getattr(blk, field)[rows] = np.concatenate(arrays)  # each [1, ...]: B = 1
+    blk.team[rows] = team_coverage_of(blk.cov[rows])
     blk.force[rows] = False
     blk.step[rows] = np.fromiter((p[1] for p in pending), np.int64, count)
     blk.env_step[rows] = np.fromiter((p[2] for p in pending), np.int64, count)
@@ -85,6 +91,11 @@ def settle(blk: Block) -> None:
         nan = [np.nan] * blk.rew.shape[1]
         rewards = [nan if r is None else r for r in rewards]
     blk.rew[rows] = rewards
+    if comm_pad is not None:
+        blk.links[rows] = direct_links(blk.raw[rows, :, :2], comm_pad)
+        blk.failed[rows] = False
+    if not in_flight:
+        blk.in_flight[rows] = 0
     pending.clear()
 
 
@@ -95,7 +106,7 @@ def generic_row(blk: Block, i: int, t: int, env_step: int, env: Any, agents: Seq
                 *, poses: bool, scans: bool, sim_time: bool) -> None:
     """Row i from the env's documented views; ``infos`` None: reset row or recording start."""
     n = int(env.config.grid_size)
-    maps = blk.maps[:, i].reshape(len(agents), 3, n, n)  # a view into the block
+    maps = blk.maps[i].reshape(len(agents), 3, n, n)  # a view into the block
     if observations is not None:
         for k, a in enumerate(agents):
             maps[k] = observations[a]["observation"]
@@ -143,9 +154,9 @@ def generic_row(blk: Block, i: int, t: int, env_step: int, env: Any, agents: Seq
     blk.step[i] = t
     blk.env_step[i] = env_step
     blk.sim[i] = float(env.sim_time) if sim_time else 0.0
-    blk.end[i] = None
     robot = getattr(env, "collided_robot", None)
-    blk.notes[i] = [] if robot is None else [(f"step {env_step}: {robot} in contact (robot collision)", "WARN")]
+    if robot is not None:
+        blk.notes[i].append((f"step {env_step}: {robot} in contact (robot collision)", "WARN"))
 
 
 def episode_over(env: Any, terminations: Mapping[str, bool] | None,

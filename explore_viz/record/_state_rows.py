@@ -34,20 +34,24 @@ def mean_jaccard_bits(bits: np.ndarray) -> np.ndarray:
 
 def map_rows(ep: Episode, blk: Block, c: int, send: Send) -> np.ndarray:
     """A row for each map at each step where one of its cells changed (compared as whole
-    words; every map at an episode's first row). Returns ``changed[agent*3 + kind, row]``."""
+    words; every map at an episode's first row). Returns ``changed[agent*3 + kind, row]`` (a view
+    of a ``[row, entity]`` array)."""
     m = ep.meta
     n_agents, n = len(m.agents), m.n
-    words = blk.maps[:, :c].view(blk.word)  # [E, c, W]
-    changed = np.empty((n_agents * 3, c), bool)
-    changed[:, 0] = True if ep.maps is None else (words[:, 0] != ep.maps).any(axis=1)
-    np.not_equal(words[:, 1:], words[:, :-1]).any(axis=2, out=changed[:, 1:])
-    changed[:, blk.force[:c]] = True
-    ep.maps = words[:, c - 1].copy()
+    words = blk.maps[:c].view(blk.word)  # [c, E, W]
+    changed = np.empty((c, n_agents * 3), bool)
+    changed[0] = True if ep.maps is None else (words[0] != ep.maps).any(axis=1)
+    np.not_equal(words[1:], words[:-1]).any(axis=2, out=changed[1:])
+    changed[blk.force[:c]] = True
+    ep.maps = words[c - 1].copy()
+    changed = changed.T  # [E, c]
     nn = n * n
+    images = blk.maps.reshape(blk.cap, n_agents * 3, n, n)
     for e in np.flatnonzero(changed.any(axis=1)):
         rows = np.flatnonzero(changed[e])
         k, ch = divmod(int(e), 3)
-        img = blk.maps[e].reshape(blk.cap, n, n)[rows, ::-1]  # a fresh array, flipped: +y up
+        # one gather, flipped (+y up) on the way: a fresh contiguous array arrow takes without a copy
+        img = images[rows, e, ::-1]
         buf = pa.ListArray.from_arrays(pa.array(np.arange(0, len(rows) * nn + 1, nn, dtype=np.int32)),
                                        pa.array(img.reshape(-1), pa.uint8()),
                                        type=spec("SegmentationImage:buffer")[1])
@@ -62,9 +66,9 @@ def jaccard_of_rows(ep: Episode, blk: Block, c: int, changed: np.ndarray) -> np.
     spec_rows = np.flatnonzero(changed[0::3].any(axis=0))
     jac = np.full(c, np.nan)
     if len(spec_rows):
-        # per agent: its rows are contiguous in the block (a strided take of all four is ~5x slower)
-        bits = np.stack([np.packbits(blk.maps[3 * k, spec_rows] != UNKNOWN, axis=-1)
-                         for k in range(n_agents)], axis=1)
+        # packed over the rows' span (a slice), then picked: a fancy take with a strided slice is ~3x slower
+        lo = int(spec_rows[0])
+        bits = np.packbits(blk.maps[lo: int(spec_rows[-1]) + 1, 0::3] != UNKNOWN, axis=-1)[spec_rows - lo]  # [R, N, B]
         jac[spec_rows] = mean_jaccard_bits(bits) if n_agents > 1 else 0.0
     last = np.where(np.isnan(jac), -1, np.arange(c))
     np.maximum.accumulate(last, out=last)

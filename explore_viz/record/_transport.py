@@ -49,14 +49,15 @@ class InlineSink:
 
 class ProcessSink:
     """The writer in a process of its own (``python -m explore_viz.record.worker``); the
-    captured steps travel in shared-memory blocks, double-buffered: the recording process fills
-    one while the writer turns the other into rows.
+    captured steps travel in shared-memory blocks, three of them: the recording process fills
+    one while the writer turns the others into rows (with two, a block handed over early and an
+    episode's end soon after made the run wait for the writer).
 
     The writer finishes the file (footer included) when told to close or when this process goes
     away (socket EOF: a crash, a kill, a signal to the process group, which the writer itself
     ignores), so an abrupt end here loses only the steps not yet handed over."""
 
-    blocks_per_shape = 2
+    blocks_per_shape = 3
     shared = True
 
     def __init__(self, path: str, app_id: str, name: str | None, recording_id: str,
@@ -78,6 +79,7 @@ class ProcessSink:
             theirs.close()
         self._conn = Connection(ours.detach())
         self._synced = 0
+        self._unattached: set[str] = set()  # blocks the writer has not mapped yet
         self._error: str | None = None
         self._closed = False
         self._send(("open", path, app_id, name, recording_id, entity_prefix))
@@ -110,17 +112,25 @@ class ProcessSink:
             pass  # the block's busy flag already says so (see wait_free)
         elif kind == "synced":
             self._synced += 1
+        elif kind == "attached":
+            self._unattached.discard(reply[1])
         elif kind == "error":
             self._error = reply[1]
             raise self._fail("writing")
 
     def new_block(self, blk: Block) -> None:
         self._send(("block", blk.name, blk.key))
+        self._unattached.add(blk.name)
 
     def reset(self, meta: EpisodeMeta) -> None:
         self._send(("reset", meta))
 
     def rows(self, blk: Block) -> None:
+        # Its steps are safe from a crash of this process only once the writer has mapped the
+        # block: until then a kill here unlinks it (the resource tracker) and they are lost. The
+        # first hand-off of each block waits for that (the writer process's start, once).
+        while blk.name in self._unattached:
+            self._receive()
         c = blk.count
         blk.busy[0] = 1
         # ends and notes are rare: only the rows that have one travel

@@ -2,19 +2,20 @@
 
 See the package docstring (explore_viz/record/__init__.py) for entity paths and timelines.
 
-Why it is built this way (profiled at paper defaults, where an env step costs ~50 µs):
+Why it is built this way (profiled at paper defaults, where an env step costs ~50-60 µs):
 - ``rr.log`` costs 25-150 µs per entity and call, mostly in the SDK's Python conversion layer;
   ~25 entities per step that way cost ~10x the env step.
-- So ``log_step`` only keeps the step's state (``_capture``): the maps, positions and links
-  copied into a preallocated block (~4 µs), the env's info arrays and rewards by reference
-  (fresh objects every step), written into the block all at once at the hand-off. At a
-  hand-off (every ``flush_steps`` steps or ``flush_seconds`` s, and at ``flush``/``close``/
-  ``drain_bytes``/the next ``log_reset``) the block goes to the writer (``_writer``), which
-  turns the buffered steps into rows, vectorized, one ``rr.send_columns`` call per entity.
+- So ``log_step`` only keeps the step's state (``_capture``): the maps and positions copied
+  into a preallocated block (~5 µs; links too when they can fail), the env's info arrays and
+  rewards by reference (fresh objects every step), written into the block all at once at the
+  hand-off. At a hand-off (every ``flush_steps`` steps or ``flush_seconds`` s, early for a slow
+  run -- EAGER_ROWS --, and at ``flush``/``close``/``drain_bytes``/the next ``log_reset``) the
+  block goes to the writer (``_writer``), which turns the buffered steps into rows,
+  vectorized, one ``rr.send_columns`` call per entity.
 - For file recordings the writer runs in a process of its own (``explore_viz.record.worker``),
-  kept to one CPU, reading the blocks from shared memory (``_block``, ``_transport``: two
-  blocks, one filling while the other is written; a flag in each says when the writer is done,
-  since every socket call costs ~50-100 µs between steps on a 2-core VM).
+  kept to one CPU, reading the blocks from shared memory (``_block``, ``_transport``: three
+  blocks, one filling while the others are written or wait; a flag in each says when the writer
+  is done, since every socket call costs ~50-100 µs between steps on a 2-core VM).
 - Only what changed becomes a row: a map when one of its cells changed (whole-word compare),
   positions / squares / trajectories when an agent moved, network lines when a link or a
   position changed, merge lines when merges start or stop; per-episode constants (colours,
@@ -36,13 +37,21 @@ import numpy as np
 from explore_viz.record import _exit, style
 from explore_viz.record._block import SHM_ROOM_NEEDED, Block, release_blocks, shared_memory_room
 from explore_viz.record._capture import (agent_names, dedupe, episode_over, fast_reset_row, fast_row, generic_row,
-                                         settle)
+                                         settle, step_info)
 from explore_viz.record._episode import EpisodeMeta
 from explore_viz.record._files import check_writable
 from explore_viz.record._transport import InlineSink, ProcessSink
 from explore_viz.record._writer import Writer
 
 APP_ID = "explore-viz"
+
+# With the writer in its own process, a block also goes to it early -- once it holds EAGER_ROWS
+# steps taken over EAGER_SECONDS or more, and only if the next block is free (no waiting) -- so
+# the writer works while a slow run goes on rather than all at once when it ends. An env step
+# of ~60 µs (masked-random) fills a 256-step block before that; under the frontier baseline
+# (~270 µs a step) the write-out left at the end of a run was ~6 % of a 1,000-step run.
+EAGER_ROWS = 64
+EAGER_SECONDS = 0.02
 
 
 class Recorder:
@@ -104,6 +113,7 @@ class Recorder:
         self._fast_core: Any = None
         self._fast_views: tuple[np.ndarray, ...] | None = None
         self._fast_in_flight: np.ndarray | None = None  # the core's inflight_valid[0] (latency on)
+        self._settle_comm_pad: int | None = None  # links follow from the positions (no comm_loss)
         self._done = False
         self._has_poses = self._has_scans = self._has_sim_time = False
         self._offset = 0
@@ -135,10 +145,17 @@ class Recorder:
                           and hasattr(core, "last_info") and hasattr(core, "failed_links")
                           and getattr(core, "maps", None) is not None
                           and core.maps.shape[1:] == (len(agents), 3, n, n))
-            # the core updates these arrays in place (never rebinds them): views made once per episode
+            # the core updates these arrays in place (never rebinds them): views made once per episode;
+            # without link failures the links follow from the positions (settle), so only maps and
+            # positions are copied per step
             self._fast_core = core if self._fast else None
-            self._fast_views = ((core.maps[0].reshape(len(agents) * 3, n * n), core.positions[0], core.links[0],
-                                 core.failed_links[0]) if self._fast else None)
+            lossy = float(getattr(cfg, "comm_loss", 0.0)) > 0
+            self._fast_views = None
+            if self._fast:
+                self._fast_views = (core.maps[0].reshape(len(agents) * 3, n * n), core.positions[0])
+                if lossy:
+                    self._fast_views += (core.links[0], core.failed_links[0])
+            self._settle_comm_pad = None if lossy else int(cfg.comm_pad)
             slots = getattr(core, "inflight_valid", None) if self._fast else None
             self._fast_in_flight = slots[0] if slots is not None and slots.shape[1] > 0 else None
             self._use_block((self.flush_steps, len(agents), n, beams))
@@ -160,7 +177,7 @@ class Recorder:
                 lossy=float(getattr(cfg, "comm_loss", 0.0)) > 0, latency=int(getattr(cfg, "comm_latency", 0))))
             blk, i, env_step, t = self._next_row(int(env.step_count))
             if self._fast:
-                fast_reset_row(blk, i, t, env_step, core, self._fast_views, self._fast_in_flight)
+                fast_reset_row(blk, i, t, env_step, core, self._fast_in_flight)
             else:
                 self._generic_row(blk, i, t, env_step, env, None, None, infos, None)
             blk.force[i] = True
@@ -193,13 +210,16 @@ class Recorder:
                 info = self._fast_core.last_info
                 blk, i, env_step, t = self._next_row(int(info["step"][0]))
                 # the rewards dict is the caller's: its values now, in agent order
-                fast_row(blk, i, t, env_step, info, None if rewards is None else [rewards[a] for a in self._agents],
+                fast_row(blk, i, t, env_step, step_info(info),
+                         None if rewards is None else tuple(map(rewards.__getitem__, self._agents)),
                          self._fast_views, self._fast_in_flight)
+                over = not self._done and "final_steps" in info  # the core ended the episode
             else:
                 blk, i, env_step, t = self._next_row(int(env.step_count))
                 self._generic_row(blk, i, t, env_step, env, actions, rewards, infos, observations)
                 blk.force[i] = False
-            if not self._done:
+                over = not self._done
+            if over:
                 how = episode_over(env, terminations, truncations)
                 if how is not None:
                     self._done = True
@@ -292,8 +312,9 @@ class Recorder:
         blk = self._block
         if blk is None or blk.count == 0:
             return
-        settle(blk)
+        settle(blk, self._settle_comm_pad, self._fast_in_flight is not None)
         self._sink.rows(blk)
+        blk.clear_events(blk.count)
         blk.count = 0
         blocks = self._blocks[blk.key]
         nxt = blocks[(blocks.index(blk) + 1) % len(blocks)]
@@ -302,8 +323,17 @@ class Recorder:
 
     def _end_of_step(self) -> None:
         blk = self._block
-        if blk.count >= blk.cap or time.monotonic() - self._last_flush >= self.flush_seconds:
+        rows = blk.count
+        if rows >= blk.cap:
             self._hand_off()
+            return
+        age = time.monotonic() - self._last_flush
+        if age >= self.flush_seconds:
+            self._hand_off()
+        elif rows >= EAGER_ROWS and age >= EAGER_SECONDS and self._sink.shared:
+            blocks = self._blocks[blk.key]
+            if not blocks[(blocks.index(blk) + 1) % len(blocks)].busy[0]:  # never wait for an early one
+                self._hand_off()
 
     def _next_row(self, env_step: int) -> tuple[Block, int, int, int]:
         """The next free row: (block, row, env step, step on the recording's timeline)."""

@@ -6,7 +6,7 @@ only) and reads the captured steps from the recorder's shared-memory blocks:
 
 - ``("open", path, app_id, name, recording_id, entity_prefix)``: the rerun stream (file sink at the
   first reset; every entity path under ``entity_prefix``);
-- ``("block", shm_name, key)``: attach a block;
+- ``("block", shm_name, key)``: attach a block; answers ``("attached", shm_name)``;
 - ``("reset", meta)``: start an episode;
 - ``("rows", shm_name, count, end, notes)``: turn the block's steps into rows (``end``, ``notes``:
   {row: value} for the rows that have one); clears the block's busy flag (shared memory) and
@@ -62,9 +62,11 @@ def serve(conn: Connection) -> int:
             elif kind == "block":
                 _, name, key = msg
                 blocks[name] = Block(*key, shm_name=name)
+                conn.send(("attached", name))
             elif kind == "open":
                 _, path, app_id, name, recording_id, entity_prefix = msg
                 writer = Writer(path, app_id, name, recording_id, entity_prefix)
+                _keep_to_one_cpu()  # and the threads the stream started
             elif kind == "sync":
                 if writer is not None:
                     writer.sync()
@@ -95,13 +97,21 @@ def serve(conn: Connection) -> int:
 
 
 def _keep_to_one_cpu() -> None:
-    """Run the writer (and the rerun threads it starts) on one CPU, the last one allowed, when
-    there are several: left free to roam, its threads wake on the recording process's CPU and
-    preempt the run being recorded (measured on 2 cores: 36-46 % overhead instead of 23-30 %)."""
+    """Run the writer and every thread it has (rerun's, the allocator's, numpy's) on one CPU, the
+    last one allowed, when there are several: left free to roam, its threads wake on the
+    recording process's CPU and preempt the run being recorded (measured on 2 cores: 36-46 %
+    overhead instead of 23-30 %). Set thread by thread: a process's affinity call covers the
+    calling thread only, and the threads that importing rerun and numpy started (before this
+    runs) would keep every CPU; threads started later inherit it from their pinned creators."""
     try:
         cpus = sorted(os.sched_getaffinity(0))
-        if len(cpus) > 1:
-            os.sched_setaffinity(0, {cpus[-1]})
+        if len(cpus) < 2:
+            return
+        for tid in os.listdir("/proc/self/task"):
+            try:
+                os.sched_setaffinity(int(tid), {cpus[-1]})
+            except OSError:  # the thread ended meanwhile
+                pass
     except (AttributeError, OSError):  # not Linux, or not allowed: leave it to the scheduler
         pass
 
