@@ -71,9 +71,10 @@ at the episode's first step. The default blueprint (``build_blueprint``, embedde
 lays out the arena, the time series, the event log and a row of per-agent map tabs
 (collaborative / specific / transmission) on the ``step`` timeline.
 
-Streaming: ``log_step`` copies the step's state (maps, positions, links; the env's infos and
-rewards by reference) into a buffer; every ``flush_steps`` (256) steps or ``flush_seconds`` (1 s),
-and at ``flush()`` / ``close()`` / ``drain_bytes()`` / the next ``log_reset``, the buffered steps
+Streaming: ``log_step`` copies the step's state (maps, positions, links when they can fail; the
+env's infos and rewards by reference) into a buffer; every ``flush_steps`` (256) steps or
+``flush_seconds`` (1 s), for a slow run once 64 steps took 20 ms (``recorder.EAGER_ROWS``), and
+at ``flush()`` / ``close()`` / ``drain_bytes()`` / the next ``log_reset``, the buffered steps
 go to the writer, which turns them into rows (one ``rr.send_columns`` call per entity) and
 streams them to the file. File recordings run the writer in a process of its own (``python -m
 explore_viz.record.worker``, in a session of its own, fed through shared memory;
