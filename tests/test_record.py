@@ -923,3 +923,26 @@ def test_a_slow_run_hands_its_steps_over_before_the_block_is_full(tmp_path):
             obs, rewards, terms, truncs, infos = env.step(actions)
             rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
             assert rec._block.count == (t if t < EAGER_ROWS else 0)  # handed over at the 64th step
+
+
+def test_a_hand_off_for_freshness_never_waits_for_a_starting_writer(tmp_path):
+    """The time-based hand-off is skipped while the writer cannot take the block without a wait
+    (its process still starting): the steps stay buffered, none is lost, and they go over at the
+    first step after it can."""
+    env = ExplorationEnv(EnvConfig(max_steps=50))
+    rng = np.random.default_rng(1)
+    path = tmp_path / "starting.rrd"
+    with Recorder(path, background=False, flush_seconds=0.0) as rec:
+        writer_up = [False]
+        rec._sink.attached = lambda blk: writer_up[0]
+        obs, infos = env.reset(seed=1)
+        rec.log_reset(env, infos)
+        for t in range(1, 8):
+            if t == 7:
+                writer_up[0] = True
+            actions = random_agent_actions(obs, rng)
+            obs, rewards, terms, truncs, infos = env.step(actions)
+            rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
+            assert rec._block.count == (t + 1 if t < 7 else 0)  # reset row + t steps, then handed over
+    steps = [s for s, _ in read_recording(path)["/metrics/team_coverage"].rows_with(SCALARS)]
+    assert steps == list(range(8))

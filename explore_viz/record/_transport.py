@@ -2,7 +2,8 @@
 (``ProcessSink``, fed through a socket pair; the steps travel in shared-memory blocks).
 
 Both take the same calls from the recorder: ``new_block``, ``reset``, ``rows`` (hand a block
-over), ``wait_free`` (until a block may be filled again), ``sync`` and ``close``.
+over), ``attached`` (whether the writer can take a block without waiting for it to start),
+``wait_free`` (until a block may be filled again), ``sync`` and ``close``.
 """
 
 from __future__ import annotations
@@ -39,6 +40,9 @@ class InlineSink:
 
     def wait_free(self, blk: Block) -> None:
         pass
+
+    def attached(self, blk: Block) -> bool:
+        return True
 
     def sync(self) -> None:
         self.writer.sync()
@@ -137,6 +141,12 @@ class ProcessSink:
         self._send(("rows", blk.name, c, {i: e for i, e in enumerate(blk.end[:c]) if e},
                     {i: x for i, x in enumerate(blk.notes[:c]) if x}))
         # an error is read when the block is needed again (wait_free): a poll here cost ~50 µs
+
+    def attached(self, blk: Block) -> bool:
+        """Whether the writer has mapped ``blk`` (reads the replies already there; never waits)."""
+        while blk.name in self._unattached and self._conn.poll(0):
+            self._receive()
+        return blk.name not in self._unattached
 
     def wait_free(self, blk: Block) -> None:
         """A block is free again when the writer has cleared its busy flag (shared memory): no

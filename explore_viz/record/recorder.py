@@ -325,14 +325,14 @@ class Recorder:
         blk = self._block
         rows = blk.count
         if rows >= blk.cap:
-            self._hand_off()
+            self._hand_off()  # waits for the next block if the writer is behind
             return
         age = time.monotonic() - self._last_flush
-        if age >= self.flush_seconds:
-            self._hand_off()
-        elif rows >= EAGER_ROWS and age >= EAGER_SECONDS and self._sink.shared:
+        if age >= self.flush_seconds or (rows >= EAGER_ROWS and age >= EAGER_SECONDS and self._sink.shared):
+            # a hand-off for freshness never waits: not while the writer process is still
+            # starting (it has not mapped this block) nor while the next block is being written
             blocks = self._blocks[blk.key]
-            if not blocks[(blocks.index(blk) + 1) % len(blocks)].busy[0]:  # never wait for an early one
+            if self._sink.attached(blk) and not blocks[(blocks.index(blk) + 1) % len(blocks)].busy[0]:
                 self._hand_off()
 
     def _next_row(self, env_step: int) -> tuple[Block, int, int, int]:
