@@ -131,3 +131,27 @@ def test_resume_after_interruption_reaches_the_uninterrupted_weights(tmp_path) -
     for k in range(2):  # tensors, not bytes: safetensors writes its metadata in hash-map order
         got, want = (load_file(str(d / f"agent_{k}.safetensors")) for d in (out / row["trial"], ref))
         assert got.keys() == want.keys() and all((got[n] == want[n]).all() for n in want)
+
+
+def test_a_trial_tune_starts_over_clears_what_its_interrupted_attempt_left(tmp_path, monkeypatch) -> None:
+    """A sweep stopped after a trial saved its first checkpoint but before Tune kept it restarts that
+    trial from nothing: what the first attempt left in the trial's folder (a checkpoint, a policy)
+    must not make it fail with "already holds a training run" (seen once in a fresh-clone run)."""
+    from ray import tune
+
+    from explore_viz.learn.sweep import run_trial
+    from explore_viz.learn.train import TrainArgs, run_train
+
+    (trial,) = plan(SweepArgs(case=[4], seed=[0], set=["episodes=4", "checkpoint_every=1", "grid_size=12",
+                                                       "agents=2", "num_envs=2", "max_steps=20"]))
+    root = tmp_path / "sw"
+    folder = root / trial["name"]
+    run_train(TrainArgs(**{**trial["train"], "out": folder, "episodes": 2, "progress": False}))  # the first attempt
+    assert (folder / "checkpoint").is_dir() and (folder / "policy.json").is_file()
+    reports: list[dict] = []
+    monkeypatch.setattr(tune, "get_checkpoint", lambda: None)  # Tune kept no checkpoint of it
+    monkeypatch.setattr(tune, "report", lambda metrics, checkpoint=None: reports.append(dict(metrics)))
+    run_trial({"trial": trial, "sweep": {"root": str(root), "val_episodes": 0, "val_max_steps": 30}})
+    meta = json.loads((folder / "policy.json").read_text())
+    assert meta["training"]["updates"] == 2  # 4 episodes of 2 envs: the whole run, from the start
+    assert reports[-1]["finished"] == 1.0

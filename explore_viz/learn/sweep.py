@@ -187,8 +187,8 @@ def run_trial(config: dict[str, Any]) -> None:
         with checkpoint.as_directory() as d:
             shutil.copytree(d, out, dirs_exist_ok=True)
         resume = True
-    elif (out / "checkpoint" / "state.json").is_file():  # stopped before its first report
-        shutil.rmtree(out)
+    elif out.exists():  # Tune starts it over (it was stopped before its first checkpoint reached Tune):
+        shutil.rmtree(out)  # what that attempt left in its own folder (a checkpoint, a policy) goes
     args = TrainArgs(**{**train, "out": out, "resume": resume})
     last: dict[str, float] = {}
 
