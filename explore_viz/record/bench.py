@@ -105,12 +105,12 @@ MODES = ("alone", "steady", "inline")
 
 
 def _rounds(env: ExplorationEnv, folder: Path, key: str, rounds: int, episodes: int, seed: int,
-            policy: Any = None) -> dict[str, Any]:
+            policy: Any = None) -> tuple[dict[str, Any], Path, int]:
     """``rounds`` rounds of one phase per mode, the modes' order rotating from round to round;
     per round each recorded mode's cost relative to the round's "alone" phase. Adjacent
     phases see the same machine: on a shared VM whose speed drifts by tens of percent within
     seconds, a ratio of neighbours is what stays put, and the median over rounds drops the
-    disturbed ones."""
+    disturbed ones. Returns (figures, the writer-process recording's path, steps in it)."""
     modes = {m: _Mode(m, folder / f"{key}-{m}.rrd") for m in MODES}
     try:
         for m in modes.values():  # what a file costs once: writer process start, blueprint, JIT
@@ -148,9 +148,7 @@ def _rounds(env: ExplorationEnv, folder: Path, key: str, rounds: int, episodes: 
         "cpu_step_recorded_us": float(np.median(cpu["steady"]) * 1e6),
         "cpu_overhead_pct": float(np.median(cpu_ratio) * 100),
         "writer_cpu_us_per_step": float(np.median(writer) * 1e6),
-        "steps_in_file": steps_in_file,
-        "path": modes["steady"].path,
-    }
+    }, modes["steady"].path, steps_in_file
 
 
 def bench_record(episodes: int = 40, rounds: int = 9, seed: int = 0, verbose: bool = True,
@@ -171,9 +169,7 @@ def bench_record(episodes: int = 40, rounds: int = 9, seed: int = 0, verbose: bo
     with tempfile.TemporaryDirectory(prefix="explore-viz-bench-") as d:
         folder = Path(d)
         _episode(env, seed + 10_000, Recorder(folder / "warm.rrd", background=False), close=True)  # JIT, caches
-        out = _rounds(env, folder, "random", rounds, episodes, seed)
-        path = out.pop("path")
-        steps_in_file = out.pop("steps_in_file")
+        out, path, steps_in_file = _rounds(env, folder, "random", rounds, episodes, seed)
         bytes_per_step = path.stat().st_size / steps_in_file
         for r in range(max(1, min(rounds, 3))):
             t0 = time.perf_counter()  # per-file cost: open (writer process, blueprint), one reset, close
@@ -189,7 +185,7 @@ def bench_record(episodes: int = 40, rounds: int = 9, seed: int = 0, verbose: bo
         shipped = next((p / "case4" for p in policies_dirs() if (p / "case4" / "policy.json").is_file()), None)
         if shipped is not None:
             drivers["case4"] = load_policy(str(shipped), env.config, seed=seed)
-        by_driver = {key: _rounds(env, folder, key, rounds, policy_episodes, seed, driver)
+        by_driver = {key: _rounds(env, folder, key, rounds, policy_episodes, seed, driver)[0]
                      for key, driver in drivers.items()}
     out.update({
         "setting": "EnvConfig() paper defaults (50x50, 4 agents, case 4, 200-step episodes), masked-random actions",

@@ -316,8 +316,7 @@ class Recorder:
         self._sink.rows(blk)
         blk.clear_events(blk.count)
         blk.count = 0
-        blocks = self._blocks[blk.key]
-        nxt = blocks[(blocks.index(blk) + 1) % len(blocks)]
+        nxt = self._next_block(blk)
         self._sink.wait_free(nxt)
         self._block = nxt
 
@@ -331,9 +330,13 @@ class Recorder:
         if age >= self.flush_seconds or (rows >= EAGER_ROWS and age >= EAGER_SECONDS and self._sink.shared):
             # a hand-off for freshness never waits: not while the writer process is still
             # starting (it has not mapped this block) nor while the next block is being written
-            blocks = self._blocks[blk.key]
-            if self._sink.attached(blk) and not blocks[(blocks.index(blk) + 1) % len(blocks)].busy[0]:
+            if self._sink.attached(blk) and not self._next_block(blk).busy[0]:
                 self._hand_off()
+
+    def _next_block(self, blk: Block) -> Block:
+        """The block filled after ``blk`` (they take turns)."""
+        blocks = self._blocks[blk.key]
+        return blocks[(blocks.index(blk) + 1) % len(blocks)]
 
     def _next_row(self, env_step: int) -> tuple[Block, int, int, int]:
         """The next free row: (block, row, env step, step on the recording's timeline)."""

@@ -66,7 +66,6 @@ def serve(conn: Connection) -> int:
             elif kind == "open":
                 _, path, app_id, name, recording_id, entity_prefix = msg
                 writer = Writer(path, app_id, name, recording_id, entity_prefix)
-                _keep_to_one_cpu()  # and the threads the stream started
             elif kind == "sync":
                 if writer is not None:
                     writer.sync()
