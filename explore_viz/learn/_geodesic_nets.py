@@ -17,8 +17,9 @@ from explore_viz.learn._layers import (N_ACTIONS, N_COARSE, CompactSpec, Strided
                                        coarse_from_codes, init_layer, plane_table)
 from explore_viz.learn.baselines import coordinated_first_moves
 from explore_viz.learn.features import (DISTANCE_PLANES, N_COARSE_GEODESIC, N_GEODESIC_PLANES, N_GEODESIC_VECTOR,
-                                        geodesic_codes, pooled_value_counts)
-from explore_viz.learn.memory import MEMORY_SIZE, CommClock
+                                        decode_planes, geodesic_codes, pooled_value_counts)
+from explore_viz.learn._general_nets import N_GENERAL_VECTOR, general_vector
+from explore_viz.learn.memory import COMM_PHASES, CommClock, memory_size_of
 
 # assigned_small's extra vector: the coordinated first-move bits, then these.
 ASSIGNED_EXTRA_NAMES = ("any_linked", "linked_share", "failed_link", "own_known_share", "known_share")
@@ -37,9 +38,14 @@ class GeodesicSpec:
     coarse_geodesic: bool = False
     assigned_moves: bool = False  # append the coordinated assignment's first-move bits to the vector
     memory: bool = False  # take the comm clock (memory.py) as input too
+    general: bool = False  # general's vector (_general_nets.py) instead of assigned_small's
+    comm_phases: int = COMM_PHASES  # the clock's period
 
     @staticmethod
     def for_arch(arch: str, grid_size: int) -> "GeodesicSpec":
+        if arch == "general":  # the same shapes at every n: fixed window, adaptively pooled summary
+            return GeodesicSpec(window=11, coarse=8, channels=(16, 32), hidden=128, coarse_geodesic=True,
+                                assigned_moves=True, memory=True, general=True)
         if arch == "geodesic":  # compact's layout over the whole map
             c = CompactSpec.for_grid(grid_size)
             return GeodesicSpec(window=c.window, coarse=c.coarse, channels=c.channels, hidden=c.hidden)
@@ -87,8 +93,10 @@ class GeodesicActor(nn.Module):
         self.spec, self.grid_size = spec, grid_size
         self.local = StridedConv(N_GEODESIC_PLANES, spec.window, spec.channels)
         n_global = (N_COARSE_GEODESIC if spec.coarse_geodesic else N_COARSE) * spec.coarse * spec.coarse
-        self.memory_size = MEMORY_SIZE if spec.memory else 0
-        n_vector = N_GEODESIC_VECTOR + (N_ASSIGNED_VECTOR if spec.assigned_moves else 0) + self.memory_size
+        self.memory_size = memory_size_of(spec.comm_phases) if spec.memory else 0
+        self.comm_phases = spec.comm_phases
+        n_extra = (N_GENERAL_VECTOR if spec.general else N_ASSIGNED_VECTOR) if spec.assigned_moves else 0
+        n_vector = N_GEODESIC_VECTOR + n_extra + self.memory_size
         self.fc1 = init_layer(nn.Linear(self.local.out_features + n_global + n_vector, spec.hidden))
         self.fc2 = init_layer(nn.Linear(spec.hidden, spec.hidden))
         self.head = init_layer(nn.Linear(spec.hidden, N_ACTIONS), gain=0.01)
@@ -105,10 +113,11 @@ class GeodesicActor(nn.Module):
         codes, vector, geo_coarse = geodesic_codes(raw, spec.window, spec.coarse if spec.coarse_geodesic else 0)
         if spec.assigned_moves:
             bits = coordinated_first_moves(raw[:, 1], raw[:, 2])
-            vector = np.concatenate([vector, assigned_vector(raw, bits)], axis=1)
+            extra = general_vector(raw, bits) if spec.general else assigned_vector(raw, bits)
+            vector = np.concatenate([vector, extra], axis=1)
         if self.memory_size:
             if memory is None:
-                clock = CommClock(raw.shape[0], 1).features()[:, 0]  # an episode's first step
+                clock = CommClock(raw.shape[0], 1, spec.comm_phases).features()[:, 0]  # an episode's first step
             else:
                 clock = memory.detach().cpu().numpy().astype(np.float32)
             vector = np.concatenate([vector, clock], axis=1)
@@ -116,12 +125,15 @@ class GeodesicActor(nn.Module):
             coarse = torch.from_numpy(geo_coarse).flatten(1).to(obs.device)
         else:
             coarse = coarse_from_codes(cell_codes(obs), self.planes_of_code, spec.coarse)
+        if spec.general:  # scaled by this observation's n here (float16: exact 0/1, distances to ~1e-3)
+            planes = decode_planes(codes, raw.shape[-1]).astype(np.float16)
+            return torch.from_numpy(planes).to(obs.device), torch.from_numpy(vector).to(obs.device), coarse
         return torch.from_numpy(codes).to(obs.device), torch.from_numpy(vector).to(obs.device), coarse
 
     def forward_encoded(self, encoded: tuple[torch.Tensor, ...], mask: torch.Tensor | None = None) -> torch.Tensor:
         codes, vector, coarse = encoded
         # true division, as features.decode_planes: the same floats as geodesic_inputs
-        planes = codes.float() / self.plane_divisor
+        planes = codes.float() if self.spec.general else codes.float() / self.plane_divisor
         h = F.relu(self.fc1(torch.cat([self.local(planes), coarse, vector], dim=1)))
         return apply_mask(self.head(F.relu(self.fc2(h))), mask)
 

@@ -104,6 +104,10 @@ RUN_BUDGET = {1: "--minutes 22 --snapshot-every 10", 2: "--minutes 15 --snapshot
               3: "--minutes 15 --snapshot-every 5", 4: "--minutes 80 --snapshot-every 20"}
 
 
+# The general policy's training distribution (policies/general's command).
+GENERAL_ENV = ("arena_generator=mix", "n_agents=2:8", "grid_size=32:80", "comm_range=2.5,5,10")
+
+
 def next_training_command(case: int, out: str = "runs/case{case}") -> str:
     """The ``explore-viz train`` command of a shipped policy (NEXT_TRAINING) for one study case."""
     flags = " ".join(f"--{k.replace('_', '-')} {v}" for k, v in NEXT_TRAINING.items())
@@ -115,19 +119,27 @@ def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = NEXT_TRA
                 ppo_epochs: int = NEXT_TRAINING["ppo_epochs"], critic_epochs: int = NEXT_TRAINING["critic_epochs"],
                 actor_minibatches: int = NEXT_TRAINING["actor_minibatches"],
                 critic_minibatches: int = NEXT_TRAINING["critic_minibatches"], threads: int = 1,
-                device: str = "cpu") -> dict[str, Any]:
+                device: str = "cpu", env: tuple[str, ...] = ()) -> dict[str, Any]:
     """Print and return HAPPO throughput: agent-steps/s of collection, of the update, end to end.
 
     Defaults: NEXT_TRAINING, the configuration of ``next_training_command`` (every other
     hyper-parameter HappoConfig's default). The previous release's policies trained with
     ``--arch compact --num-envs 8 --ppo-epochs 5 --critic-epochs 5 --actor-minibatches 4
-    --critic-minibatches 1``."""
+    --critic-minibatches 1``.
+
+    ``env``: ``--env`` items as in ``train`` (a distribution needs ``--arch general``); with
+    ``--arch general`` and none given, the shipped general policy's distribution (GENERAL_ENV),
+    each update on the configuration it draws (use several ``--updates``)."""
+    from explore_viz.learn.configs import parse_distribution
     from explore_viz.learn.happo import Happo, HappoConfig
 
     config = EnvConfig(grid_size=grid_size, n_agents=n_agents, max_steps=max_steps)
+    items = list(env) or (list(GENERAL_ENV) if arch == "general" else [])
+    distribution = parse_distribution(items, config)
+    config = distribution.base
     cfg = HappoConfig(arch=arch, num_envs=num_envs, ppo_epochs=ppo_epochs, critic_epochs=critic_epochs,
                       actor_minibatches=actor_minibatches, critic_minibatches=critic_minibatches)
-    h = Happo(cfg, config, seed=0, threads=threads, device=device)
+    h = Happo(cfg, config, seed=0, threads=threads, device=device, distribution=distribution)
     obs, _ = h.env.reset(seed=0)  # load the env's and networks' compiled kernels before timing
     h.env.step(np.full((num_envs, n_agents), 8, dtype=np.int64))
     h.actors[0](torch.from_numpy(obs[:1, 0]).to(h.device))
@@ -136,15 +148,16 @@ def bench_train(grid_size: int = 50, n_agents: int = 4, num_envs: int = NEXT_TRA
         s = h.iteration()
         collect += s["collect_s"]
         train += s["train_s"]
-    steps = updates * num_envs * max_steps * n_agents
-    out = {"arch": arch, "grid_size": grid_size, "agents": n_agents, "num_envs": num_envs, "max_steps": max_steps,
+    steps = h.agent_steps  # a distribution's updates differ in length and team size
+    out = {"arch": arch, "env": items, "grid_size": grid_size, "agents": n_agents, "num_envs": num_envs, "max_steps": max_steps,
            "ppo_epochs": cfg.ppo_epochs, "critic_epochs": cfg.critic_epochs, "actor_minibatches": cfg.actor_minibatches,
            "critic_minibatches": cfg.critic_minibatches, "device": str(h.device),
            "agent_steps": steps, "collect_agent_steps_per_s": steps / collect,
            "update_agent_steps_per_s": steps / train, "end_to_end_agent_steps_per_s": steps / (collect + train)}
     print(f"HAPPO ({arch}, {grid_size}x{grid_size}, {n_agents} agents, {num_envs} envs x {max_steps} steps per update, "
           f"{cfg.ppo_epochs} epochs x {cfg.actor_minibatches} actor minibatches, {cfg.critic_epochs} critic epochs x "
-          f"{cfg.critic_minibatches} minibatches, {updates} update(s), {threads} thread(s), {h.device}): "
+          f"{cfg.critic_minibatches} minibatches, {updates} update(s), {threads} thread(s), {h.device}"
+          f"{', --env ' + ' '.join(items) if items else ''}): "
           f"collection {out['collect_agent_steps_per_s']:,.0f}, update {out['update_agent_steps_per_s']:,.0f}, "
           f"end to end {out['end_to_end_agent_steps_per_s']:,.0f} agent-steps/s")
     if all(out[k] == v for k, v in NEXT_TRAINING.items()):

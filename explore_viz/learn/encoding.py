@@ -45,6 +45,13 @@ def memory_size(module: nn.Module) -> int:
     return int(getattr(module, "memory_size", 0))
 
 
+def comm_phases(module: nn.Module) -> int:
+    """The period of the actor's comm clock (memory.py); the baselines' period for any other."""
+    from explore_viz.learn.memory import COMM_PHASES
+
+    return int(getattr(module, "comm_phases", COMM_PHASES))
+
+
 def encode(module: nn.Module, x: torch.Tensor, memory: torch.Tensor | None = None) -> Encoded:
     """The module's weight-free encoding of ``x``; ``memory`` [B, memory_size] joins it for an
     actor with memory (None there: every agent's clock at its episode start)."""

@@ -53,6 +53,9 @@ class EvaluateArgs:
     # EnvConfig fields, key=value or key=v1,v2,... (repeatable): one value sets the field, several
     # sweep it (each policy at each value; env_sweep.png / env_sweep.json in --out)
     env: list[str] = field(default_factory=list)
+    grid: bool = False
+    """sweep the --env fields with several values as a cross product (env_grid.png/.json/.md in --out); each
+    cell's max_steps is --max-steps scaled by its cells per agent (1000 at 4 agents on 50x50)"""
 
 
 # ---------------------------------------------------------------------------------------------
@@ -192,6 +195,13 @@ def run_evaluate(args: EvaluateArgs) -> int:
         from explore_viz.learn import ray_cluster
 
         ray_cluster.connect(args.address, num_cpus=args.workers if args.workers > 1 else None)
+    if args.grid:
+        if not swept:
+            raise UserError("--grid needs at least one --env field with several values (e.g. --env n_agents=2,4,8)")
+        if args.arenas is not None:
+            raise UserError("--grid runs on generated arenas of each cell's size; drop --arenas")
+        return run_env_grid(args, config, tasks, swept)
+    _warn_outside_training(args.policy, config)
     if swept:
         return run_env_sweep(args, config, tasks, swept)
     results: dict[str, list[metrics.EpisodeResult]] = {}
@@ -234,6 +244,44 @@ def run_env_sweep(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], 
                                                       "max_steps": config.max_steps, "policies": list(args.policy),
                                                       "env_config": config.to_dict()})
         print(f"wrote {Path(args.out) / 'env_sweep.png'}, env_sweep.json")
+    return 0
+
+
+def _warn_outside_training(policies: Sequence[str], config: EnvConfig) -> None:
+    """One line on stderr per shared-actor policy that runs outside its training configurations."""
+    import sys
+
+    from explore_viz.learn.networks import SHARED_ARCHS
+    from explore_viz.learn.policy import is_baseline, outside_training, read_policy_meta
+
+    for spec in policies:
+        if is_baseline(spec):
+            continue
+        meta = read_policy_meta(spec)
+        if meta["arch"] in SHARED_ARCHS:
+            line = outside_training(spec, meta, config)
+            if line:
+                print(line, file=sys.stderr)
+
+
+def run_env_grid(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], swept: dict[str, list[Any]]) -> int:
+    """Every policy at every cell of the cross product of the swept fields (env_grid.py)."""
+    from explore_viz.learn import env_grid
+
+    def evaluate(spec: str, cfg: EnvConfig, ts: Sequence[Task]) -> list[metrics.EpisodeResult]:
+        changed = ", ".join(f"{k}={getattr(cfg, k)}" for k in swept)
+        return evaluate_policy(spec, cfg, ts, seed=args.seed, num_envs=args.num_envs, workers=args.workers,
+                               deterministic=args.deterministic, use_ray=args.ray,
+                               desc=f"{Path(spec).name} {changed}")
+
+    grid = env_grid.run_grid(args.policy, config, swept, tasks, evaluate, paper_steps=args.max_steps)
+    print(f"{len(tasks)} test arenas per cell, seed {args.seed}; max_steps scaled per cell "
+          f"({args.max_steps} at 625 cells per agent)")
+    print(env_grid.format_grid(grid))
+    if args.out is not None:
+        env_grid.write_grid(Path(args.out), grid, {"episodes": len(tasks), "seed": args.seed,
+                                                   "paper_max_steps": args.max_steps, "env_config": config.to_dict()})
+        print(f"wrote {Path(args.out) / 'env_grid.png'}, env_grid.json, env_grid.md")
     return 0
 
 

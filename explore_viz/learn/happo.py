@@ -41,11 +41,12 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from explore_viz.env import BatchedExplorationEnv, EnvConfig
+from explore_viz.env import EnvConfig
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn import encoding as enc
+from explore_viz.learn.configs import ConfigDistribution, RolloutEnvs
 from explore_viz.learn.memory import CommClock
-from explore_viz.learn.networks import build_actor, build_critic
+from explore_viz.learn.networks import SHARED_ARCHS, build_actor, build_critic
 
 TRAIN_SEED_SPACE = 10**6  # training env seeds are < this; evaluation seeds start here
 
@@ -254,22 +255,30 @@ class Happo:
     """Actors, critic, optimisers, value normaliser, RNGs and the batched env of one run."""
 
     def __init__(self, cfg: HappoConfig, env_config: EnvConfig, seed: int = 0, threads: int = 1,
-                 device: str | torch.device = "cpu") -> None:
+                 device: str | torch.device = "cpu", distribution: ConfigDistribution | None = None) -> None:
         torch.set_num_threads(max(1, threads))
         self.cfg, self.env_config, self.seed = cfg, env_config, seed
         self.device = enc.resolve_device(device) if isinstance(device, str) else torch.device(device)
         n, N = env_config.grid_size, env_config.n_agents
         self.n_agents = N
+        # A shared actor (parameter sharing): HAPPO's sequential update over one actor is MAPPO's.
+        self.shared = cfg.arch in SHARED_ARCHS
+        if self.shared and cfg.advantage != "team":
+            raise ValueError(f"advantage must be 'team' for the shared {cfg.arch} actor, got {cfg.advantage!r}")
+        if distribution is not None and distribution.varied and not self.shared:
+            raise ValueError(f"training over several configurations needs a shared architecture "
+                             f"({', '.join(SHARED_ARCHS)}), got {cfg.arch!r}")
         self.n_values = 1 if cfg.advantage == "team" else N
         torch.manual_seed(seed)  # weight init (on the CPU: the same initial weights on every device)
-        self.actors = [build_actor(cfg.arch, n).to(self.device) for _ in range(N)]
+        self.actors = [build_actor(cfg.arch, n).to(self.device) for _ in range(1 if self.shared else N)]
         self.critic = build_critic(cfg.arch, n, self.n_values, N).to(self.device)
         self.actor_opts = [torch.optim.Adam(a.parameters(), lr=cfg.actor_lr, eps=cfg.adam_eps) for a in self.actors]
         self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=cfg.critic_lr, eps=cfg.adam_eps)
         self.value_norm = ValueNorm(self.n_values)
         self.rng = np.random.Generator(np.random.PCG64(seed))
         self.gen = torch.Generator(device=self.device).manual_seed(seed)  # action sampling
-        self.env = BatchedExplorationEnv(env_config, num_envs=cfg.num_envs, seed=seed, autoreset=True)
+        self.rollout_envs = RolloutEnvs(distribution or ConfigDistribution(env_config), cfg.num_envs, seed)
+        self.env = self.rollout_envs.env
         self.update_idx = 0
         self.agent_steps = 0
         self.episodes = 0
@@ -291,6 +300,11 @@ class Happo:
         encoded = enc.encode(self.actors[0], o.flatten(0, 1), mem)
         if keep is not None:
             keep.append(encoded)
+        if self.shared:  # one actor for every agent: one pass over all rows
+            logits = enc.forward_encoded(self.actors[0], encoded, m.flatten(0, 1))
+            a = torch.multinomial(F.softmax(logits, dim=-1), 1, generator=self.gen).squeeze(-1)
+            logp, _ = masked_log_probs(logits, a)
+            return a.view(-1, N).cpu().numpy(), logp.view(-1, N).cpu().numpy()
         acts, logps = [], []
         for k, actor in enumerate(self.actors):
             logits = enc.forward_encoded(actor, enc.take(encoded, slice(k, None, N)), m[:, k])
@@ -311,10 +325,13 @@ class Happo:
     # --- one update ------------------------------------------------------------------------------
 
     def collect(self) -> dict[str, Any]:
-        cfg, ec = self.cfg, self.env_config
-        B, N, T, n = cfg.num_envs, self.n_agents, ec.max_steps, ec.grid_size
+        cfg = self.cfg
+        ec, self.env = self.rollout_envs.for_update(self.update_idx)
+        B, N, T, n = self.env.num_envs, ec.n_agents, ec.max_steps, ec.grid_size
         V = self.n_values
-        obs_buf = np.zeros((T, B, N, 3, n, n), dtype=np.uint8)
+        memory_actor = enc.memory_size(self.actors[0]) > 0
+        # An actor with memory trains on the encodings kept below: no copy of the raw observations.
+        obs_buf = np.zeros((T, B, N, 3, n, n) if not memory_actor else (T, B, N, 0, 0, 0), dtype=np.uint8)
         mask_buf = np.zeros((T, B, N, 10), dtype=np.int8)
         act_buf = np.zeros((T, B, N), dtype=np.int64)
         logp_buf = np.zeros((T, B, N), dtype=np.float32)
@@ -329,9 +346,11 @@ class Happo:
 
         obs, masks = self.env.reset(seed=rollout_seed(self.seed, self.update_idx, B))
         state = self.env.state()
-        clock = CommClock(B, N) if enc.memory_size(self.actors[0]) else None
+        clock = CommClock(B, N, enc.comm_phases(self.actors[0])) if memory_actor else None
         for t in range(T):
-            obs_buf[t], mask_buf[t], state_buf[t] = obs, masks, state
+            if not memory_actor:
+                obs_buf[t] = obs
+            mask_buf[t], state_buf[t] = masks, state
             val_buf[t] = self.values(state)
             actions, logp = self.sample_actions(obs, masks, encoded, None if clock is None else clock.features())
             act_buf[t], logp_buf[t] = actions, logp
@@ -378,12 +397,20 @@ class Happo:
         dev = self.device
         adv_t = torch.from_numpy(flat_adv.astype(np.float32)).to(dev)
 
-        obs = torch.from_numpy(batch["obs"]).reshape(T * B, N, *batch["obs"].shape[3:])
+        obs = torch.from_numpy(batch["obs"]).reshape(T * B, N, *batch["obs"].shape[3:]) if not self.shared else None
         masks = torch.from_numpy(batch["masks"]).reshape(T * B, N, -1).to(dev)
         actions = torch.from_numpy(batch["actions"]).reshape(T * B, N).to(dev)
         logp_old = torch.from_numpy(batch["logp"]).reshape(T * B, N).to(dev)
         # Encoded once per rollout sample (crop, one-hot codes, BFS), not once per epoch and
         # minibatch: collect() keeps its encodings (rows (t·B + b)·N + k), else encode here.
+        if self.shared:  # MAPPO: every agent's samples (rows (t·B + b)·N + k) update the one actor
+            flat_team = adv_t[:, 0].repeat_interleave(N)
+            stats, _ = sequential_actor_update(self.actors, self.actor_opts, [0], [batch["encoded"]],
+                                               [masks.reshape(T * B * N, -1)], [actions.reshape(-1)],
+                                               [logp_old.reshape(-1)], [flat_team], cfg, self.rng)
+            stats.update(self.train_critic(batch["states"].reshape(T * B, *batch["states"].shape[2:]),
+                                           returns.reshape(T * B, V), batch["values"].reshape(T * B, V)))
+            return stats
         if "encoded" in batch:
             per_obs = [enc.take(batch["encoded"], slice(k, None, N)) for k in range(N)]
         elif enc.memory_size(self.actors[0]):

@@ -22,11 +22,20 @@ COMM_PHASES = DEFAULT_COMM_EVERY  # the baselines' comm period
 MEMORY_SIZE = COMM_PHASES + CLOCK_CAP + 1  # two one-hots: t mod COMM_PHASES, steps since the last comm
 
 
+def memory_size_of(phases: int = COMM_PHASES) -> int:
+    """Width of a clock's features with ``phases`` comm phases."""
+    return phases + CLOCK_CAP + 1
+
+
 class CommClock:
     """The episode's step count and the steps since each agent's last comm action, for
-    ``[num_envs, n_agents]`` agents."""
+    ``[num_envs, n_agents]`` agents. ``phases``: the period the step's phase is counted in (the
+    baselines' comm period by default); independent of the team size and the arena."""
 
-    def __init__(self, num_envs: int, n_agents: int) -> None:
+    def __init__(self, num_envs: int, n_agents: int, phases: int = COMM_PHASES) -> None:
+        if phases < 1:
+            raise ValueError(f"the comm clock needs phases >= 1, got {phases}")
+        self.phases = int(phases)
         self.step = np.zeros((num_envs, n_agents), dtype=np.int64)
         self.since = np.full((num_envs, n_agents), CLOCK_CAP, dtype=np.int64)
 
@@ -42,9 +51,9 @@ class CommClock:
         self.since = np.where(np.asarray(actions) == COMM, 0, np.minimum(self.since + 1, CLOCK_CAP))
 
     def features(self) -> np.ndarray:
-        """float32 [num_envs, n_agents, MEMORY_SIZE]: one-hot of step mod COMM_PHASES, then one-hot
-        of the steps since the last comm."""
-        out = np.zeros((*self.step.shape, MEMORY_SIZE), dtype=np.float32)
-        np.put_along_axis(out, (self.step % COMM_PHASES)[..., None], 1.0, axis=-1)
-        np.put_along_axis(out, (COMM_PHASES + self.since)[..., None], 1.0, axis=-1)
+        """float32 [num_envs, n_agents, memory_size_of(phases)]: one-hot of step mod phases, then
+        one-hot of the steps since the last comm."""
+        out = np.zeros((*self.step.shape, memory_size_of(self.phases)), dtype=np.float32)
+        np.put_along_axis(out, (self.step % self.phases)[..., None], 1.0, axis=-1)
+        np.put_along_axis(out, (self.phases + self.since)[..., None], 1.0, axis=-1)
         return out

@@ -1,6 +1,6 @@
 """Actor and critic networks.
 
-Five architectures, chosen by name:
+Six architectures, chosen by name:
 
 * ``paper`` — the network of the paper (§3.3, Fig. 6, Table 4), exactly: Conv2d(3→64, k3, s1) + ReLU
   → flatten 64·(n−2)² → FC 128 + ReLU → FC 128 + ReLU → 10 logits (actor) or 1 value (critic).
@@ -26,6 +26,12 @@ Five architectures, chosen by name:
   navigation and the split of the frontier come as inputs, what to do with them — and when to
   communicate — is learned. Its actor also takes a clock (memory.py): the episode step's phase
   and the steps since its own last comm, which the observation lacks.
+* ``general`` — ``assigned_small``'s inputs made independent of the team size N, the arena size n
+  and the ranges (``_general_nets.py``): a fixed 11-cell window at every n, the coarse summary
+  adaptively pooled to 8 × 8, distances in moves / n, the linked-agent count as linked / (1 +
+  linked) instead of / 4, the comm range read off the transmission map as an input, and a
+  critic pooled over agents and cells (``GeneralCritic``). One actor for all agents (parameter
+  sharing), so one policy runs any team on any arena (``policies/general``).
 
 Both actors return *masked* logits: forbidden actions get a large negative logit, so sampling and
 log-probabilities honour the action mask (an all-zero mask row is treated as all-allowed).
@@ -38,6 +44,9 @@ import torch.nn.functional as F
 from torch import nn
 
 # Re-exported: the shared blocks and the geodesic networks live in private modules.
+from explore_viz.learn._general_nets import GENERAL_EXTRA_NAMES as GENERAL_EXTRA_NAMES
+from explore_viz.learn._general_nets import GeneralCritic as GeneralCritic
+from explore_viz.learn._general_nets import general_vector as general_vector
 from explore_viz.learn._geodesic_nets import ASSIGNED_EXTRA_NAMES as ASSIGNED_EXTRA_NAMES
 from explore_viz.learn._geodesic_nets import N_ASSIGNED_VECTOR as N_ASSIGNED_VECTOR
 from explore_viz.learn._geodesic_nets import GeodesicActor as GeodesicActor
@@ -65,8 +74,11 @@ from explore_viz.learn._layers import local_planes as local_planes
 from explore_viz.learn._layers import own_positions as own_positions
 from explore_viz.learn._layers import plane_table as plane_table
 
-ARCHS = ("paper", "compact", "geodesic", "geodesic_small", "assigned_small")
-GEODESIC_ARCHS = ("geodesic", "geodesic_small", "assigned_small")  # GeodesicActor
+ARCHS = ("paper", "compact", "geodesic", "geodesic_small", "assigned_small", "general")
+GEODESIC_ARCHS = ("geodesic", "geodesic_small", "assigned_small", "general")  # GeodesicActor
+# Architectures whose weights do not depend on the grid size, the team size or the ranges: one
+# actor shared by every agent (parameter sharing; trained by MAPPO's update, see happo.py).
+SHARED_ARCHS = ("general",)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -200,6 +212,8 @@ def build_actor(arch: str, grid_size: int) -> nn.Module:
 def build_critic(arch: str, grid_size: int, n_values: int = 1, n_agents: int = 4) -> nn.Module:
     if check_arch(arch) == "paper":
         return PaperCritic(grid_size, n_values)
+    if arch == "general":
+        return GeneralCritic(n_values)
     if arch in ("geodesic_small", "assigned_small"):
         return PooledCritic(grid_size, n_values, n_agents)
     return CompactCritic(grid_size, n_values, n_agents)

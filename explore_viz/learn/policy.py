@@ -37,9 +37,10 @@ from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.baselines import DEFAULT_COMM_EVERY as DEFAULT_COMM_EVERY  # re-exported
 from explore_viz.learn.baselines import CoordinatedBatch, FrontierBatch
-from explore_viz.learn.encoding import memory_size, module_device
+from explore_viz.learn.configs import ConfigDistribution
+from explore_viz.learn.encoding import comm_phases, memory_size, module_device
 from explore_viz.learn.memory import CommClock
-from explore_viz.learn.networks import ARCHS, build_actor
+from explore_viz.learn.networks import ARCHS, SHARED_ARCHS, build_actor
 
 POLICY_FORMAT = "explore-viz-policy"
 POLICY_VERSION = 1
@@ -99,9 +100,11 @@ class _BasePolicy:
     name = "policy"
     n_agents = 0
     study_case: int | None = None  # the reward case a trained policy was trained under
+    warning: str | None = None  # one line when the policy runs outside what it was trained on
+    shared = False  # one actor for any number of agents
 
     def act(self, observations: dict[str, dict[str, np.ndarray]]) -> dict[str, int]:
-        agents, obs, masks = _stack_observations(observations, self.n_agents)
+        agents, obs, masks = _stack_observations(observations, len(observations) if self.shared else self.n_agents)
         actions = self.act_batch(obs, masks)[0]
         return {a: int(actions[k]) for k, a in enumerate(agents)}
 
@@ -158,15 +161,19 @@ class CoordinatedPolicy(FrontierPolicy):
 
 
 class NetworkPolicy(_BasePolicy):
-    """One actor per agent; samples from the masked categorical (or argmax if deterministic).
+    """One actor per agent, or one shared by all (``shared``: any number of agents, n_agents set
+    by the env it runs in); samples from the masked categorical (or argmax if deterministic).
     Acts on the device the actors are on (observations go there, actions come back as numpy)."""
 
     def __init__(self, actors: Sequence[torch.nn.Module], arch: str, name: str = "network",
-                 deterministic: bool = False, seed: int = 0, meta: dict[str, Any] | None = None) -> None:
+                 deterministic: bool = False, seed: int = 0, meta: dict[str, Any] | None = None,
+                 n_agents: int | None = None) -> None:
         self.actors = list(actors)
         for a in self.actors:
             a.eval()
-        self.arch, self.name, self.n_agents = arch, name, len(self.actors)
+        self.shared = arch in SHARED_ARCHS
+        self.arch, self.name = arch, name
+        self.n_agents = int(n_agents) if self.shared and n_agents else len(self.actors)
         self.deterministic = deterministic
         self.device = module_device(self.actors[0])
         self.gen = torch.Generator(device=self.device).manual_seed(seed)
@@ -187,8 +194,20 @@ class NetworkPolicy(_BasePolicy):
         memory = None
         if memory_size(self.actors[0]):
             if self.clock is None or self.clock.since.shape != o.shape[:2]:
-                self.clock = CommClock(o.shape[0], o.shape[1])
+                self.clock = CommClock(o.shape[0], o.shape[1], comm_phases(self.actors[0]))
             memory = torch.from_numpy(self.clock.features()).to(self.device)
+        if self.shared:  # every agent through the one actor, in one pass
+            B, N = o.shape[:2]
+            flat_memory = None if memory is None else memory.flatten(0, 1)
+            logits = self.actors[0](o.flatten(0, 1), m.flatten(0, 1), flat_memory)
+            if self.deterministic:
+                picked = logits.argmax(-1)
+            else:
+                picked = torch.multinomial(F.softmax(logits, -1), 1, generator=self.gen).squeeze(-1)
+            actions = picked.view(B, N).cpu().numpy().astype(np.int64)
+            if self.clock is not None:
+                self.clock.update(actions)
+            return actions
         out = []
         for k, actor in enumerate(self.actors):
             logits = actor(o[:, k], m[:, k]) if memory is None else actor(o[:, k], m[:, k], memory[:, k])
@@ -208,8 +227,11 @@ class NetworkPolicy(_BasePolicy):
 
 def save_policy_folder(path: str | Path, actors: Sequence[torch.nn.Module], arch: str, env_config: EnvConfig,
                        training: dict[str, Any] | None = None, evaluation: dict[str, Any] | None = None,
-                       half: bool = False) -> Path:
-    """Write agent_<k>.safetensors + policy.json (each file atomically)."""
+                       half: bool = False, train_configs: dict[str, Any] | None = None) -> Path:
+    """Write agent_<k>.safetensors + policy.json (each file atomically). A shared architecture
+    writes its one actor as agent_0.safetensors, ``"shared_actor": true`` and, in
+    ``train_configs``, the configurations it was trained on (configs.ConfigDistribution.to_dict,
+    around ``env_config``)."""
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     for k, actor in enumerate(actors):
@@ -220,6 +242,9 @@ def save_policy_folder(path: str | Path, actors: Sequence[torch.nn.Module], arch
         "grid_size": env_config.grid_size, "n_agents": env_config.n_agents, "study_case": env_config.study_case,
         "env_config": env_config.to_dict(), "training": training or {}, "evaluation": evaluation or {},
     }
+    if arch in SHARED_ARCHS:
+        meta["shared_actor"] = True
+        meta["train_configs"] = train_configs or {}
     ckpt.save_json_atomic(path / "policy.json", meta)
     return path
 
@@ -259,10 +284,41 @@ def read_policy_meta(path: str | Path) -> dict[str, Any]:
     return meta
 
 
+def training_distribution(meta: dict[str, Any]) -> ConfigDistribution:
+    """The configurations a policy was trained on: its env_config, with ``train_configs``' fields
+    varied for a shared-actor policy."""
+    base = EnvConfig.from_dict(meta["env_config"]) if meta.get("env_config") else EnvConfig(
+        grid_size=int(meta["grid_size"]), n_agents=int(meta["n_agents"]))
+    try:
+        return ConfigDistribution.from_dict(base, meta.get("train_configs"))
+    except (KeyError, TypeError, ValueError) as e:
+        raise UserError(f"policy.json: bad train_configs ({e})") from None
+
+
+def outside_training(path: str | Path, meta: dict[str, Any], config: EnvConfig) -> str | None:
+    """One warning line when a shared-actor policy runs outside the configurations it was trained
+    on (it still runs), else None."""
+    fields = training_distribution(meta).outside(config)
+    if not fields:
+        return None
+    return f"warning: policy {path} runs outside its training configurations: {'; '.join(fields)}"
+
+
 def load_actors(path: str | Path, config: EnvConfig | None = None, arch: str | None = None) -> tuple[list[torch.nn.Module], dict[str, Any]]:
-    """Actors of a policy folder, checked against the config (grid size, agent count) and arch."""
+    """Actors of a policy folder, checked against the config (grid size, agent count) and arch.
+    A shared-actor policy (``general``) runs at any grid size and team size: one actor."""
     path = Path(path)
     meta = read_policy_meta(path)
+    if meta["arch"] in SHARED_ARCHS:
+        if config is not None and config.grid_size < 8:
+            raise UserError(f"policy {path} needs a grid of at least 8x8 cells, the environment is "
+                            f"{config.grid_size}x{config.grid_size}")
+        actor = build_actor(meta["arch"], int(meta["grid_size"]))
+        ckpt.load_module_tensors(actor, ckpt.load_tensors(path / "agent_0.safetensors"), "",
+                                 f"{path}/agent_0.safetensors")
+        if arch is not None and arch != meta["arch"]:
+            raise UserError(f"policy {path} has architecture {meta['arch']!r}, expected {arch!r}")
+        return [actor], meta
     if config is not None:
         if int(meta["grid_size"]) != config.grid_size:
             raise UserError(f"policy {path} was trained on a {meta['grid_size']}x{meta['grid_size']} grid, "
@@ -298,7 +354,10 @@ def load_policy(spec: str | os.PathLike, config: EnvConfig | None = None, seed: 
     # processes share the cores (OpenMP workers spin).
     torch.set_num_threads(1)
     name = Path(s).name or s
-    return NetworkPolicy(actors, meta["arch"], name=name, deterministic=deterministic, seed=seed, meta=meta)
+    policy = NetworkPolicy(actors, meta["arch"], name=name, deterministic=deterministic, seed=seed, meta=meta,
+                           n_agents=config.n_agents)
+    policy.warning = outside_training(s, meta, config) if policy.shared else None
+    return policy
 
 
 def run_study_case(requested: int | None, policy: Any) -> int:

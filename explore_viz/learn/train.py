@@ -42,8 +42,10 @@ from explore_viz.errors import UserError
 from explore_viz.fileio import check_writable_output
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.encoding import resolve_device
+from explore_viz.learn.configs import ConfigDistribution, parse_distribution, scaled_max_steps
 from explore_viz.learn.happo import Happo, HappoConfig
 from explore_viz.learn.imitation import ImitationConfig, behaviour_clone
+from explore_viz.learn.networks import SHARED_ARCHS
 from explore_viz.learn.policy import load_actors, save_policy_folder
 
 CSV_FIELDS = ["update", "agent_steps", "episodes", "wall_s", "ep_return", "ep_coverage", "ep_success", "ep_length",
@@ -90,7 +92,9 @@ class TrainArgs(HappoConfig):
     threads: int = 1  # torch threads: 1 is ~10x faster than 2 when other processes share the 2 cores
     device: str = "cpu"  # auto (CUDA when present) | cpu | cuda: where the networks train and act
     progress: bool = True
-    # EnvConfig fields to train under, key=value (repeatable), e.g. comm_loss=0.2; kept in policy.json
+    # EnvConfig fields to train under, key=value (repeatable), e.g. comm_loss=0.2; kept in policy.json.
+    # With --arch general also a distribution: key=low:high (integers) or key=v1,v2,... per field,
+    # e.g. --env n_agents=2:8 --env grid_size=32:80 --env comm_range=2.5,5,10; each update draws one.
     env: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -101,8 +105,20 @@ class TrainArgs(HappoConfig):
 FLAG_OF_FIELD = {"study_case": "--case", "grid_size": "--grid-size", "n_agents": "--agents", "max_steps": "--max-steps"}
 
 
-def env_config_of(args: TrainArgs) -> EnvConfig:
-    overrides = parse_env_overrides(args.env)
+def distribution_of(args: TrainArgs) -> ConfigDistribution:
+    """The configurations to train on: --grid-size/--agents/--case/--max-steps with --env's fixed
+    values, and --env's ranges and lists as the varied fields (configs.parse_distribution)."""
+    base = env_config_of(args, [])
+    distribution = parse_distribution(args.env, base)
+    if distribution.varied and args.arch not in SHARED_ARCHS:
+        fields = ", ".join(f.name for f in distribution.fields)
+        raise UserError(f"--env {fields}: several configurations in one run need a shared architecture "
+                        f"(--arch {' | '.join(SHARED_ARCHS)}), not {args.arch!r}")
+    return distribution
+
+
+def env_config_of(args: TrainArgs, env: list[str] | None = None) -> EnvConfig:
+    overrides = parse_env_overrides(args.env if env is None else env)
     try:
         base = EnvConfig(grid_size=args.grid_size, n_agents=args.agents, study_case=args.case, max_steps=args.max_steps)
     except ValueError as e:
@@ -242,10 +258,11 @@ def _final_eval(out: Path, config: EnvConfig, episodes: int, progress: bool = Tr
     """On validation arenas (never the test arenas of seed 0), so a run's own figure can pick it."""
     from explore_viz.learn.evaluate import VALIDATION_SEED, evaluate_policy, make_tasks, quick_summary
 
-    eval_cfg = config.replace(max_steps=1000, arena_generator=EnvConfig().arena_generator)  # the usual arenas
+    eval_cfg = config.replace(max_steps=scaled_max_steps(config),  # 1000 at the paper's configuration
+                              arena_generator=EnvConfig().arena_generator)  # the usual arenas
     rs = evaluate_policy(str(out), eval_cfg, make_tasks(episodes, VALIDATION_SEED, None), seed=VALIDATION_SEED,
                          desc="final evaluation", show_progress=progress)
-    return {"episodes": episodes, "max_steps": 1000, "seed": VALIDATION_SEED, "split": "validation",
+    return {"episodes": episodes, "max_steps": eval_cfg.max_steps, "seed": VALIDATION_SEED, "split": "validation",
             "arenas": "generated (evaluate.eval_seed)", "summary": quick_summary(rs)}
 
 
@@ -312,7 +329,8 @@ def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None
         raise UserError(f"--checkpoint-every must be >= 1 and --snapshot-every >= 0, got "
                         f"{args.checkpoint_every} and {args.snapshot_every}")
     _check_numbers(args)
-    env_config = env_config_of(args)
+    distribution = distribution_of(args)
+    env_config = distribution.base
     cfg = happo_config_of(args)
     device = device_of(args)
     run = Run(args)
@@ -330,7 +348,7 @@ def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None
     except OSError as e:
         raise UserError(f"--out {out}: cannot create ({e.strerror})") from None
 
-    trainer = Happo(cfg, env_config, seed=args.seed, threads=args.threads, device=device)
+    trainer = Happo(cfg, env_config, seed=args.seed, threads=args.threads, device=device, distribution=distribution)
     n_updates = math.ceil(args.episodes / cfg.num_envs)
     rows: list[dict[str, Any]] = []
     wall_before = 0.0
@@ -359,13 +377,15 @@ def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None
                 bar.set_postfix(loss=f"{s['bc_loss']:.3f}", acc=f"{s['bc_accuracy']:.2f}")
 
             imitation = ImitationConfig(samples=samples, expert=expert, soft_labels=expert == "coordinated")
-            bc = behaviour_clone(trainer.actors, env_config, imitation, seed=args.seed, progress=prog)
+            bc = behaviour_clone(trainer.actors, env_config, imitation, seed=args.seed, progress=prog,
+                                 distribution=distribution)
             bar.close()
             extra["imitation"] = bc
             # Keep the pure behaviour-cloning policy for comparison with the fine-tuned one.
             save_policy_folder(out / "imitation", trainer.actors, cfg.arch, env_config,
                                {"command": command_line(args), "seed": args.seed,
-                                "algorithm": f"behaviour cloning of the {expert} baseline", "imitation": bc})
+                                "algorithm": f"behaviour cloning of the {expert} baseline", "imitation": bc},
+                               train_configs=distribution.to_dict())
         # The RNG streams of the HAPPO phase start from here in both fresh and resumed runs.
         run.save(trainer, 0.0, extra)
         _write_policy(run, trainer, env_config, args, 0.0, extra)  # --policy OUT works from the start
@@ -430,8 +450,10 @@ def _write_policy(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainAr
                   folder: Path | None = None) -> None:
     training = {"command": command_line(args), "seed": args.seed, "updates": trainer.update_idx,
                 "agent_steps": trainer.agent_steps, "episodes": trainer.episodes, "wall_clock_s": round(wall, 1),
-                "algorithm": "HAPPO", "happo": trainer.cfg.to_dict(), **extra}
-    save_policy_folder(folder or run.out, trainer.actors, trainer.cfg.arch, env_config, training, evaluation or {})
+                "algorithm": "MAPPO (HAPPO's update with one shared actor)" if trainer.shared else "HAPPO",
+                "happo": trainer.cfg.to_dict(), **extra}
+    save_policy_folder(folder or run.out, trainer.actors, trainer.cfg.arch, env_config, training, evaluation or {},
+                       train_configs=trainer.rollout_envs.distribution.to_dict())
 
 
 def _checkpoint(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainArgs, rows: list[dict[str, Any]],
