@@ -3,8 +3,10 @@ reads that fail with one line naming the file. The lowest layer: imports nothing
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -39,20 +41,64 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
-def read_json(path: str | os.PathLike, kind: str = "file") -> Any:
-    """Parse a JSON file; ``ValueError`` in one line naming the file on any problem."""
+# The largest file any loader reads (arena, world, policy.json): a 1024 x 1024 arena (the grid
+# bound, env.config.MAX_GRID_SIZE) is ~1.1 MB of JSON; 16 MiB leaves room and bounds the memory.
+MAX_READ_BYTES = 16 * 1024 * 1024
+
+
+def _file_type(mode: int) -> str:
+    for test, name in ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"),
+                       (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket")):
+        if test(mode):
+            return name
+    return "not a plain file"
+
+
+def read_bounded(path: str | os.PathLike, kind: str = "file", limit: int = MAX_READ_BYTES) -> bytes:
+    """The bytes of a regular file of at most ``limit`` bytes; ``ValueError`` in one line naming
+    the file otherwise. A FIFO, a device (``/dev/zero``) or a socket is refused without reading
+    (opened non-blocking, so a FIFO nobody writes to cannot hang the caller)."""
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
         raise ValueError(f"{p}: no such {kind} file") from None
     except IsADirectoryError:
         raise ValueError(f"{p}: is a folder, expected a {kind} file") from None
-    except UnicodeDecodeError:
-        raise ValueError(f"{p}: not a text file") from None
+    except OSError as e:
+        if e.errno == errno.ENXIO:  # a FIFO (or socket) nobody holds open for writing
+            raise ValueError(f"{p}: not a regular file (a FIFO or socket), expected a {kind} file") from None
+        raise ValueError(f"{p}: cannot read ({e.strerror})") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ValueError(f"{p}: is a folder, expected a {kind} file")
+        if not stat.S_ISREG(st.st_mode):
+            raise ValueError(f"{p}: not a regular file ({_file_type(st.st_mode)}), expected a {kind} file")
+        if st.st_size > limit:
+            raise ValueError(f"{p}: {st.st_size} bytes, more than the {limit} a {kind} file may have")
+        chunks: list[bytes] = []
+        size = 0
+        while size <= limit:  # a file that grows while read is still cut at the limit
+            chunk = os.read(fd, min(1 << 20, limit + 1 - size))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+        if size > limit:
+            raise ValueError(f"{p}: more than the {limit} bytes a {kind} file may have")
+        return b"".join(chunks)
     except OSError as e:
         raise ValueError(f"{p}: cannot read ({e.strerror})") from None
-    return parse_json(text, str(p))
+    finally:
+        os.close(fd)
+
+
+def read_json(path: str | os.PathLike, kind: str = "file", limit: int = MAX_READ_BYTES) -> Any:
+    """Parse a JSON file (a regular file of at most ``limit`` bytes, see `read_bounded`);
+    ``ValueError`` in one line naming the file on any problem."""
+    p = Path(path)
+    return parse_json(read_bounded(p, kind, limit), str(p))
 
 
 def parse_json(data: str | bytes, source: str) -> Any:

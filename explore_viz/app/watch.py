@@ -10,13 +10,13 @@ watcher keeps the old policy and tries again at the next poll.
 from __future__ import annotations
 
 import csv
-import json
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from explore_viz.errors import UserError
+from explore_viz.fileio import read_json
 
 POLL_S = 1.0  # the app looks at the folder this often
 
@@ -39,7 +39,7 @@ def checkpoint_key(folder: Path) -> tuple[Any, ...] | None:
     policy.json cannot be read (missing, mid-replace)."""
     path = folder / "policy.json"
     try:
-        meta = json.loads(path.read_text())
+        meta = read_json(path, "policy")  # bounded, regular files only
         updates = meta.get("training", {}).get("updates") if isinstance(meta, dict) else None
         if isinstance(updates, int):
             return ("updates", updates)

@@ -16,7 +16,7 @@ from typing import Sequence
 import numpy as np
 from scipy import ndimage
 
-from explore_viz.env.config import EnvConfig
+from explore_viz.env.config import MAX_GRID_SIZE, EnvConfig
 from explore_viz.env.structured import rooms_grid
 from explore_viz.fileio import atomic_write_text, read_json
 
@@ -45,12 +45,16 @@ def validate_arena(grid: np.ndarray, n: int | None = None, n_agents: int = 1) ->
         raise ValueError(f"arena must be a square 2-D array, got shape {a.shape}")
     if n is not None and a.shape != (n, n):
         raise ValueError(f"arena must be {n}x{n} for this config, got {a.shape[0]}x{a.shape[1]}")
+    if a.shape[0] > MAX_GRID_SIZE:
+        raise ValueError(f"arena is {a.shape[0]}x{a.shape[1]}, more than the {MAX_GRID_SIZE}x{MAX_GRID_SIZE} allowed")
     if a.dtype == bool:
         a = a.astype(np.uint8)
     if not np.isin(a, (0, 1)).all():
         raise ValueError("arena cells must be 0 (free) or 1 (occupied)")
     a = a.astype(np.uint8)
     n_free = int((a == 0).sum())
+    if n_free == 0:
+        raise ValueError("arena has no free cell: every cell is a wall")
     if n_free < n_agents:
         raise ValueError(f"arena has {n_free} free cells, fewer than the {n_agents} agents")
     _, count = free_components(a)
@@ -213,6 +217,8 @@ def arena_from_dict(d: object, source: str = "arena") -> Arena:
     if not isinstance(rows, list) or not rows or not all(isinstance(r, str) for r in rows):
         raise ValueError(f"{source}: 'rows' must be a non-empty list of strings")
     n = len(rows)
+    if n > MAX_GRID_SIZE:  # before the grid is built
+        raise ValueError(f"{source}: {n} rows, more than the {MAX_GRID_SIZE} an arena may have")
     bad = [i for i, r in enumerate(rows) if len(r) != n]
     if bad:
         raise ValueError(

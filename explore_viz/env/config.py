@@ -11,6 +11,9 @@ from explore_viz.errors import UserError
 
 STUDY_CASES = (1, 2, 3, 4)
 ARENA_GENERATORS = ("rectangles", "rooms", "mix")
+# The largest arena side (cells): the one bound every command, policy.json, world and app
+# setting is checked against. 1024² cells is ~1 MB per map and agent; 100,000² would be 10 GB.
+MAX_GRID_SIZE = 1024
 
 
 def check_study_case(case: Any, flag: str = "study case") -> int:
@@ -64,6 +67,8 @@ class EnvConfig:
                 raise ValueError(f"{name} must be a positive number, got {value!r}")
         if self.grid_size < 3:
             raise ValueError(f"grid_size must be at least 3, got {self.grid_size}")
+        if self.grid_size > MAX_GRID_SIZE:
+            raise ValueError(f"grid_size must be at most {MAX_GRID_SIZE}, got {self.grid_size}")
         if self.n_agents > self.grid_size**2 // 2:
             raise ValueError(f"n_agents={self.n_agents} does not fit a {self.grid_size}x{self.grid_size} arena")
         if not 0.0 < self.coverage_target <= 1.0:

@@ -44,7 +44,7 @@ def load_tensors(path: str | Path) -> dict[str, torch.Tensor]:
 def load_json(path: str | Path) -> Any:
     """Parse a JSON file; a UserError naming the file if it is missing, binary or malformed."""
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():  # a FIFO or a device is refused by read_json, in words of its own
         raise UserError(f"missing file: {path}")
     try:
         return read_json(path)

@@ -58,7 +58,7 @@ def make_tasks(episodes: int, seed: int, arenas: Path | None) -> list[Task]:
         files = sorted(p.glob("*.json"))
         if not files:
             raise UserError(f"--arenas {p}: no .json arena files in the folder")
-    elif p.is_file():
+    elif p.exists():  # a file; a FIFO or a device is refused by load_arena in words of its own
         files = [p]
     else:
         raise UserError(f"--arenas {p}: no such file or folder")
@@ -67,7 +67,7 @@ def make_tasks(episodes: int, seed: int, arenas: Path | None) -> list[Task]:
         try:
             loaded.append((load_arena(f), str(f)))
         except ValueError as e:
-            raise UserError(str(e)) from None
+            raise UserError(f"--arenas {e}") from None
     tasks = []
     for j in range(episodes):
         a, source = loaded[j % len(loaded)]

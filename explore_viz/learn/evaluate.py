@@ -157,8 +157,12 @@ def resolve_config(args: EvaluateArgs) -> EnvConfig:
             raise UserError(f"--grid-size {args.grid_size} does not match policy {folders[0]} ({base.grid_size})")
         if args.agents is not None and args.agents != base.n_agents:
             raise UserError(f"--agents {args.agents} does not match policy {folders[0]} ({base.n_agents})")
-    else:
-        base = EnvConfig(grid_size=args.grid_size or 50, n_agents=args.agents or 4)
+    else:  # `is None`, not `or`: --agents 0 must be refused, not turned into the default
+        try:
+            base = EnvConfig(grid_size=50 if args.grid_size is None else args.grid_size,
+                             n_agents=4 if args.agents is None else args.agents)
+        except ValueError as e:
+            raise UserError(_flag_message(str(e))) from None
     # Evaluation arenas stay the test (or validation) arenas whatever a policy trained on: its
     # training generator (e.g. "mix") is not inherited; --env arena_generator=... still sets one.
     changes: dict[str, Any] = {"max_steps": args.max_steps, "arena_generator": EnvConfig().arena_generator}
@@ -167,7 +171,19 @@ def resolve_config(args: EvaluateArgs) -> EnvConfig:
     try:
         return base.replace(**changes)
     except ValueError as e:
-        raise UserError(str(e)) from None
+        raise UserError(_flag_message(str(e))) from None
+
+
+# EnvConfig's messages name its fields; the user typed these flags.
+_FLAG_OF_FIELD = {"grid_size": "--grid-size", "n_agents": "--agents", "max_steps": "--max-steps",
+                  "study_case": "--case"}
+
+
+def _flag_message(message: str) -> str:
+    for name, flag in _FLAG_OF_FIELD.items():
+        if message.startswith(name + " ") or message.startswith(name + "="):
+            return flag + message[len(name):]
+    return message
 
 
 def run_evaluate(args: EvaluateArgs) -> int:

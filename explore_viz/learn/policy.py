@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 
 from explore_viz.env import EnvConfig
-from explore_viz.env.config import STUDY_CASES
+from explore_viz.env.config import MAX_GRID_SIZE, STUDY_CASES
 from explore_viz.env.grid import random_actions
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
@@ -241,6 +241,8 @@ def read_policy_meta(path: str | Path) -> dict[str, Any]:
         value = meta[key]
         if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
             raise UserError(f"{where}: '{key}' must be a positive integer, got {json.dumps(value)}")
+    if meta["grid_size"] > MAX_GRID_SIZE:
+        raise UserError(f"{where}: 'grid_size' must be at most {MAX_GRID_SIZE}, got {meta['grid_size']}")
     case = meta.get("study_case")
     if case is not None and (isinstance(case, bool) or case not in STUDY_CASES):
         raise UserError(f"{where}: 'study_case' must be one of {', '.join(map(str, STUDY_CASES))}, "

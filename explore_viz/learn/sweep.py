@@ -39,7 +39,7 @@ from explore_viz.fileio import atomic_write_text
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.evaluate import VALIDATION_SEED
 from explore_viz.learn.networks import check_arch
-from explore_viz.learn.train import TrainArgs, env_config_of, happo_config_of, run_train
+from explore_viz.learn.train import TrainArgs, check_args, env_config_of, run_train
 
 EXPERIMENT = "sweep"  # Tune experiment name under OUT/.tune
 # Fields the sweep sets itself (its own flags, or fixed for a trial).
@@ -146,13 +146,11 @@ def plan(args: SweepArgs) -> list[dict[str, Any]]:
             targs = TrainArgs(**train)
         except TypeError as e:
             raise UserError(f"--set: {e}") from None
-        env_config_of(targs), happo_config_of(targs)  # a bad value (an unknown case, advantage) fails here
         try:
             check_arch(targs.arch)
         except ValueError as e:
             raise UserError(f"--set arch: {e}") from None
-        if targs.episodes <= 0:
-            raise UserError(f"--set episodes: must be positive, got {targs.episodes}")
+        check_args(targs)  # every check of `train` (--seed -5, actor_lr=-1, threads=0, ...) before Ray starts
         trials.append({"name": trial_name(case, seed, varying), "case": case, "seed": seed,
                        "overrides": {k: _plain(v) for k, v in overrides.items()},
                        "train": {k: _plain(v) for k, v in train.items()}})

@@ -265,8 +265,24 @@ def run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None]
         raise
 
 
+def check_args(args: TrainArgs) -> None:
+    """Every check of the options alone (no files): ``train`` runs it before it creates anything,
+    ``sweep`` for every trial of its plan before Ray starts. One-line UserErrors naming the flag.
+    (--device is not among them: a sweep's trial may run on a node with the GPU its driver lacks.)"""
+    _check_numbers(args)
+    env_config_of(args)
+    happo_config_of(args)
+
+
 def _check_numbers(args: TrainArgs) -> None:
     """Values the run would otherwise take silently (or fail on later, naming no flag)."""
+    if isinstance(args.seed, int) and args.seed < 0:  # numpy's own message names no flag
+        raise UserError(f"--seed must be a non-negative integer, got {args.seed}")
+    if args.episodes <= 0:
+        raise UserError(f"--episodes must be positive, got {args.episodes}")
+    if args.checkpoint_every < 1 or args.snapshot_every < 0:
+        raise UserError(f"--checkpoint-every must be >= 1 and --snapshot-every >= 0, got "
+                        f"{args.checkpoint_every} and {args.snapshot_every}")
     if args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
     for name in ("imitate_frontier", "imitate_coordinated", "critic_warmup", "eval_episodes"):
@@ -277,6 +293,14 @@ def _check_numbers(args: TrainArgs) -> None:
             raise UserError(f"--{name.replace('_', '-')} must be a positive number, got {getattr(args, name)}")
     if not (math.isfinite(args.entropy_coef) and args.entropy_coef >= 0):
         raise UserError(f"--entropy-coef must be >= 0, got {args.entropy_coef}")
+    for name in ("gamma", "gae_lambda"):  # discounts: NaN would make NaN probabilities, 2 diverges
+        if not 0 <= getattr(args, name) <= 1:
+            raise UserError(f"--{name.replace('_', '-')} must be in [0, 1], got {getattr(args, name)}")
+    if not 0 < args.clip < 1:
+        raise UserError(f"--clip must be in (0, 1) (PPO's ratio clip), got {args.clip}")
+    for name in ("adam_eps", "value_loss_coef", "max_grad_norm", "huber_delta"):
+        if not (math.isfinite(getattr(args, name)) and getattr(args, name) > 0):
+            raise UserError(f"--{name.replace('_', '-')} must be a positive number, got {getattr(args, name)}")
     if args.imitate_frontier > 0 and args.imitate_coordinated > 0:
         raise UserError("--imitate-frontier and --imitate-coordinated are two warm starts: give one")
     if args.minutes is not None and not (args.minutes > 0):
@@ -306,11 +330,6 @@ def _check_out(run: Run, args: TrainArgs) -> None:
 
 
 def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None], None] | None) -> int:
-    if args.episodes <= 0:
-        raise UserError(f"--episodes must be positive, got {args.episodes}")
-    if args.checkpoint_every < 1 or args.snapshot_every < 0:
-        raise UserError(f"--checkpoint-every must be >= 1 and --snapshot-every >= 0, got "
-                        f"{args.checkpoint_every} and {args.snapshot_every}")
     _check_numbers(args)
     env_config = env_config_of(args)
     cfg = happo_config_of(args)
@@ -444,4 +463,4 @@ def _checkpoint(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainArgs
     run.save(trainer, wall, extra)
 
 
-__all__ = ["TrainArgs", "run_train", "command_line"]
+__all__ = ["TrainArgs", "run_train", "command_line", "check_args"]

@@ -23,6 +23,11 @@ def check_writable(path: str | os.PathLike[str]) -> Path:
         raise UserError(f"recording path {str(p)!r} is a folder")
     parent = p.parent
     if not parent.is_dir():
+        existing = parent
+        while not existing.exists() and existing.parent != existing:
+            existing = existing.parent
+        if existing.exists() and not existing.is_dir():
+            raise UserError(f"cannot write recording {str(p)!r}: {str(existing)!r} is a file, not a folder")
         raise UserError(f"cannot write recording {str(p)!r}: folder {str(parent)!r} does not exist")
     try:
         fd, tmp = tempfile.mkstemp(dir=parent, prefix=".explore-viz-", suffix=".tmp")
@@ -34,6 +39,33 @@ def check_writable(path: str | os.PathLike[str]) -> Path:
     if p.exists() and not os.access(p, os.W_OK):
         raise UserError(f"cannot write recording {str(p)!r}: the file is read-only")
     return p
+
+
+PARTIAL_SUFFIX = ".partial"  # what a recording that could not be finished is renamed to
+
+
+def unfinished_message(path: Path, error: str) -> str:
+    """Move the unfinished ``path`` aside (``x.rrd.partial``: no footer, so nothing may take it
+    for a finished recording) and say so in one line, naming a full disk when it is one."""
+    partial = path.with_name(path.name + PARTIAL_SUFFIX)
+    try:
+        os.replace(path, partial)
+        where = f"what was written is in {partial}"
+    except FileNotFoundError:
+        where = "nothing was kept"
+    except OSError:
+        try:
+            path.unlink()
+            where = "the unfinished file was removed"
+        except OSError:
+            where = f"{path} is unfinished (no footer)"
+    try:
+        st = os.statvfs(path.parent)
+        full = st.f_bavail * st.f_frsize < 1 << 20
+    except OSError:
+        full = False
+    why = "the disk is full" if full else error.splitlines()[0] if error.strip() else "the writer failed"
+    return f"recording {path} could not be finished ({why}); {where}"
 
 
 def merge_rrd(pieces: list[bytes]) -> bytes:

@@ -75,6 +75,9 @@ class ProcessSink:
         env = dict(os.environ)  # the package as imported here, installed or not
         env["PYTHONPATH"] = os.pathsep.join(p for p in (str(Path(__file__).resolve().parents[2]),
                                                         env.get("PYTHONPATH")) if p)
+        # rerun's own log lines (a full disk: three of them) would repeat what the one-line error
+        # of Recorder.close says; RUST_LOG set by the user still wins
+        env.setdefault("RUST_LOG", "off")
         try:
             self.proc = subprocess.Popen([sys.executable, "-m", "explore_viz.record.worker", str(theirs.fileno())],
                                          pass_fds=(theirs.fileno(),), stdin=subprocess.DEVNULL, close_fds=True,

@@ -23,6 +23,8 @@ from explore_viz.record._scene_rows import agent_rows, network_rows, robot_rows,
 from explore_viz.record._state_rows import event_rows, jaccard_of_rows, map_rows, scalar_rows
 from explore_viz.record import style
 
+FLUSH_TIMEOUT_S = 300.0  # far above any flush of a working sink (one block, or the footer)
+
 
 class Writer:
     """A rerun stream to a file (``path``) or to memory (``path=None``, see ``drain``)."""
@@ -71,17 +73,20 @@ class Writer:
             self._pieces.append(piece)
 
     def sync(self) -> None:
-        """Wait until rerun has written everything sent so far to its sink."""
+        """Wait until rerun has written everything sent so far to its sink. A sink that failed
+        (a full disk) raises RuntimeError here; the bound keeps a stuck one from hanging."""
         if self._attached:
-            self._rec.flush()
+            self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
         self._sent.clear()
 
     def close(self) -> None:
-        self.sync()
-        if self._attached:
-            if self._memory is not None:
-                self._take_piece()
-            self._rec.disconnect()
+        try:
+            self.sync()
+        finally:
+            if self._attached:
+                if self._memory is not None:
+                    self._take_piece()
+                self._rec.disconnect()
 
     def drain(self, closed: bool) -> bytes:
         """Memory recordings: the whole recording so far as one complete ``.rrd``."""

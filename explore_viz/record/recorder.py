@@ -39,7 +39,8 @@ from explore_viz.record._block import SHM_ROOM_NEEDED, Block, release_blocks, sh
 from explore_viz.record._capture import (agent_names, dedupe, episode_over, fast_reset_row, fast_row, generic_row,
                                          settle, step_info)
 from explore_viz.record._episode import EpisodeMeta
-from explore_viz.record._files import check_writable
+from explore_viz.errors import UserError
+from explore_viz.record._files import check_writable, unfinished_message
 from explore_viz.record._transport import InlineSink, ProcessSink
 from explore_viz.record._writer import Writer
 
@@ -246,13 +247,18 @@ class Recorder:
             self._closed = True
             _exit.discard(self)
             try:
-                self._hand_off()
-            finally:
                 try:
-                    self._sink.close()
+                    self._hand_off()
                 finally:
-                    release_blocks(self._blocks)
-                    self._block = None
+                    try:
+                        self._sink.close()
+                    finally:
+                        release_blocks(self._blocks)
+                        self._block = None
+            except RuntimeError as e:  # the writer failed (a full disk): no file may pass for finished
+                if self.path is None:
+                    raise
+                raise UserError(unfinished_message(self.path, str(e))) from None
         if _exit.pending is not None:
             _exit.deliver()
 

@@ -84,6 +84,13 @@ def serve(conn: Connection) -> int:
         try:
             if writer is not None:
                 writer.close()
+        except Exception as e:  # the footer could not be written (a full disk): say so, one line
+            if code == 0:
+                code = 1
+                try:
+                    conn.send(("error", f"{type(e).__name__}: {e}".splitlines()[0]))
+                except OSError:
+                    pass
         finally:
             for blk in blocks.values():
                 blk.release(unlink=False)

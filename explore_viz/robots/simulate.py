@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -159,16 +160,25 @@ def explored_regions_png(env: TurtleBotEnv, path: Path, title: str = "") -> None
     tmp.replace(path)
 
 
+def check_numbers(args: SimulateArgs) -> None:
+    """The numeric options, before any world is loaded or run started (one-line UserErrors)."""
+    if args.max_steps <= 0:
+        raise UserError(f"--max-steps must be positive, got {args.max_steps}")
+    if not (math.isfinite(args.noise) and args.noise >= 0):  # NaN compares False with everything
+        raise UserError(f"--noise must be a number >= 0 (metres), got {args.noise}")
+    if args.episodes < 1:
+        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.workers < 0:
+        raise UserError(f"--workers must be >= 0, got {args.workers}")
+
+
 def simulate(args: SimulateArgs, progress: bool = True,
              recorder_factory: Callable[[Path], Any] | None = None) -> SimulateResult:
     """Run one simulation and return its metrics (no files written but the recording).
 
     ``recorder_factory`` (e.g. ``explore_viz.record.Recorder``) is passed in by the layer above:
     robots never import the recorder themselves."""
-    if args.max_steps <= 0:
-        raise UserError(f"--max-steps must be positive, got {args.max_steps}")
-    if args.noise < 0:
-        raise UserError(f"--noise must be >= 0, got {args.noise}")
+    check_numbers(args)
     (setup,), (policy_spec,) = setups_of(args), policies_of(args)
     world: World = load_world(args.world)
     if setup not in world.setups:
@@ -253,20 +263,19 @@ def format_table6(m: dict[str, Any]) -> str:
 def check_output_path(out: Path, folder: bool) -> None:
     """Refuse an unusable ``--out`` before any run: a folder (created if missing) or a file path
     whose folder exists; either must be writable."""
+    if folder and out.exists() and not out.is_dir():
+        raise UserError(f"--out {out}: a table needs a folder, and this is a file")
+    if not folder and out.is_dir():
+        raise UserError(f"--out {out} is a folder; give a .json file path (or run a table)")
+    try:  # tried by writing, not by permission bits (they lie for root); names a file on the way
+        check_writable_output(out, "--out", kind="folder" if folder else "file")
+    except ValueError as e:
+        raise UserError(str(e)) from None
     if folder:
-        if out.exists() and not out.is_dir():
-            raise UserError(f"--out {out}: a table needs a folder, and this is a file")
         try:
             out.mkdir(parents=True, exist_ok=True)
         except OSError as e:
             raise UserError(f"--out {out}: cannot create the folder ({e.strerror})") from None
-    else:
-        if out.is_dir():
-            raise UserError(f"--out {out} is a folder; give a .json file path (or run a table)")
-    try:  # tried by writing, not by permission bits (they lie for root)
-        check_writable_output(out, "--out", kind="folder" if folder else "file")
-    except ValueError as e:
-        raise UserError(str(e)) from None
 
 
 def is_table(args: SimulateArgs) -> bool:
@@ -279,10 +288,7 @@ def is_table(args: SimulateArgs) -> bool:
 def run_simulate(args: SimulateArgs, recorder_factory: Callable[[Path], Any] | None = None) -> int:
     """CLI entry. One run: print Table 6, write the JSON (``--out FILE.json``) and the Fig. 11 PNG.
     A table (several setups / policies / episodes): :func:`explore_viz.robots.table.run_table`."""
-    if args.episodes < 1:
-        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
-    if args.workers < 0:
-        raise UserError(f"--workers must be >= 0, got {args.workers}")
+    check_numbers(args)
     if is_table(args):
         if args.out is None:
             raise UserError("several setups, policies or episodes make a table: give --out DIR")

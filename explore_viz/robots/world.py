@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any, Sequence
 import numpy as np
 from scipy import ndimage
 
+from explore_viz.env.config import MAX_GRID_SIZE
 from explore_viz.fileio import atomic_write_text, read_json
 from explore_viz.paths import STATIC_DIR
 from explore_viz.errors import UserError
@@ -203,6 +204,9 @@ def validate_world(world: World, inflation: float = ROBOT_RADIUS, source: str | 
     n = world.grid_size
     if n < 3 or abs(n * world.cell_size - world.size) > 1e-6:
         raise UserError(f"{src}: size {world.size} must be a multiple (>= 3) of cell_size {world.cell_size}")
+    if n > MAX_GRID_SIZE:  # checked before the grid is rasterized
+        raise UserError(f"{src}: size {world.size:g} / cell_size {world.cell_size:g} is {n} cells a side, "
+                        f"more than the {MAX_GRID_SIZE} allowed")
     for i, b in enumerate(world.boxes):
         if b.w <= 0 or b.h <= 0:
             raise UserError(f"{src}: box {i} must have positive w and h, got {b.w} x {b.h}")
