@@ -3,13 +3,15 @@ reads that fail with one line naming the file. The lowest layer: imports nothing
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
+import shutil
 import stat
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Iterator
 
 
 def _umask() -> int:
@@ -35,6 +37,39 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         except OSError:
             pass
         raise
+
+
+@contextlib.contextmanager
+def staged_folder(out: str | os.PathLike) -> Iterator[Path]:
+    """Write a set of files all or none: the caller writes into the yielded hidden folder
+    (inside ``out``, so on its file system); when the block ends they move into ``out`` (renames,
+    no space needed). If the block fails (a full disk) the staging folder goes, and so do the
+    folders created for ``out``: nothing half-written is left, earlier files in ``out`` stay."""
+    target = Path(out)
+    created = [p for p in (target, *target.parents) if not p.exists()]
+    try:
+        target.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=".staging-", dir=target))
+    except BaseException:
+        _remove_empty(created)
+        raise
+    try:
+        yield stage
+        for f in sorted(stage.iterdir()):
+            os.replace(f, target / f.name)
+        stage.rmdir()
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        _remove_empty(created)
+        raise
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for p in folders:  # deepest first
+        try:
+            p.rmdir()
+        except OSError:
+            break
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:

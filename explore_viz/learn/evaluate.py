@@ -7,8 +7,8 @@ policies sample (``--deterministic`` takes the argmax).
 from __future__ import annotations
 
 import csv
+import io
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -18,7 +18,7 @@ import numpy as np
 
 from explore_viz.env import EnvConfig, metrics
 from explore_viz.errors import UserError
-from explore_viz.fileio import atomic_write_text, check_writable_output
+from explore_viz.fileio import atomic_write_text, check_writable_output, staged_folder
 # The episode runner's names, re-exported: evaluate is where users look for them.
 from explore_viz.learn.episodes import (EVAL_BLOCK, EVAL_SEED_OFFSET, VALIDATION_SEED, Task, block_seed, check_tasks,
                                         eval_seed, evaluate_policy, make_tasks, mean_episode_return, run_block,
@@ -77,21 +77,37 @@ def format_table(rows: dict[str, dict[str, float]]) -> str:
 def write_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
                   results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]]) -> None:
     try:
-        save_results(out, config, args_dict, results, summaries)
-        tmp = out / ".episodes.csv.tmp"
-        with open(tmp, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(["policy", "episode", "seed", "arena", "reached", "n_steps", "steps_run", "final_coverage",
-                        "jaccard", "d_shared"])
-            for name, rs in results.items():
-                for j, r in enumerate(rs):
-                    w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
-                                r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
-        os.replace(tmp, out / "episodes.csv")
-        atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
-        plot_results(out, config, results)
+        _write_files(out, config, args_dict, results, summaries)
     except OSError as e:
         raise UserError(f"--out {out}: cannot write ({e.strerror or e})") from None
+
+
+def _write_files(out: Path, config: EnvConfig, args_dict: dict[str, Any],
+                 results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]]) -> None:
+    save_results(out, config, args_dict, results, summaries)
+    fh = io.StringIO(newline="")
+    w = csv.writer(fh)
+    w.writerow(["policy", "episode", "seed", "arena", "reached", "n_steps", "steps_run", "final_coverage",
+                "jaccard", "d_shared"])
+    for name, rs in results.items():
+        for j, r in enumerate(rs):
+            w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
+                        r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
+    atomic_write_text(out / "episodes.csv", fh.getvalue())
+    atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
+    plot_results(out, config, results)
+
+
+def write_all_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
+                      results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]],
+                      curve: dict[str, dict[str, float]]) -> None:
+    """Every file of ``--out`` or none of them (a full disk): staged, then moved in."""
+    try:
+        with staged_folder(out) as stage:
+            _write_files(stage, config, args_dict, results, summaries)
+            write_pareto(stage, summaries, curve)
+    except OSError as e:
+        raise UserError(f"--out {out}: cannot write ({e.strerror or e}); nothing was written") from None
 
 
 def plot_results(out: Path, config: EnvConfig, results: dict[str, list[metrics.EpisodeResult]]) -> None:
@@ -226,8 +242,7 @@ def run_evaluate(args: EvaluateArgs) -> int:
     print(format_pareto_table({**curve, **summaries}))
     if args.out is not None:
         args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
-        write_outputs(Path(args.out), config, args_dict, results, summaries)
-        write_pareto(Path(args.out), summaries, curve)
+        write_all_outputs(Path(args.out), config, args_dict, results, summaries, curve)
         print(f"wrote {Path(args.out) / 'results.json'}, curves.npz, results.md, episodes.csv, steps.png, coverage.png, "
               "pareto.png, pareto.csv")
     return 0
@@ -246,9 +261,13 @@ def run_env_sweep(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], 
     print(f"{len(tasks)} test arenas, seed {args.seed}, max_steps {config.max_steps}")
     print(env_sweep.format_sweep(sweep))
     if args.out is not None:
-        env_sweep.write_sweep(Path(args.out), sweep, {"episodes": len(tasks), "seed": args.seed,
-                                                      "max_steps": config.max_steps, "policies": list(args.policy),
-                                                      "env_config": config.to_dict()})
+        try:
+            with staged_folder(args.out) as stage:
+                env_sweep.write_sweep(stage, sweep, {"episodes": len(tasks), "seed": args.seed,
+                                                     "max_steps": config.max_steps, "policies": list(args.policy),
+                                                     "env_config": config.to_dict()})
+        except OSError as e:
+            raise UserError(f"--out {args.out}: cannot write ({e.strerror or e}); nothing was written") from None
         print(f"wrote {Path(args.out) / 'env_sweep.png'}, env_sweep.json")
     return 0
 
@@ -259,4 +278,4 @@ def quick_summary(results: Sequence[metrics.EpisodeResult]) -> dict[str, Any]:
 
 __all__ = ["EvaluateArgs", "run_evaluate", "run_episodes", "run_block", "evaluate_policy", "make_tasks", "eval_seed",
            "EVAL_SEED_OFFSET", "VALIDATION_SEED", "EVAL_BLOCK", "block_seed", "format_table", "quick_summary", "mean_episode_return",
-           "check_tasks", "write_outputs", "plot_results", "evaluate_pareto_baselines"]
+           "check_tasks", "write_outputs", "write_all_outputs", "plot_results", "evaluate_pareto_baselines"]

@@ -1,6 +1,8 @@
 """Joining Ray: embedded (a local instance inside the command) or an existing cluster.
 
-``connect(None)`` starts Ray inside this process, nothing to set up. On a cluster: ``ray start
+``connect(None)`` starts a Ray of its own inside this process (``address="local"``: an
+earlier ``ray start`` on the machine leaves a ``ray_current_cluster`` file that a bare
+``ray.init()`` would try to join, dead or not), nothing to set up. On a cluster: ``ray start
 --head --port 6379`` on one machine, ``ray start --address HEAD:6379`` on the others, then
 ``--address auto`` (or ``HOST:PORT``) from a driver on a cluster node; ``ray://HOST:PORT`` goes
 through Ray Client (``pip install "ray[client]"``). An address that answers nothing is a
@@ -9,8 +11,12 @@ UserError before anything starts.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
+import sys
+from pathlib import Path
+from typing import Iterator, TextIO
 
 from explore_viz.errors import UserError
 
@@ -51,8 +57,8 @@ def connect(address: str | None, num_cpus: int | None = None) -> None:
     # Driver-side Ray warnings about the dashboard and metrics are noise for a CLI run.
     os.environ.setdefault("RAY_DEDUP_LOGS", "1")
     try:
-        if address is None:
-            ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
+        if address is None:  # "local": a Ray of its own, never the cluster a stale ray_current_cluster names
+            ray.init(address="local", num_cpus=num_cpus, include_dashboard=False, log_to_driver=False,
                      configure_logging=True, logging_level="ERROR")
         else:
             ray.init(address=address, log_to_driver=False, logging_level="ERROR")
@@ -61,6 +67,25 @@ def connect(address: str | None, num_cpus: int | None = None) -> None:
         raise UserError(f"--address {address}: cannot join Ray ({first})") from None
     except ImportError as e:  # ray:// without ray[client]
         raise UserError(f"--address {address}: {e}; install ray[client] for ray:// addresses") from None
+
+
+@contextlib.contextmanager
+def logs_to(path: Path) -> Iterator[TextIO]:
+    """Send everything written to this process's stderr (file descriptor 2: Ray's Python
+    loggers, its C++ core worker, Tune's error reports and state dumps) to ``path`` while the
+    block runs; the yielded stream is the terminal's stderr, for the lines meant for the user."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    terminal = os.fdopen(os.dup(saved), "w", buffering=1)
+    with open(path, "a", buffering=1) as log:
+        os.dup2(log.fileno(), 2)
+        try:
+            yield terminal
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            terminal.close()
 
 
 def disconnect() -> None:

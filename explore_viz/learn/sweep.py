@@ -24,21 +24,22 @@ import math
 import os
 import re
 import shutil
-import sys
 import time
 import types
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, TextIO
 
 import tyro
 
 from explore_viz.errors import UserError
-from explore_viz.fileio import atomic_write_text
+from explore_viz.fileio import check_writable_output
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.evaluate import VALIDATION_SEED
 from explore_viz.learn.networks import check_arch
+from explore_viz.learn.sweep_progress import best_per_case, format_markdown, or_inf, progress_callback, say, write_tables
+from explore_viz.learn.sweep_progress import terminal as terminal_streams
 from explore_viz.learn.train import TrainArgs, check_args, env_config_of, run_train
 
 EXPERIMENT = "sweep"  # Tune experiment name under OUT/.tune
@@ -62,6 +63,9 @@ class SweepArgs:
     val_episodes: int = 20  # validation evaluation at the end of each trial (seed 1 arenas)
     val_max_steps: int = 1000
     num_cpus: int | None = None  # embedded Ray only: CPUs it may use (default: all)
+    # retries of a trial whose node or worker was lost, each from its last checkpoint (Tune's
+    # FailureConfig); a trial's own error (a bad --set value, a missing --init-from) is not retried
+    max_failures: int = 2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -135,6 +139,13 @@ def plan(args: SweepArgs) -> list[dict[str, Any]]:
         raise UserError("--cpus-per-trial must be positive and --gpus-per-trial >= 0")
     if args.val_episodes < 0 or args.val_max_steps < 1:
         raise UserError("--val-episodes must be >= 0 and --val-max-steps positive")
+    if args.max_failures < 0:
+        raise UserError(f"--max-failures must be >= 0, got {args.max_failures}")
+    if args.num_cpus is not None and args.num_cpus < 1:
+        raise UserError(f"--num-cpus must be >= 1, got {args.num_cpus}")
+    for seed in args.seed:  # numpy's own message names no flag
+        if seed < 0:
+            raise UserError(f"--seed must be a non-negative integer, got {seed}")
     sets = parse_sets(args.set)
     trials = []
     for case, seed, *values in itertools.product(args.case, args.seed, *sets.values()):
@@ -188,7 +199,7 @@ def run_trial(config: dict[str, Any]) -> None:
     elif out.exists():  # Tune starts it over (it was stopped before its first checkpoint reached Tune):
         shutil.rmtree(out)  # what that attempt left in its own folder (a checkpoint, a policy) goes
     args = TrainArgs(**{**train, "out": out, "resume": resume})
-    last: dict[str, float] = {}
+    last: dict[str, Any] = {}
 
     def on_update(stats: dict[str, Any], folder: Path | None) -> None:
         last.update(_numbers(stats))
@@ -197,7 +208,11 @@ def run_trial(config: dict[str, Any]) -> None:
         else:
             tune.report(dict(last), checkpoint=tune.Checkpoint.from_directory(str(folder)))
 
-    run_train(args, on_update=on_update)
+    try:
+        run_train(args, on_update=on_update)
+    except UserError as e:  # the trial's own bad input: ends it as failed, no retry (that is for lost nodes)
+        tune.report({**last, "user_error": str(e).splitlines()[0] if str(e).strip() else "UserError"})
+        return
     if not last:  # resumed after its last update: report the state it ended in
         rows = list(csv_rows(out))
         last.update(_numbers({k: float(v) for k, v in rows[-1].items() if v not in ("", None)}) if rows else {})
@@ -231,54 +246,6 @@ def csv_rows(folder: Path) -> list[dict[str, str]]:
 # the sweep (driver)
 
 
-def _progress_callback(n_trials: int) -> Any:
-    from ray import tune
-
-    class SweepProgress(tune.Callback):
-        """One terminal line per trial event (at most every 5 s for results): running, done, failed, best."""
-
-        def __init__(self) -> None:
-            self.last_print = 0.0
-            self.best: tuple[float, str] | None = None
-            self.ended: dict[str, str] = {}  # trial id -> done | failed (Tune updates its status later)
-
-        def _line(self, trials: list[Any], force: bool = False) -> None:
-            if not force and time.monotonic() - self.last_print < 5:
-                return
-            self.last_print = time.monotonic()
-            state = [self.ended.get(t.trial_id) or {"TERMINATED": "done", "ERROR": "failed", "RUNNING": "running"}
-                     .get(t.status, "pending") for t in trials]
-            best = f" | best so far: {self.best[1]}" if self.best else ""
-            print(f"sweep: {state.count('running')} running, {state.count('done')} done, {state.count('failed')} "
-                  f"failed, {n_trials - len(trials) + state.count('pending')} pending of {n_trials}{best}",
-                  file=sys.stderr, flush=True)
-
-        def on_trial_result(self, iteration: int, trials: list[Any], trial: Any, result: dict, **info: Any) -> None:
-            if "val_robustness" in result:
-                score = result["val_robustness"] * 1e4 - _or_inf(result.get("val_n_steps"))
-                text = (f"{trial.config['trial']['name']} validation robustness {result['val_robustness']:.2f}, "
-                        f"n_steps {result.get('val_n_steps', math.nan):.1f}")
-                if self.best is None or score > self.best[0]:
-                    self.best = (score, text)
-            self._line(trials)
-
-        def on_trial_complete(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
-            if trial.error_file is None:  # a failing trial gets on_trial_error next
-                self.ended[trial.trial_id] = "done"
-                self._line(trials, force=True)
-
-        def on_trial_error(self, iteration: int, trials: list[Any], trial: Any, **info: Any) -> None:
-            self.ended[trial.trial_id] = "failed"
-            print(f"sweep: trial {trial.config['trial']['name']} failed", file=sys.stderr, flush=True)
-            self._line(trials, force=True)
-
-    return SweepProgress()
-
-
-def _or_inf(v: Any) -> float:
-    return math.inf if v is None or (isinstance(v, float) and math.isnan(v)) else float(v)
-
-
 def spec_of(args: SweepArgs, trials: list[dict[str, Any]]) -> dict[str, Any]:
     return {"trials": [{k: t[k] for k in ("name", "case", "seed", "overrides")} for t in trials],
             "minutes": args.minutes, "val_episodes": args.val_episodes, "val_max_steps": args.val_max_steps}
@@ -288,6 +255,10 @@ def check_out(root: Path, spec: dict[str, Any], resume: bool) -> None:
     saved = root / "sweep.json"
     if root.exists() and not root.is_dir():
         raise UserError(f"--out {root} is a file")
+    try:
+        check_writable_output(root, "--out")  # --out FILE/res: "FILE is a file, not a folder"
+    except ValueError as e:
+        raise UserError(str(e)) from None
     if resume:
         if not saved.is_file() or not (root / ".tune" / EXPERIMENT).is_dir():
             raise UserError(f"--resume: no sweep in {root}")
@@ -301,7 +272,7 @@ def check_out(root: Path, spec: dict[str, Any], resume: bool) -> None:
 
 def _row(trial: dict[str, Any], result: Any, root: Path) -> dict[str, Any]:
     m = dict(result.metrics or {}) if result is not None else {}
-    error = None
+    error = m.get("user_error")
     if result is not None and result.error is not None:
         lines = [ln for ln in str(result.error).strip().splitlines() if ln.strip()]
         error = lines[-1][:300] if lines else type(result.error).__name__
@@ -310,47 +281,16 @@ def _row(trial: dict[str, Any], result: Any, root: Path) -> dict[str, Any]:
         with result.checkpoint.as_directory() as d:  # the trial ran on a node that does not share OUT
             shutil.copytree(d, folder, dirs_exist_ok=True)
     status = "error" if error else ("done" if m.get("finished") else "unfinished")
-    num = lambda k: None if k not in m or _or_inf(m[k]) == math.inf else round(float(m[k]), 4)  # noqa: E731
+    num = lambda k: None if k not in m or or_inf(m[k]) == math.inf else round(float(m[k]), 4)  # noqa: E731
     return {"trial": trial["name"], "case": trial["case"], "seed": trial["seed"], "config": trial["overrides"],
             "status": status, "updates": int(m.get("update", 0)), "wall_s": round(float(m.get("time_total_s", 0.0)), 1),
             "val_n_steps": num("val_n_steps"), "val_jaccard": num("val_jaccard"),
             "val_robustness": num("val_robustness"), "folder": str(folder), "error": error}
 
 
-def best_per_case(rows: list[dict[str, Any]]) -> dict[str, str]:
-    """Highest validation robustness, then fewest steps, among finished trials of each case."""
-    best: dict[str, str] = {}
-    for case in sorted({r["case"] for r in rows}):
-        done = [r for r in rows if r["case"] == case and r["val_robustness"] is not None]
-        if done:
-            b = max(done, key=lambda r: (r["val_robustness"], -_or_inf(r["val_n_steps"])))
-            best[str(case)] = b["trial"]
-    return best
-
-
-def format_markdown(rows: list[dict[str, Any]], best: dict[str, str]) -> str:
-    f = lambda v, d: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
-    lines = ["| trial | case | seed | config | status | updates | wall-clock (s) | val n_steps | val 𝒥 | "
-             "val robustness |", "|---|---:|---:|---|---|---:|---:|---:|---:|---:|"]
-    for r in rows:
-        cfg = ", ".join(f"{k}={v}" for k, v in r["config"].items()) or "—"
-        status = r["status"] if not r["error"] else f"error: {r['error'].replace('|', '/')}"
-        lines.append(f"| {r['trial']} | {r['case']} | {r['seed']} | {cfg} | {status} | {r['updates']} | "
-                     f"{r['wall_s']:.1f} | {f(r['val_n_steps'], 1)} | {f(r['val_jaccard'], 3)} | "
-                     f"{f(r['val_robustness'], 2)} |")
-    lines += ["", "Best trial per case (validation robustness, then n_steps): "
-              + ("; ".join(f"case {c}: {n}" for c, n in best.items()) or "none finished")]
-    return "\n".join(lines) + "\n"
-
-
-def write_tables(root: Path, spec: dict[str, Any], rows: list[dict[str, Any]], state: str) -> dict[str, str]:
-    best = best_per_case(rows)
-    ckpt.save_json_atomic(root / "sweep.json", {"spec": spec, "state": state, "trials": rows, "best": best})
-    atomic_write_text(root / "sweep.md", format_markdown(rows, best))
-    return best
-
-
 def run_sweep(args: SweepArgs) -> int:
+    """Exit status 0 when every trial is done, 1 when one failed for good (after its retries),
+    130 when interrupted (Ctrl-C: ``--resume`` continues). Ray's own output goes to OUT/ray.log."""
     trials = plan(args)
     root = Path(args.out).resolve()
     spec = spec_of(args, trials)
@@ -359,11 +299,47 @@ def run_sweep(args: SweepArgs) -> int:
 
     if args.address is not None:
         ray_cluster.check_address(args.address)
+    created = not root.exists()
+    root.mkdir(parents=True, exist_ok=True)
+    try:
+        with ray_cluster.logs_to(root / RAY_LOG) as terminal:
+            rows, seconds = _fit(args, trials, spec, root, terminal)
+    except UserError:
+        if created:  # Ray could not start or join: no sweep folder left behind
+            shutil.rmtree(root, ignore_errors=True)
+        raise
+    unfinished = [r for r in rows if r["status"] == "unfinished"]
+    failed = [r for r in rows if r["status"] == "error"]
+    best = write_tables(root, spec, rows, "interrupted" if unfinished else "done")
+    print(format_markdown(rows, best), end="")
+    print(f"{len(rows) - len(unfinished) - len(failed)}/{len(rows)} trials done"
+          + (f", {len(failed)} failed" if failed else "") + f" in {seconds:.0f} s; wrote {root / 'sweep.md'}, "
+          f"sweep.json; Ray's log in {root / RAY_LOG}" + ("; run again with --resume to finish" if unfinished else ""))
+    if unfinished:
+        return 130  # stopped (Ctrl-C): Tune saved the experiment
+    return 1 if failed else 0
+
+
+RAY_LOG = "ray.log"
+
+
+def _fit(args: SweepArgs, trials: list[dict[str, Any]], spec: dict[str, Any], root: Path,
+         terminal: TextIO) -> tuple[list[dict[str, Any]], float]:
+    from explore_viz.learn import ray_cluster
+
+    terminal_streams.append(terminal)
+    try:
+        return _fit_here(args, trials, spec, root, ray_cluster)
+    finally:
+        terminal_streams.remove(terminal)
+
+
+def _fit_here(args: SweepArgs, trials: list[dict[str, Any]], spec: dict[str, Any], root: Path,
+              ray_cluster: Any) -> tuple[list[dict[str, Any]], float]:
     ray_cluster.connect(args.address, num_cpus=args.num_cpus)
     os.environ.setdefault("RAY_AIR_NEW_OUTPUT", "0")  # Tune's own tables off (verbose=0): our progress lines
     from ray import tune
 
-    root.mkdir(parents=True, exist_ok=True)
     if not args.resume:
         write_tables(root, spec, [], "running")
     sweep = {"root": str(root), "val_episodes": args.val_episodes, "val_max_steps": args.val_max_steps}
@@ -379,18 +355,15 @@ def run_sweep(args: SweepArgs) -> int:
             tune_config=tune.TuneConfig(trial_name_creator=name_of, trial_dirname_creator=name_of),
             run_config=tune.RunConfig(name=EXPERIMENT, storage_path=str(storage), verbose=0,
                                       checkpoint_config=tune.CheckpointConfig(num_to_keep=1),
-                                      callbacks=[_progress_callback(len(trials))]))
-    print(f"sweep: {len(trials)} trials, {args.cpus_per_trial:g} CPU / {args.gpus_per_trial:g} GPU each, "
-          f"Ray {'embedded' if args.address is None else 'at ' + args.address}; folder {root}", file=sys.stderr)
+                                      failure_config=tune.FailureConfig(max_failures=args.max_failures),
+                                      callbacks=[progress_callback(len(trials), args.max_failures)]))
+    say(f"sweep: {len(trials)} trials, {args.cpus_per_trial:g} CPU / {args.gpus_per_trial:g} GPU each, "
+         f"Ray {'embedded' if args.address is None else 'at ' + args.address}; folder {root}")
     grid = tuner.fit()
     by_name = {r.config["trial"]["name"]: r for r in grid if r.config}
     rows = [_row(t, by_name.get(t["name"]), root) for t in trials]
-    unfinished = [r for r in rows if r["status"] == "unfinished"]
-    best = write_tables(root, spec, rows, "interrupted" if unfinished else "done")
-    print(format_markdown(rows, best), end="")
-    print(f"{len(rows) - len(unfinished)}/{len(rows)} trials ended in {time.perf_counter() - t0:.0f} s; "
-          f"wrote {root / 'sweep.md'}, sweep.json" + ("; run again with --resume to finish" if unfinished else ""))
-    return 0
+    ray_cluster.disconnect()  # its shutdown lines go to the log too
+    return rows, time.perf_counter() - t0
 
 
 __all__ = ["SweepArgs", "run_sweep", "run_trial", "plan", "parse_sets", "VALIDATION_SEED"]

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import errno
+import io
 import math
 import shlex
 import shutil
@@ -39,7 +41,7 @@ from tqdm import tqdm
 from explore_viz.env import EnvConfig
 from explore_viz.env.config import parse_env_overrides
 from explore_viz.errors import UserError
-from explore_viz.fileio import check_writable_output
+from explore_viz.fileio import atomic_write_bytes, atomic_write_text, check_writable_output
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.encoding import resolve_device
 from explore_viz.learn.happo import Happo, HappoConfig
@@ -201,13 +203,12 @@ class Run:
 
     def write_csv(self, rows: list[dict[str, Any]]) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
-        tmp = self.out / ".train.csv.tmp"
-        with open(tmp, "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
-            w.writeheader()
-            for r in rows:
-                w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-        tmp.replace(self.csv_path)
+        fh = io.StringIO(newline="")
+        w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+        atomic_write_text(self.csv_path, fh.getvalue())  # a full disk leaves the old file, no temp
 
     def plot(self, rows: list[dict[str, Any]]) -> None:
         if not rows:
@@ -232,10 +233,10 @@ class Run:
             ax.set_title(label, fontsize=10)
         fig.suptitle(f"HAPPO, study case {self.args.case}, seed {self.args.seed}")
         fig.tight_layout()
-        tmp = self.out / ".train.png.tmp.png"
-        fig.savefig(tmp, dpi=100)
+        png = io.BytesIO()
+        fig.savefig(png, format="png", dpi=100)
         plt.close(fig)
-        tmp.replace(self.out / "train.png")
+        atomic_write_bytes(self.out / "train.png", png.getvalue())
 
 
 def _final_eval(out: Path, config: EnvConfig, episodes: int, progress: bool = True) -> dict[str, Any]:
@@ -249,19 +250,37 @@ def _final_eval(out: Path, config: EnvConfig, episodes: int, progress: bool = Tr
             "arenas": "generated (evaluate.eval_seed)", "summary": quick_summary(rs)}
 
 
+# Write errors of the --out disk itself: one line, not a traceback (any other OSError is a bug).
+DISK_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG)
+
+
 def run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None], None] | None = None) -> int:
     """Train; ``on_update(stats, folder)`` (a sweep's trial) hears of every update, with the policy
     folder OUT after a checkpoint (else None)."""
     # A run that fails leaves no empty --out folders behind (only those it created).
-    created = [p for p in (Path(args.out), *Path(args.out).parents) if not p.exists()]
+    out = Path(args.out)
+    created = [p for p in (out, *out.parents) if not p.exists()]
     try:
         return _run_train(args, on_update)
-    except BaseException:
+    except BaseException as e:
+        full = isinstance(e, OSError) and e.errno in DISK_ERRNOS
+        kept = ckpt.has_checkpoint(out / "checkpoint")
+        if full and created and not kept:  # a disk full before the first checkpoint: all of it is ours
+            shutil.rmtree(out, ignore_errors=True)
+        for sub in ("checkpoint", "imitation", "snapshots"):  # made by this run, left empty by the failure
+            try:
+                (out / sub).rmdir()
+            except OSError:
+                pass
         for p in created:  # deepest first
             try:
                 p.rmdir()
             except OSError:  # not empty (a checkpoint, a policy): keep it
                 break
+        if full:
+            raise UserError(f"--out {out}: cannot write ({e.strerror}); " + (
+                "the last complete checkpoint is kept: --resume continues from it" if kept
+                else "nothing was kept")) from None
         raise
 
 
