@@ -87,10 +87,24 @@ def world_bytes(world: Any, name: str) -> bytes:
 
 
 def save_target(path: str | os.PathLike) -> Path:
+    """Where Save may write: an existing folder's file that is new or already an arena / world
+    file (never a policy.json or anything else Save would destroy)."""
     p = Path(path)
     if not p.parent.is_dir():
         raise UserError(f"cannot save arena: folder {p.parent} does not exist")
+    if p.is_dir():
+        raise UserError(f"cannot save arena: {p} is a folder")
+    if p.exists() and not _is_layout_file(p):
+        raise UserError(f"cannot save arena over {p}: it is not an arena or world file (choose another name)")
     return p
+
+
+def _is_layout_file(p: Path) -> bool:
+    try:
+        data = read_json(p, "arena")
+    except ValueError:
+        return False
+    return isinstance(data, dict) and ("rows" in data or "boxes" in data) and "format" not in data
 
 
 def save_grid_arena(path: Path, grid: np.ndarray, starts: list[tuple[int, int]], cell_size: float,

@@ -60,6 +60,10 @@ class PanelActions(LabActions, Protocol):
 
 COMM_LATENCY_MAX = 50  # steps (the slider; EnvConfig allows up to max_steps)
 COMM_BANDWIDTH_MAX = 2500  # cells per exchange (the slider; 50 x 50 arena)
+BRUSH_MAX = 7  # the brush slider's largest square (cells)
+# Number inputs hold floats: viser casts what a tab sends to the widget's current type, so an
+# int widget would turn a seed of 2.5 into 2 (silently) and NaN into a traceback; the server's
+# checks (settings.py) refuse both with a notification.
 
 
 def comm_readout(snap: Snapshot) -> str:
@@ -96,7 +100,7 @@ def _pct(v: float) -> str:
 
 
 def _slider_speed(speed: float) -> int:
-    return int(round(min(max(speed, 1.0), 60.0)))  # the slider offers 1-60; the session allows more
+    return float(round(min(max(speed, 1.0), 60.0)))  # the slider offers 1-60; the session allows more
 
 
 def record_text(snap: Snapshot) -> str:
@@ -132,13 +136,13 @@ class Panels:
             self.policy = gui.add_dropdown("Policy", choices, initial_value=snap.policy)
             self.world = gui.add_dropdown("World", worlds, initial_value=snap.world_choice)
             self.case = gui.add_dropdown("Study case", tuple(map(str, STUDY_CASES)), initial_value=str(snap.study_case))
-            self.seed = gui.add_number("Seed", initial_value=snap.seed, min=0, step=1)
+            self.seed = gui.add_number("Seed", initial_value=float(snap.seed), min=0, step=1)
             # The env's comm knobs (restart the episode on the same arena); bandwidth 0: unlimited.
             self.comm_loss = gui.add_slider("Comm loss", min=0.0, max=1.0, step=0.05, initial_value=snap.comm_loss)
             self.comm_latency = gui.add_slider("Comm latency (steps)", min=0, max=COMM_LATENCY_MAX, step=1,
-                                               initial_value=snap.comm_latency)
+                                               initial_value=float(snap.comm_latency))
             self.comm_bandwidth = gui.add_slider("Comm bandwidth (cells, 0 = all)", min=0, max=COMM_BANDWIDTH_MAX,
-                                                 step=50, initial_value=snap.comm_bandwidth)
+                                                 step=50, initial_value=float(snap.comm_bandwidth))
             self.new_arena = gui.add_button("New random arena", icon=viser.Icon.DICE)
 
         self.lab = LabPanel(gui, snap, actions, policies, watch)
@@ -159,7 +163,7 @@ class Panels:
 
         with gui.add_folder("Edit", expand_by_default=False):
             self.click_edits = gui.add_checkbox("Click toggles obstacles", initial_value=view.click_edits)
-            self.brush = gui.add_slider("Brush size", min=1, max=7, step=1, initial_value=view.brush)
+            self.brush = gui.add_slider("Brush size", min=1, max=BRUSH_MAX, step=1, initial_value=float(view.brush))
             self.arena_drag = gui.add_dropdown("Drag on arena", ARENA_DRAGS, initial_value=view.arena_drag,
                                                hint="grid world: drag an obstacle block as one (snapped to "
                                                     "cells), or paint / erase the cells along a drag")
@@ -255,8 +259,8 @@ class Panels:
         self.case.on_update(user(lambda e: act.set_study_case(e.client, int(self.case.value))))
         self.seed.on_update(user(lambda e: act.new_arena(e.client, self.seed.value)))
         self.comm_loss.on_update(user(lambda e: act.set_comm(e.client, loss=float(self.comm_loss.value))))
-        self.comm_latency.on_update(user(lambda e: act.set_comm(e.client, latency=int(self.comm_latency.value))))
-        self.comm_bandwidth.on_update(user(lambda e: act.set_comm(e.client, bandwidth=int(self.comm_bandwidth.value))))
+        self.comm_latency.on_update(user(lambda e: act.set_comm(e.client, latency=self.comm_latency.value)))
+        self.comm_bandwidth.on_update(user(lambda e: act.set_comm(e.client, bandwidth=self.comm_bandwidth.value)))
         self.always.on_update(user(lambda e: act.set_always_comm(e.client, self.always.value)))
         self.record.on_update(user(lambda e: act.set_recording(e.client, self.record.value)))
         for h in (self.overlay, self.overlay_agent, self.squares, self.drag, self.edit_boxes, self.click_edits,
@@ -264,10 +268,11 @@ class Panels:
             h.on_update(user(lambda e: act.set_view(e.client, self.view_options())))
 
     def view_options(self) -> ViewOptions:
-        return ViewOptions(overlay=self.overlay.value, overlay_agent=self.agent_names.index(self.overlay_agent.value),
+        return ViewOptions(overlay=self.overlay.value, overlay_agent=(self.agent_names.index(self.overlay_agent.value)
+                                          if self.overlay_agent.value in self.agent_names else -1),
                            show_squares=self.squares.value, drag_starts=self.drag.value,
                            edit_boxes=self.edit_boxes.value, click_edits=self.click_edits.value,
-                           brush=int(self.brush.value), arena_drag=self.arena_drag.value)
+                           brush=self.brush.value, arena_drag=self.arena_drag.value)
 
     def _force_cb(self, agent: str) -> Any:
         return lambda e: self.actions.force_comm(e.client, agent)
@@ -357,16 +362,23 @@ class Panels:
                 *(uplot.Series(label=a, stroke="rgb(%d,%d,%d)" % agent_color(i), width=1)
                   for i, a in enumerate(agents)))
 
+    def sync_view(self, view: ViewOptions) -> None:
+        """The View / Edit widgets back to the options in effect (after a refused change)."""
+        self.overlay.value = view.overlay
+        self.overlay_agent.value = self.agent_names[view.overlay_agent]
+        self.brush.value = float(view.brush)
+        self.arena_drag.value = view.arena_drag
+
     def sync_inputs(self, snap: Snapshot) -> None:
         """Reflect session state changed elsewhere (another tab, New random arena) in inputs."""
-        self.seed.value = snap.seed
+        self.seed.value = float(snap.seed)
         self.speed.value = _slider_speed(snap.speed)
         for i, a in enumerate(snap.agents):
             self.manual[i].value = self.action_names[snap.manual_actions[i]]
         self.case.value = str(snap.study_case)
         self.comm_loss.value = snap.comm_loss
-        self.comm_latency.value = snap.comm_latency
-        self.comm_bandwidth.value = snap.comm_bandwidth
+        self.comm_latency.value = float(snap.comm_latency)
+        self.comm_bandwidth.value = float(snap.comm_bandwidth)
         self.always.value = snap.always_comm
         self.world.value = snap.world_choice
         if snap.policy in self.policy.options:

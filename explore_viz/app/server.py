@@ -8,6 +8,8 @@ never show states out of order. Lock order is always render_lock -> session.lock
 
 from __future__ import annotations
 
+import dataclasses
+
 import threading
 import time
 from collections.abc import Callable
@@ -18,13 +20,14 @@ import numpy as np
 import viser
 
 from explore_viz.app.layout import EditRefused
-from explore_viz.app.panels import Panels
+from explore_viz.app.panels import BRUSH_MAX, Panels
 from explore_viz.app.policies import policy_choices
-from explore_viz.app.scene import ArenaEdits, SceneView, ViewOptions
+from explore_viz.app.scene import ARENA_DRAGS, OVERLAYS, ArenaEdits, SceneView, ViewOptions
 from explore_viz.app.serve_args import DEFAULT_SCENE_HZ, ServeArgs, check_listen
 from explore_viz.app.server_lab import LabBenchActions
 from explore_viz.app.session import Session
-from explore_viz.app.settings import checked_scene_hz
+from explore_viz.app.settings import (checked_choice, checked_fraction, checked_length, checked_scene_hz,
+                                      checked_whole)
 from explore_viz.app.snapshot import WORLD_GRID
 from explore_viz.app.watch import TrainingWatch, checked_watch_folder
 from explore_viz.app.worlds import available_worlds
@@ -198,7 +201,14 @@ class App(LabBenchActions):
         self.act(client, self.session.set_study_case, case)
 
     def set_comm(self, client: Any, loss: Any = None, latency: Any = None, bandwidth: Any = None) -> None:
-        self.act(client, lambda: self.session.set_comm(loss, latency, bandwidth))
+        def change() -> None:  # whatever a tab sent: NaN, 2.5 steps, 1e12 cells are refused with a notification
+            cfg = self.session.config
+            self.session.set_comm(
+                None if loss is None else checked_fraction(loss, "comm loss"),
+                None if latency is None else checked_whole(latency, "comm latency (steps)", 0, cfg.max_steps),
+                None if bandwidth is None else checked_whole(bandwidth, "comm bandwidth (cells, 0 = all)", 0,
+                                                             cfg.grid_size**2))
+        self.act(client, change)
 
     def all_communicate(self, client: Any) -> None:
         def now() -> None:
@@ -225,6 +235,16 @@ class App(LabBenchActions):
         self.act(client, set_start)
 
     def set_view(self, client: Any, options: ViewOptions) -> None:
+        try:  # a tab may send anything: an unknown overlay, a brush of 1e6
+            checked_choice(options.overlay, "overlay", OVERLAYS)
+            checked_choice(options.arena_drag, "drag on arena", ARENA_DRAGS)
+            checked_whole(options.brush, "brush size", 1, BRUSH_MAX)
+            checked_whole(options.overlay_agent, "overlay agent", 0, len(self.session.agents) - 1)
+        except UserError as err:
+            self.notify(client, "Not possible", str(err))
+            self.panels.sync_view(self.view_options)  # the widgets back to what is in effect
+            return
+        options = dataclasses.replace(options, brush=int(options.brush))
         self.view_options = options
         self.view.set_options(options)
         self.refresh(force_agents=True)
@@ -239,7 +259,12 @@ class App(LabBenchActions):
         self.act(client, self.session.add_box, half, half)
 
     def resize_box(self, client: Any, index: Any, w: Any, h: Any) -> None:
-        self.act(client, lambda: self.session.set_box(int(index), None, None, w=float(w), h=float(h)))
+        def resize() -> None:
+            side = self.session.config.grid_size * self.session.config.cell_size
+            i = checked_whole(index, "box #", 0, 10**6)
+            self.session.set_box(i, None, None, w=checked_length(w, "box width", 0.01, side),
+                                 h=checked_length(h, "box depth", 0.01, side))
+        self.act(client, resize)
 
     def delete_box(self, client: Any, index: Any) -> None:
         self.act(client, lambda: self.session.delete_box(int(index)))

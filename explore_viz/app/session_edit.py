@@ -119,10 +119,17 @@ class LayoutEditing:
         """Grid world: an arena JSON (its starts, else starts drawn from the seed). TurtleBot3
         world: a world JSON (its setup 1 starts, else the current ones)."""
         with self.lock:
-            if self.world == WORLD_TURTLEBOT:
-                self._load_world(arena_files.read_world(path))
+            world = self.world
+        # Read without the lock (a slow disk must not freeze every tab); the read is bounded and
+        # refuses FIFOs and devices (fileio.read_bounded).
+        data = arena_files.read_world(path) if world == WORLD_TURTLEBOT else arena_files.json_from_file(path, "arena")
+        with self.lock:
+            if self.world != world:
+                raise UserError("the world was switched while the file was read; load it again")
+            if world == WORLD_TURTLEBOT:
+                self._load_world(data)
             else:
-                self._load_grid(arena_files.json_from_file(path, "arena"), str(path))
+                self._load_grid(data, str(path))
 
     def load_arena_bytes(self, name: str, content: bytes) -> None:
         """Load an uploaded arena (or world) JSON."""

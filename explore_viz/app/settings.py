@@ -42,6 +42,38 @@ def checked_speed(steps_per_s: Any) -> float:
     return v
 
 
+def checked_whole(value: Any, what: str, lo: int, hi: int) -> int:
+    """`value` as an int when it is a whole number in lo..hi (2.5, NaN, 1e12 refused), else
+    UserError naming `what` and the range."""
+    numeric = isinstance(value, (int, float, np.integer, np.floating))
+    v = _in_range(value, lo, hi) if numeric else None
+    if v is None or not v.is_integer():
+        raise UserError(f"{what} must be a whole number {lo}..{hi}, got {value!r}")
+    return int(v)
+
+
+def checked_fraction(value: Any, what: str) -> float:
+    """`value` as a float in 0..1, else UserError naming `what`."""
+    v = _in_range(value, 0.0, 1.0) if isinstance(value, (int, float, np.integer, np.floating)) else None
+    if v is None:
+        raise UserError(f"{what} must be a number 0..1, got {value!r}")
+    return v
+
+
+def checked_choice(value: Any, what: str, choices: tuple[str, ...]) -> str:
+    if value not in choices:
+        raise UserError(f"{what} must be one of {', '.join(choices)}, got {value!r}")
+    return str(value)
+
+
+def checked_length(value: Any, what: str, lo: float, hi: float) -> float:
+    """A length in metres in lo..hi (box sizes), else UserError."""
+    v = _in_range(value, lo, hi) if isinstance(value, (int, float, np.integer, np.floating)) else None
+    if v is None:
+        raise UserError(f"{what} must be {lo:g}..{hi:g} m, got {value!r}")
+    return v
+
+
 def checked_scene_hz(hz: Any, flag: str = "--scene-hz") -> float:
     """`hz` as a float when it is in SCENE_HZ_RANGE, else UserError naming `flag`."""
     v = _in_range(hz, *SCENE_HZ_RANGE)
