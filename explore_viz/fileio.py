@@ -102,14 +102,14 @@ def read_bounded(path: str | os.PathLike, kind: str = "file", limit: int = MAX_R
         raise ValueError(f"{p}: is a folder, expected a {kind} file") from None
     except OSError as e:
         if e.errno == errno.ENXIO:  # a FIFO (or socket) nobody holds open for writing
-            raise ValueError(f"{p}: not a regular file (a FIFO or socket), expected a {kind} file") from None
+            raise ValueError(f"{p}: not a regular file (a FIFO or socket)") from None
         raise ValueError(f"{p}: cannot read ({e.strerror})") from None
     try:
         st = os.fstat(fd)
         if stat.S_ISDIR(st.st_mode):
             raise ValueError(f"{p}: is a folder, expected a {kind} file")
         if not stat.S_ISREG(st.st_mode):
-            raise ValueError(f"{p}: not a regular file ({_file_type(st.st_mode)}), expected a {kind} file")
+            raise ValueError(f"{p}: not a regular file ({_file_type(st.st_mode)})")
         if st.st_size > limit:
             raise ValueError(f"{p}: {st.st_size} bytes, more than the {limit} a {kind} file may have")
         chunks: list[bytes] = []
