@@ -7,8 +7,8 @@ policies sample (``--deterministic`` takes the argmax).
 from __future__ import annotations
 
 import csv
+import io
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -18,7 +18,7 @@ import numpy as np
 
 from explore_viz.env import EnvConfig, metrics
 from explore_viz.errors import UserError
-from explore_viz.fileio import atomic_write_text, check_writable_output
+from explore_viz.fileio import atomic_write_text, check_writable_output, staged_folder
 # The episode runner's names, re-exported: evaluate is where users look for them.
 from explore_viz.learn.episodes import (EVAL_BLOCK, EVAL_SEED_OFFSET, VALIDATION_SEED, Task, block_seed, check_tasks,
                                         eval_seed, evaluate_policy, make_tasks, mean_episode_return, run_block,
@@ -80,21 +80,37 @@ def format_table(rows: dict[str, dict[str, float]]) -> str:
 def write_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
                   results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]]) -> None:
     try:
-        save_results(out, config, args_dict, results, summaries)
-        tmp = out / ".episodes.csv.tmp"
-        with open(tmp, "w", newline="") as fh:
-            w = csv.writer(fh)
-            w.writerow(["policy", "episode", "seed", "arena", "reached", "n_steps", "steps_run", "final_coverage",
-                        "jaccard", "d_shared"])
-            for name, rs in results.items():
-                for j, r in enumerate(rs):
-                    w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
-                                r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
-        os.replace(tmp, out / "episodes.csv")
-        atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
-        plot_results(out, config, results)
+        _write_files(out, config, args_dict, results, summaries)
     except OSError as e:
         raise UserError(f"--out {out}: cannot write ({e.strerror or e})") from None
+
+
+def _write_files(out: Path, config: EnvConfig, args_dict: dict[str, Any],
+                 results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]]) -> None:
+    save_results(out, config, args_dict, results, summaries)
+    fh = io.StringIO(newline="")
+    w = csv.writer(fh)
+    w.writerow(["policy", "episode", "seed", "arena", "reached", "n_steps", "steps_run", "final_coverage",
+                "jaccard", "d_shared"])
+    for name, rs in results.items():
+        for j, r in enumerate(rs):
+            w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
+                        r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
+    atomic_write_text(out / "episodes.csv", fh.getvalue())
+    atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
+    plot_results(out, config, results)
+
+
+def write_all_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
+                      results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]],
+                      curve: dict[str, dict[str, float]]) -> None:
+    """Every file of ``--out`` or none of them (a full disk): staged, then moved in."""
+    try:
+        with staged_folder(out) as stage:
+            _write_files(stage, config, args_dict, results, summaries)
+            write_pareto(stage, summaries, curve)
+    except OSError as e:
+        raise UserError(f"--out {out}: cannot write ({e.strerror or e}); nothing was written") from None
 
 
 def plot_results(out: Path, config: EnvConfig, results: dict[str, list[metrics.EpisodeResult]]) -> None:
@@ -160,8 +176,12 @@ def resolve_config(args: EvaluateArgs) -> EnvConfig:
             raise UserError(f"--grid-size {args.grid_size} does not match policy {folders[0]} ({base.grid_size})")
         if args.agents is not None and args.agents != base.n_agents:
             raise UserError(f"--agents {args.agents} does not match policy {folders[0]} ({base.n_agents})")
-    else:
-        base = EnvConfig(grid_size=args.grid_size or 50, n_agents=args.agents or 4)
+    else:  # `is None`, not `or`: --agents 0 must be refused, not turned into the default
+        try:
+            base = EnvConfig(grid_size=50 if args.grid_size is None else args.grid_size,
+                             n_agents=4 if args.agents is None else args.agents)
+        except ValueError as e:
+            raise UserError(_flag_message(str(e))) from None
     # Evaluation arenas stay the test (or validation) arenas whatever a policy trained on: its
     # training generator (e.g. "mix") is not inherited; --env arena_generator=... still sets one.
     changes: dict[str, Any] = {"max_steps": args.max_steps, "arena_generator": EnvConfig().arena_generator}
@@ -170,7 +190,19 @@ def resolve_config(args: EvaluateArgs) -> EnvConfig:
     try:
         return base.replace(**changes)
     except ValueError as e:
-        raise UserError(str(e)) from None
+        raise UserError(_flag_message(str(e))) from None
+
+
+# EnvConfig's messages name its fields; the user typed these flags.
+_FLAG_OF_FIELD = {"grid_size": "--grid-size", "n_agents": "--agents", "max_steps": "--max-steps",
+                  "study_case": "--case"}
+
+
+def _flag_message(message: str) -> str:
+    for name, flag in _FLAG_OF_FIELD.items():
+        if message.startswith(name + " ") or message.startswith(name + "="):
+            return flag + message[len(name):]
+    return message
 
 
 def run_evaluate(args: EvaluateArgs) -> int:
@@ -220,8 +252,7 @@ def run_evaluate(args: EvaluateArgs) -> int:
     print(format_pareto_table({**curve, **summaries}))
     if args.out is not None:
         args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
-        write_outputs(Path(args.out), config, args_dict, results, summaries)
-        write_pareto(Path(args.out), summaries, curve)
+        write_all_outputs(Path(args.out), config, args_dict, results, summaries, curve)
         print(f"wrote {Path(args.out) / 'results.json'}, curves.npz, results.md, episodes.csv, steps.png, coverage.png, "
               "pareto.png, pareto.csv")
     return 0
@@ -240,9 +271,13 @@ def run_env_sweep(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], 
     print(f"{len(tasks)} test arenas, seed {args.seed}, max_steps {config.max_steps}")
     print(env_sweep.format_sweep(sweep))
     if args.out is not None:
-        env_sweep.write_sweep(Path(args.out), sweep, {"episodes": len(tasks), "seed": args.seed,
-                                                      "max_steps": config.max_steps, "policies": list(args.policy),
-                                                      "env_config": config.to_dict()})
+        try:
+            with staged_folder(args.out) as stage:
+                env_sweep.write_sweep(stage, sweep, {"episodes": len(tasks), "seed": args.seed,
+                                                     "max_steps": config.max_steps, "policies": list(args.policy),
+                                                     "env_config": config.to_dict()})
+        except OSError as e:
+            raise UserError(f"--out {args.out}: cannot write ({e.strerror or e}); nothing was written") from None
         print(f"wrote {Path(args.out) / 'env_sweep.png'}, env_sweep.json")
     return 0
 
@@ -291,4 +326,4 @@ def quick_summary(results: Sequence[metrics.EpisodeResult]) -> dict[str, Any]:
 
 __all__ = ["EvaluateArgs", "run_evaluate", "run_episodes", "run_block", "evaluate_policy", "make_tasks", "eval_seed",
            "EVAL_SEED_OFFSET", "VALIDATION_SEED", "EVAL_BLOCK", "block_seed", "format_table", "quick_summary", "mean_episode_return",
-           "check_tasks", "write_outputs", "plot_results", "evaluate_pareto_baselines"]
+           "check_tasks", "write_outputs", "write_all_outputs", "plot_results", "evaluate_pareto_baselines"]

@@ -22,6 +22,8 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import errno
+import io
 import math
 import shlex
 import shutil
@@ -39,7 +41,7 @@ from tqdm import tqdm
 from explore_viz.env import EnvConfig
 from explore_viz.env.config import parse_env_overrides
 from explore_viz.errors import UserError
-from explore_viz.fileio import check_writable_output
+from explore_viz.fileio import atomic_write_bytes, atomic_write_text, check_writable_output
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.encoding import resolve_device
 from explore_viz.learn.configs import ConfigDistribution, parse_distribution, scaled_max_steps
@@ -217,13 +219,12 @@ class Run:
 
     def write_csv(self, rows: list[dict[str, Any]]) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
-        tmp = self.out / ".train.csv.tmp"
-        with open(tmp, "w", newline="") as fh:
-            w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
-            w.writeheader()
-            for r in rows:
-                w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
-        tmp.replace(self.csv_path)
+        fh = io.StringIO(newline="")
+        w = csv.DictWriter(fh, fieldnames=CSV_FIELDS, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+        atomic_write_text(self.csv_path, fh.getvalue())  # a full disk leaves the old file, no temp
 
     def plot(self, rows: list[dict[str, Any]]) -> None:
         if not rows:
@@ -248,10 +249,10 @@ class Run:
             ax.set_title(label, fontsize=10)
         fig.suptitle(f"HAPPO, study case {self.args.case}, seed {self.args.seed}")
         fig.tight_layout()
-        tmp = self.out / ".train.png.tmp.png"
-        fig.savefig(tmp, dpi=100)
+        png = io.BytesIO()
+        fig.savefig(png, format="png", dpi=100)
         plt.close(fig)
-        tmp.replace(self.out / "train.png")
+        atomic_write_bytes(self.out / "train.png", png.getvalue())
 
 
 def _final_eval(out: Path, config: EnvConfig, episodes: int, progress: bool = True) -> dict[str, Any]:
@@ -266,24 +267,58 @@ def _final_eval(out: Path, config: EnvConfig, episodes: int, progress: bool = Tr
             "arenas": "generated (evaluate.eval_seed)", "summary": quick_summary(rs)}
 
 
+# Write errors of the --out disk itself: one line, not a traceback (any other OSError is a bug).
+DISK_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EFBIG)
+
+
 def run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None], None] | None = None) -> int:
     """Train; ``on_update(stats, folder)`` (a sweep's trial) hears of every update, with the policy
     folder OUT after a checkpoint (else None)."""
     # A run that fails leaves no empty --out folders behind (only those it created).
-    created = [p for p in (Path(args.out), *Path(args.out).parents) if not p.exists()]
+    out = Path(args.out)
+    created = [p for p in (out, *out.parents) if not p.exists()]
     try:
         return _run_train(args, on_update)
-    except BaseException:
+    except BaseException as e:
+        full = isinstance(e, OSError) and e.errno in DISK_ERRNOS
+        kept = ckpt.has_checkpoint(out / "checkpoint")
+        if full and created and not kept:  # a disk full before the first checkpoint: all of it is ours
+            shutil.rmtree(out, ignore_errors=True)
+        for sub in ("checkpoint", "imitation", "snapshots"):  # made by this run, left empty by the failure
+            try:
+                (out / sub).rmdir()
+            except OSError:
+                pass
         for p in created:  # deepest first
             try:
                 p.rmdir()
             except OSError:  # not empty (a checkpoint, a policy): keep it
                 break
+        if full:
+            raise UserError(f"--out {out}: cannot write ({e.strerror}); " + (
+                "the last complete checkpoint is kept: --resume continues from it" if kept
+                else "nothing was kept")) from None
         raise
+
+
+def check_args(args: TrainArgs) -> None:
+    """Every check of the options alone (no files): ``train`` runs it before it creates anything,
+    ``sweep`` for every trial of its plan before Ray starts. One-line UserErrors naming the flag.
+    (--device is not among them: a sweep's trial may run on a node with the GPU its driver lacks.)"""
+    _check_numbers(args)
+    env_config_of(args)
+    happo_config_of(args)
 
 
 def _check_numbers(args: TrainArgs) -> None:
     """Values the run would otherwise take silently (or fail on later, naming no flag)."""
+    if isinstance(args.seed, int) and args.seed < 0:  # numpy's own message names no flag
+        raise UserError(f"--seed must be a non-negative integer, got {args.seed}")
+    if args.episodes <= 0:
+        raise UserError(f"--episodes must be positive, got {args.episodes}")
+    if args.checkpoint_every < 1 or args.snapshot_every < 0:
+        raise UserError(f"--checkpoint-every must be >= 1 and --snapshot-every >= 0, got "
+                        f"{args.checkpoint_every} and {args.snapshot_every}")
     if args.threads < 1:
         raise UserError(f"--threads must be >= 1, got {args.threads}")
     for name in ("imitate_frontier", "imitate_coordinated", "critic_warmup", "eval_episodes"):
@@ -294,6 +329,14 @@ def _check_numbers(args: TrainArgs) -> None:
             raise UserError(f"--{name.replace('_', '-')} must be a positive number, got {getattr(args, name)}")
     if not (math.isfinite(args.entropy_coef) and args.entropy_coef >= 0):
         raise UserError(f"--entropy-coef must be >= 0, got {args.entropy_coef}")
+    for name in ("gamma", "gae_lambda"):  # discounts: NaN would make NaN probabilities, 2 diverges
+        if not 0 <= getattr(args, name) <= 1:
+            raise UserError(f"--{name.replace('_', '-')} must be in [0, 1], got {getattr(args, name)}")
+    if not 0 < args.clip < 1:
+        raise UserError(f"--clip must be in (0, 1) (PPO's ratio clip), got {args.clip}")
+    for name in ("adam_eps", "value_loss_coef", "max_grad_norm", "huber_delta"):
+        if not (math.isfinite(getattr(args, name)) and getattr(args, name) > 0):
+            raise UserError(f"--{name.replace('_', '-')} must be a positive number, got {getattr(args, name)}")
     if args.imitate_frontier > 0 and args.imitate_coordinated > 0:
         raise UserError("--imitate-frontier and --imitate-coordinated are two warm starts: give one")
     if args.minutes is not None and not (args.minutes > 0):
@@ -323,11 +366,6 @@ def _check_out(run: Run, args: TrainArgs) -> None:
 
 
 def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None], None] | None) -> int:
-    if args.episodes <= 0:
-        raise UserError(f"--episodes must be positive, got {args.episodes}")
-    if args.checkpoint_every < 1 or args.snapshot_every < 0:
-        raise UserError(f"--checkpoint-every must be >= 1 and --snapshot-every >= 0, got "
-                        f"{args.checkpoint_every} and {args.snapshot_every}")
     _check_numbers(args)
     distribution = distribution_of(args)
     env_config = distribution.base
@@ -466,4 +504,4 @@ def _checkpoint(run: Run, trainer: Happo, env_config: EnvConfig, args: TrainArgs
     run.save(trainer, wall, extra)
 
 
-__all__ = ["TrainArgs", "run_train", "command_line"]
+__all__ = ["TrainArgs", "run_train", "command_line", "check_args"]
