@@ -1,7 +1,8 @@
 """Arenas: random generation (the paper's rectangles, or structured rooms), validation, JSON load/save.
 
 Arena JSON (DESIGN.md): ``{"name", "cell_size", "rows": [...], "starts": [[y, x], ...]}`` with
-``#`` occupied, ``.`` free and the FIRST row string being the TOP row (largest y).
+``#`` occupied, ``.`` free and the FIRST row string being the TOP row (largest y). ROS map_server
+maps (``.yaml`` / ``.yml`` beside an image) load and save by extension: :mod:`explore_viz.env.map_yaml`.
 """
 
 from __future__ import annotations
@@ -16,9 +17,10 @@ from typing import Sequence
 import numpy as np
 from scipy import ndimage
 
+from explore_viz.env import map_yaml
 from explore_viz.env.config import EnvConfig
 from explore_viz.env.structured import rooms_grid
-from explore_viz.fileio import atomic_write_text, read_json
+from explore_viz.fileio import atomic_write_bytes, atomic_write_text, read_json
 
 Start = tuple[int, int]
 
@@ -245,9 +247,30 @@ def arena_from_dict(d: object, source: str = "arena") -> Arena:
     return Arena(name=name, grid=grid, cell_size=float(cell_size), starts=start_list)
 
 
-def load_arena(path: str | os.PathLike) -> Arena:
-    """Read an arena JSON file; ``ValueError`` (one line, naming the file) on any problem."""
+def load_arena(path: str | os.PathLike, cell_size: float = 0.5) -> Arena:
+    """Read an arena JSON file or a ROS map YAML (resampled to ``cell_size``, the env's cell;
+    JSON arenas keep their own); ``ValueError`` (one line, naming the file) on any problem."""
+    if map_yaml.is_map_yaml(path):
+        return arena_from_map(path, cell_size)
     return arena_from_dict(read_json(path, "arena"), source=str(Path(path)))
+
+
+def arena_from_map(path: str | os.PathLike, cell_size: float = 0.5) -> Arena:
+    """A map_server map as an arena: the grid of :func:`map_yaml.map_grid`, free space cut off from
+    the largest free region filled (as for generated arenas), then the optional ``starts`` checked."""
+    source = str(Path(path))
+    grid, meta = map_yaml.map_grid(path, cell_size)
+    if not (grid == 0).any():
+        raise ValueError(f"{source}: the map has no free cell at {cell_size} m per cell")
+    grid = repair_connectivity(grid)
+    start_list = None
+    if meta["starts"] is not None:
+        try:
+            start_list = validate_starts(grid, meta["starts"], len(meta["starts"]))
+        except ValueError as e:
+            why = " (or cut off from the largest free region)" if "obstacle" in str(e) else ""
+            raise ValueError(f"{source}: {e}{why}") from None
+    return Arena(name=meta["name"], grid=validate_arena(grid), cell_size=float(cell_size), starts=start_list)
 
 
 def arena_json(arena: Arena) -> str:
@@ -267,9 +290,16 @@ def arena_json(arena: Arena) -> str:
 
 
 def save_arena(arena: Arena, path: str | os.PathLike) -> None:
-    """Validate, then write `arena_json` atomically."""
-    text = arena_json(arena)
+    """Validate, then write `arena_json` atomically; a ``.yaml`` path writes a map_server pair
+    instead (the YAML and its trinary PGM beside it, each atomically, the image first)."""
+    text = arena_json(arena)  # validates
     try:
-        atomic_write_text(path, text)
+        if map_yaml.is_map_yaml(path):
+            image = map_yaml.image_path_for(path)
+            yaml_text, pgm = map_yaml.map_files(arena.grid, arena.cell_size, arena.name, arena.starts, image.name)
+            atomic_write_bytes(image, pgm)
+            atomic_write_text(path, yaml_text)
+        else:
+            atomic_write_text(path, text)
     except OSError as e:
         raise ValueError(f"{path}: cannot write arena ({e.strerror})") from None
