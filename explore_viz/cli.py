@@ -177,7 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         args_cls = _load(module, args_name, command)
         run = _load(module, run_name, command)
         if command == "evaluate":
-            rest = _merge_repeated(rest, "--policy")
+            rest = _merge_repeated(_merge_repeated(rest, "--policy"), "--arenas")
         if command in ("evaluate", "train"):
             rest = _merge_repeated(rest, "--env")
         args = _parse_args(args_cls, rest, f"explore-viz {command}")

@@ -48,24 +48,38 @@ def eval_seed(seed: int, j: int) -> int:
     return EVAL_SEED_OFFSET + 100_000 * seed + j
 
 
-def make_tasks(episodes: int, seed: int, arenas: Path | None) -> list[Task]:
+ARENA_SUFFIXES = (".json", ".yaml", ".yml")  # arena JSON, ROS map_server map YAML
+
+
+def arena_files(arenas: Path | str | Sequence[Path | str]) -> list[Path]:
+    """``--arenas``: files and/or folders (a folder: its .json and .yaml files, sorted)."""
+    items = [arenas] if isinstance(arenas, (str, Path)) else list(arenas)
+    files: list[Path] = []
+    for item in items:
+        p = Path(item)
+        if p.is_dir():
+            found = sorted(f for f in p.iterdir() if f.is_file() and f.suffix.lower() in ARENA_SUFFIXES)
+            if not found:
+                raise UserError(f"--arenas {p}: no .json or .yaml arena files in the folder")
+            files += found
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise UserError(f"--arenas {p}: no such file or folder")
+    return files
+
+
+def make_tasks(episodes: int, seed: int, arenas: Path | str | Sequence[Path | str] | None,
+               cell_size: float = 0.5) -> list[Task]:
     if episodes <= 0:
         raise UserError(f"--episodes must be positive, got {episodes}")
-    if arenas is None:
+    if arenas is None or (not isinstance(arenas, (str, Path)) and not arenas):
         return [Task(j, eval_seed(seed, j)) for j in range(episodes)]
-    p = Path(arenas)
-    if p.is_dir():
-        files = sorted(p.glob("*.json"))
-        if not files:
-            raise UserError(f"--arenas {p}: no .json arena files in the folder")
-    elif p.is_file():
-        files = [p]
-    else:
-        raise UserError(f"--arenas {p}: no such file or folder")
+    files = arena_files(arenas)
     loaded = []
     for f in files:
         try:
-            loaded.append((load_arena(f), str(f)))
+            loaded.append((load_arena(f, cell_size=cell_size), str(f)))
         except ValueError as e:
             raise UserError(str(e)) from None
     tasks = []
@@ -122,6 +136,8 @@ def run_block(policy: Any, config: EnvConfig, tasks: Sequence[Task], progress: A
                 env.reset_env(b, arena=task.arena, starts=task.starts, seed=task.seed)
         except ValueError as e:
             raise UserError(f"arena {(task.source or task.name) if task else ''}: {e}") from None
+        if task is not None and hasattr(policy, "begin_episode"):  # a user policy: reset(seed) of the episode
+            policy.begin_episode(b, task.seed)
     while any(t is not None for t in slot_task):
         actions = policy.act_batch(env.maps, env.action_masks)
         _, _, _, term, trunc, info = env.step(actions)
@@ -214,9 +230,9 @@ def _ray_block(files: dict[str, bytes] | str, config_dict: dict[str, Any], tasks
 
 def policy_files(spec: str) -> dict[str, bytes] | str:
     """What a remote evaluation needs of a policy: the baseline's name, or the folder's files."""
-    from explore_viz.learn.policy import BUILTIN
+    from explore_viz.learn.policy import is_baseline, is_user_policy
 
-    if spec in BUILTIN:
+    if is_baseline(spec) or is_user_policy(spec):  # user code must be on the node's disk too
         return spec
     p = Path(spec)
     return {f.name: f.read_bytes() for f in sorted(p.iterdir())

@@ -34,11 +34,14 @@ class EvaluateArgs:
     """explore-viz evaluate: compare policies on held-out test arenas."""
 
     policy: list[str] = field(default_factory=lambda: ["frontier"])
-    """policy folder or baseline (frontier, coordinated, random, frontier:comm=N|never); repeatable"""
+    """policy folder, baseline (frontier, coordinated, random, frontier:comm=N|never) or your own code,
+    FILE.py:NAME or package.module:NAME (it runs that code: give it only here, on the command line); repeatable"""
     episodes: int = 100
     seed: int = 0
     out: Path | None = None  # folder for results.json, episodes.csv, steps.png, coverage.png
-    arenas: Path | None = None  # arena JSON file or folder of them instead of generated arenas
+    arenas: list[Path] | None = None
+    """arena files (JSON, or ROS map .yaml beside its image) and/or folders of them, instead of generated
+    arenas; a map of another size than the env's sets grid_size unless --env grid_size=N is given"""
     max_steps: int = 1000
     workers: int = 1  # local processes the evaluation blocks are spread over; with --ray, embedded Ray's CPUs (results do not change)
     ray: bool = False  # one Ray task per evaluation block (embedded Ray, or the cluster at --address)
@@ -143,9 +146,9 @@ def evaluate_pareto_baselines(config: EnvConfig, tasks: Sequence[Task],
 
 
 def resolve_config(args: EvaluateArgs) -> EnvConfig:
-    from explore_viz.learn.policy import is_baseline, read_policy_meta
+    from explore_viz.learn.policy import is_baseline, is_user_policy, read_policy_meta
 
-    folders = [p for p in args.policy if not is_baseline(p)]
+    folders = [p for p in args.policy if not is_baseline(p) and not is_user_policy(p)]
     if folders:
         meta = read_policy_meta(folders[0])
         try:
@@ -170,6 +173,18 @@ def resolve_config(args: EvaluateArgs) -> EnvConfig:
         raise UserError(str(e)) from None
 
 
+def config_for_arenas(config: EnvConfig, tasks: Sequence[Task], fixed_size: bool) -> EnvConfig:
+    """The env takes the arena files' size when they share one and no grid size was given (a
+    fixed-size policy then refuses the env in one line when it is loaded)."""
+    sizes = sorted({int(t.arena.shape[0]) for t in tasks if t.arena is not None})
+    if fixed_size or len(sizes) != 1 or sizes[0] == config.grid_size:
+        return config
+    try:
+        return config.replace(grid_size=sizes[0])
+    except ValueError as e:
+        raise UserError(f"--arenas: {e}") from None
+
+
 def run_evaluate(args: EvaluateArgs) -> int:
     if not args.policy:
         raise UserError("give at least one --policy")
@@ -184,10 +199,17 @@ def run_evaluate(args: EvaluateArgs) -> int:
 
         fixed, swept = split_env_items(args.env)
         config = with_env(config, fixed)
-    tasks = make_tasks(args.episodes, args.seed, args.arenas)
+    tasks = make_tasks(args.episodes, args.seed, args.arenas, cell_size=config.cell_size)
+    fixed_size = args.grid_size is not None or any(str(e).split("=")[0].strip().replace("-", "_") == "grid_size"
+                                                   for e in args.env)
+    config = config_for_arenas(config, tasks, fixed_size)
     check_tasks(tasks, config)
     if args.out is not None:  # before the first episode: a bad --out must not cost the run
         check_writable_output(args.out, "--out")
+    from explore_viz.learn.policy import load_policy
+
+    for spec in args.policy:  # every policy loads (and fits the env) before the first episode
+        load_policy(spec, config)
     if args.ray:
         from explore_viz.learn import ray_cluster
 
@@ -203,13 +225,14 @@ def run_evaluate(args: EvaluateArgs) -> int:
                              deterministic=args.deterministic, use_ray=args.ray)
         results[key] = rs
         summaries[key] = metrics.summarize(rs)
-    print(f"{len(tasks)} test arenas ({'files ' + str(args.arenas) if args.arenas else 'seeds from ' + str(eval_seed(args.seed, 0))}), "
+    print(f"{len(tasks)} test arenas ({'files ' + ', '.join(map(str, args.arenas)) if args.arenas else 'seeds from ' + str(eval_seed(args.seed, 0))}), "
           f"max_steps {config.max_steps}, {time.perf_counter() - t0:.1f} s")
     print(format_table(summaries))
     curve = evaluate_pareto_baselines(config, tasks, args) if args.pareto_baselines else {}
     print(format_pareto_table({**curve, **summaries}))
     if args.out is not None:
-        args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
+        args_dict = {k: (str(v) if isinstance(v, Path) else [str(x) for x in v] if k == "arenas" and v else v)
+                     for k, v in asdict(args).items()}
         write_outputs(Path(args.out), config, args_dict, results, summaries)
         write_pareto(Path(args.out), summaries, curve)
         print(f"wrote {Path(args.out) / 'results.json'}, curves.npz, results.md, episodes.csv, steps.png, coverage.png, "

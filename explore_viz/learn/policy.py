@@ -1,7 +1,8 @@
 """Policies usable wherever one is needed (app, recorder, robots, evaluation).
 
-``load_policy(spec, config, seed)`` with spec a policy folder or a baseline: ``"frontier"``,
-``"coordinated"`` or ``"random"``. The two frontier baselines take ``comm`` every 5 steps while
+``load_policy(spec, config, seed)`` with spec a policy folder, a baseline: ``"frontier"``,
+``"coordinated"`` or ``"random"``, or the user's code: ``FILE.py:NAME`` / ``package.module:NAME``
+(:mod:`explore_viz.learn.user_policy`). The two frontier baselines take ``comm`` every 5 steps while
 linked; ``"frontier:comm=2"`` / ``"coordinated:comm=never"`` set the period (steps, or never).
 Every policy acts on observations only, through two entry points:
 
@@ -40,6 +41,7 @@ from explore_viz.learn.baselines import CoordinatedBatch, FrontierBatch
 from explore_viz.learn.encoding import memory_size, module_device
 from explore_viz.learn.memory import CommClock
 from explore_viz.learn.networks import ARCHS, build_actor
+from explore_viz.learn.user_policy import load_user_policy, user_policy_spec
 
 POLICY_FORMAT = "explore-viz-policy"
 POLICY_VERSION = 1
@@ -68,6 +70,11 @@ def baseline_spec(spec: str | os.PathLike) -> tuple[str, dict[str, Any]] | None:
             else:
                 raise UserError(f"policy {s!r}: comm must be a positive number of steps or 'never', got {value!r}")
     return name, options
+
+
+def is_user_policy(spec: str | os.PathLike) -> bool:
+    """True when ``spec`` names the user's code (``FILE.py:NAME``, ``package.module:NAME``)."""
+    return baseline_spec(spec) is None and user_policy_spec(spec) is not None
 
 
 def is_baseline(spec: str | os.PathLike) -> bool:
@@ -293,6 +300,8 @@ def load_policy(spec: str | os.PathLike, config: EnvConfig | None = None, seed: 
             return RandomPolicy(config.n_agents, seed=seed)
         cls = CoordinatedPolicy if name == "coordinated" else FrontierPolicy
         return cls(config.n_agents, seed=seed, name=s, **options)
+    if user_policy_spec(s) is not None:
+        return load_user_policy(s, config, seed=seed)  # type: ignore[return-value]
     actors, meta = load_actors(s, config)
     # A few observations per call: one thread is fastest, and far faster than two when other
     # processes share the cores (OpenMP workers spin).
