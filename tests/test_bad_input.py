@@ -195,7 +195,8 @@ def test_wrong_size_arena_names_the_file(tmp_path, capsys, monkeypatch) -> None:
 
     monkeypatch.setattr(evaluate, "evaluate_policy", _must_not_run)
     small = _write_arena(tmp_path / "small.json", OPEN_12)
-    line = _one_line_error(capsys, main(["evaluate", "--episodes", "1", "--arenas", str(small)]))
+    # Without a grid size the env takes the arena's (issue 27); one given explicitly must fit.
+    line = _one_line_error(capsys, main(["evaluate", "--episodes", "1", "--env", "grid_size=50", "--arenas", str(small)]))
     assert line == f"explore-viz: error: --arenas {small}: the arena is 12x12, the environment is 50x50"
     starts = _write_arena(tmp_path / "starts.json", OPEN_12, starts=[[0, 0], [1, 1], [2, 2]])
     line = _one_line_error(capsys, main(["evaluate", "--episodes", "1", *TINY, "--arenas", str(starts)]))

@@ -37,11 +37,15 @@ class SimulateArgs:
     every policy x setup as the paper's Table 6 (several --setup / --policy, or --episodes)."""
 
     setup: tuple[int, ...] = (1,)  # starting positions, Table 4 (1..4); several make a table
-    policy: tuple[str, ...] = ("frontier",)  # policy folders, "frontier", "coordinated" or "random"; several make a table
+    policy: tuple[str, ...] = ("frontier",)
+    """policy folders, "frontier", "coordinated", "random", or your code FILE.py:NAME / package.module:NAME
+    (it runs that code: give it only here, on the command line); several make a table"""
     out: Path | None = None  # one run: metrics FILE.json (the Fig. 11 PNG next to it); a table: a DIR
     record: Path | None = None  # rerun .rrd recording
     max_steps: int = 1000  # RL steps
-    world: str = "paper"  # world file, or a name in static/worlds: paper, rooms, warehouse, paper-noisy
+    world: str = "paper"
+    """world file, a name in static/worlds (paper, rooms, warehouse, paper-noisy), or a ROS map .yaml (walls from
+    its occupied cells; setup 1 its starts, else drawn from --seed; the env takes its size)"""
     seed: int = 0
     png: Path | None = None  # Fig. 11 image (default: next to --out, else simulate_setup<k>.png)
     noise: float = 0.01  # laser range noise, standard deviation (m)
@@ -71,7 +75,11 @@ def policy_config(spec: str, max_steps: int) -> EnvConfig:
     """The policy's own EnvConfig (a folder's policy.json) or the defaults, with max_steps."""
     from explore_viz.learn.policy import is_baseline
 
+    from explore_viz.learn.policy import is_user_policy
+
     p = Path(spec)
+    if is_user_policy(spec):
+        return EnvConfig(max_steps=max_steps)
     if not is_baseline(spec) and p.is_dir():
         from explore_viz.learn.policy import read_policy_meta
 
@@ -170,10 +178,12 @@ def simulate(args: SimulateArgs, progress: bool = True,
     if args.noise < 0:
         raise UserError(f"--noise must be >= 0, got {args.noise}")
     (setup,), (policy_spec,) = setups_of(args), policies_of(args)
-    world: World = load_world(args.world)
+    config = policy_config(policy_spec, args.max_steps)
+    world: World = load_world(args.world, n_agents=config.n_agents, seed=args.seed)
     if setup not in world.setups:
         raise UserError(f"--setup must be one of {sorted(world.setups)} for world {world.name!r}, got {setup}")
-    config = policy_config(policy_spec, args.max_steps)
+    if world.grid_size != config.grid_size:  # the env takes the world's size (a fixed-size policy refuses it)
+        config = config.replace(grid_size=world.grid_size)
     sim = SimConfig(laser=LaserConfig(noise_std=args.noise), end_on_contact=not args.continue_after_collision)
     env = TurtleBotEnv(world, config, setup=setup, seed=args.seed, sim=sim)
     from explore_viz.learn.policy import load_policy

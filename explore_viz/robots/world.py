@@ -42,11 +42,13 @@ from scipy import ndimage
 from explore_viz.fileio import atomic_write_text, read_json
 from explore_viz.paths import STATIC_DIR
 from explore_viz.errors import UserError
+from explore_viz.robots.map_boxes import wall_boxes
 
 if TYPE_CHECKING:
     from explore_viz.env.arena import Arena
 
 ROBOT_RADIUS = 0.105  # TurtleBot3 Burger footprint radius (m)
+MAP_WALL_MARGIN = ROBOT_RADIUS + 0.01  # a map's wall face stands this far inside its cell (rasterizes back exactly)
 WORLDS_DIR = STATIC_DIR / "worlds"
 
 
@@ -308,9 +310,44 @@ def resolve_world_path(path: str | os.PathLike) -> Path:
     return p
 
 
-def load_world(path: str | os.PathLike = "paper") -> World:
-    """Read a world JSON file (or a name in ``static/worlds``); one-line ``UserError`` on any
+def world_from_arena(arena: "Arena", n_agents: int = 4, seed: int = 0) -> World:
+    """A world whose boxes are the arena's occupied cells merged into few axis-aligned walls
+    (:mod:`explore_viz.robots.map_boxes`); it rasterizes back to the arena's grid. Setup 1: the
+    arena's starts, else ``n_agents`` free cells drawn from ``seed``."""
+    grid = np.asarray(arena.grid, dtype=np.uint8)
+    l = float(arena.cell_size)
+    boxes = [Box(x, y, w, h) for x, y, w, h in wall_boxes(grid, l, MAP_WALL_MARGIN)]
+    starts = arena.starts
+    if not starts:
+        free = np.flatnonzero(grid.ravel() == 0)
+        if free.size < n_agents:
+            raise UserError(f"map {arena.name!r} has {free.size} free cells for {n_agents} robots")
+        chosen = np.random.default_rng(seed).choice(free, size=n_agents, replace=False)
+        starts = [divmod(int(c), grid.shape[1]) for c in chosen]
+    world = World(name=arena.name, boxes=boxes, size=grid.shape[0] * l, cell_size=l,
+                  setups={1: [cell_centre(c, l) for c in starts]})
+    if not np.array_equal(validate_world(world), grid):  # the margin keeps it exact; say so if not
+        raise UserError(f"map {arena.name!r}: its walls do not rasterize back to its grid at {l} m per cell")
+    return world
+
+
+def world_from_map(path: str | os.PathLike, n_agents: int = 4, seed: int = 0, cell_size: float = 0.5) -> World:
+    """A TurtleBot3 world from a ROS map YAML (or arena JSON) file; see :func:`world_from_arena`."""
+    from explore_viz.env.arena import load_arena
+
+    try:
+        arena = load_arena(path, cell_size=cell_size)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    return world_from_arena(arena, n_agents=n_agents, seed=seed)
+
+
+def load_world(path: str | os.PathLike = "paper", n_agents: int = 4, seed: int = 0) -> World:
+    """Read a world JSON file (or a name in ``static/worlds``), or build one from a ROS map
+    ``.yaml`` (its starts, else ``n_agents`` drawn from ``seed``); one-line ``UserError`` on any
     problem. Loading runs no code."""
+    if Path(path).suffix.lower() in (".yaml", ".yml"):
+        return world_from_map(path, n_agents=n_agents, seed=seed)
     p = resolve_world_path(path)
     try:
         data = read_json(p, "world")
