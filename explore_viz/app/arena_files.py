@@ -1,5 +1,6 @@
 """The app's arena files: grid-world arenas and TurtleBot3 worlds as JSON, to and from bytes
-(upload, download) and files (Save, Load). Every problem is a one-line UserError naming the
+(upload, download) and files (Save, Load); ROS map YAML files (Load, Save by extension, serve
+--arena; not Upload: the image lies beside the YAML). Every problem is a one-line UserError naming the
 file; saving to a file is atomic (env's save_arena, robots' save_world). Loading runs no code.
 """
 
@@ -13,7 +14,8 @@ from typing import Any
 
 import numpy as np
 
-from explore_viz.env.arena import Arena, arena_from_dict, arena_json, save_arena
+from explore_viz.env.arena import Arena, arena_from_dict, arena_json, load_arena, save_arena
+from explore_viz.env.map_yaml import is_map_yaml
 from explore_viz.errors import UserError
 from explore_viz.fileio import parse_json, read_json
 
@@ -40,6 +42,25 @@ def grid_layout(data: Any, source: str, grid_size: int,
         arena = arena_from_dict(data, source=source)
     except ValueError as err:
         raise UserError(str(err)) from None
+    return fitted_layout(arena, source, grid_size, n_agents)
+
+
+def is_map_file(name: str | os.PathLike) -> bool:
+    """A ROS map_server map YAML (its image lies beside it), by extension."""
+    return is_map_yaml(name)
+
+
+def map_arena(path: str | os.PathLike, cell_size: float = 0.5) -> Arena:
+    """A ROS map YAML (or arena JSON) file as an arena at ``cell_size``; UserError naming the file."""
+    try:
+        return load_arena(path, cell_size=cell_size)
+    except ValueError as err:
+        raise UserError(str(err)) from None
+
+
+def fitted_layout(arena: Arena, source: str, grid_size: int,
+                  n_agents: int) -> tuple[np.ndarray, list[tuple[int, int]] | None]:
+    """(grid, starts or None) of an arena that fits the app's ``grid_size`` and agent count."""
     grid = np.asarray(arena.grid, dtype=np.uint8)
     if grid.shape != (grid_size, grid_size):
         raise UserError(f"arena {source} is {grid.shape[0]}x{grid.shape[1]}, "

@@ -20,7 +20,11 @@ class ServeArgs:
     port: int = 8080
     """TCP port (0 picks a free one; a busy port makes viser try the next)."""
     policy: str | None = None
-    """Policy folder, 'frontier', 'random' or 'manual' (default: policies/case4 if it exists, else frontier)."""
+    """Policy folder, 'frontier', 'random', 'manual' (default: policies/case4 if it exists, else frontier),
+    or your own code FILE.py:NAME / package.module:NAME: it runs that code, so it is taken only from this
+    command line (never from a field or file the app is sent)."""
+    arena: str | None = None
+    """Start on this arena: an arena JSON or a ROS map .yaml beside its image (the app takes its size)."""
     record: str | None = None
     """Stream the session to this .rrd file from the start."""
     seed: int = 0
@@ -31,7 +35,8 @@ class ServeArgs:
     """3-D scene redraws per second while playing (1-60; readouts and maps update every step).
     1-2 keeps a browser without a GPU (software WebGL) showing every step."""
     compare: str | None = None
-    """Run 2-4 policies side by side from the start, comma-separated (e.g. 'policies/case4,frontier')."""
+    """Run 2-4 policies side by side from the start, comma-separated (e.g. 'policies/case4,frontier';
+    FILE.py:NAME allowed here too)."""
     watch: str | None = None
     """A training run's folder (train --out): show its train.csv live and reload its newest policy
     at every checkpoint (the episode restarts on the same arena)."""

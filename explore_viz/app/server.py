@@ -17,9 +17,10 @@ from typing import Any
 import numpy as np
 import viser
 
+import explore_viz.app.arena_files as arena_files
 from explore_viz.app.layout import EditRefused
 from explore_viz.app.panels import Panels
-from explore_viz.app.policies import policy_choices
+from explore_viz.app.policies import allow_command_line_code, policy_choices
 from explore_viz.app.scene import ArenaEdits, SceneView, ViewOptions
 from explore_viz.app.serve_args import DEFAULT_SCENE_HZ, ServeArgs, check_listen
 from explore_viz.app.server_lab import LabBenchActions
@@ -350,7 +351,14 @@ def run_serve(args: ServeArgs) -> int:
         check_writable(args.record)  # UserError naming the problem, before anything starts
     if args.watch is not None:
         checked_watch_folder(args.watch)  # UserError naming it, before anything starts
-    session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case)
+    allow_command_line_code([s for s in [args.policy, *(args.compare or "").split(",")] if s])
+    grid_size = 50
+    if args.arena is not None:  # the app takes the arena's size
+        arena = arena_files.map_arena(args.arena)
+        grid_size = int(arena.grid.shape[0])
+    session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case, grid_size=grid_size)
+    if args.arena is not None:
+        session.load_arena_file(args.arena)
     if args.compare is not None:
         session.compare(args.compare.split(","))
     app = App(session, host=args.host, port=args.port, record=args.record, scene_hz=args.scene_hz,

@@ -116,17 +116,24 @@ class LayoutEditing:
 
     # ----- arena files -----
     def load_arena_file(self, path: str | os.PathLike) -> None:
-        """Grid world: an arena JSON (its starts, else starts drawn from the seed). TurtleBot3
-        world: a world JSON (its setup 1 starts, else the current ones)."""
+        """Grid world: an arena JSON or ROS map YAML (its starts, else starts drawn from the seed).
+        TurtleBot3 world: a world JSON or a map YAML (its setup 1 starts, else the current ones)."""
         with self.lock:
             if self.world == WORLD_TURTLEBOT:
                 self._load_world(arena_files.read_world(path))
+            elif arena_files.is_map_file(path):  # a ROS map YAML at the env's cell size
+                arena = arena_files.map_arena(path, self.config.cell_size)
+                self._load_fitted(*arena_files.fitted_layout(arena, str(path), self.config.grid_size,
+                                                             len(self.agents)))
             else:
                 self._load_grid(arena_files.json_from_file(path, "arena"), str(path))
 
     def load_arena_bytes(self, name: str, content: bytes) -> None:
         """Load an uploaded arena (or world) JSON."""
         source = Path(name).name or "upload"
+        if arena_files.is_map_file(source):
+            raise UserError(f"{source}: a map YAML names an image beside it: use Load with its path "
+                            "(or serve --arena), not Upload")
         data = arena_files.json_from_bytes(content, source)
         with self.lock:
             if self.world == WORLD_TURTLEBOT:
@@ -135,7 +142,9 @@ class LayoutEditing:
                 self._load_grid(data, source)
 
     def _load_grid(self, data: Any, source: str) -> None:
-        grid, starts = arena_files.grid_layout(data, source, self.config.grid_size, len(self.agents))
+        self._load_fitted(*arena_files.grid_layout(data, source, self.config.grid_size, len(self.agents)))
+
+    def _load_fitted(self, grid: Any, starts: list[tuple[int, int]] | None) -> None:
         if starts is None:
             starts = layout.seeded_starts(grid, len(self.agents), self.seed)
         self._apply_layout(grid, starts)
@@ -145,7 +154,8 @@ class LayoutEditing:
         self._apply_layout(None, starts, world)
 
     def save_arena_file(self, path: str | os.PathLike, name: str | None = None) -> Path:
-        """Grid world: arena JSON with the starts. TurtleBot3 world: world JSON (boxes). Atomic."""
+        """Grid world: arena JSON with the starts (a ``.yaml`` path: a ROS map_server pair). TurtleBot3
+        world: world JSON (boxes). Atomic."""
         with self.lock:
             p = arena_files.save_target(path)
             if self.world == WORLD_TURTLEBOT:

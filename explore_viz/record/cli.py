@@ -17,7 +17,8 @@ class RecordArgs:
     """Run one episode headless and stream it to a rerun recording."""
 
     policy: str
-    """Policy folder or baseline ("frontier", "coordinated", "random", "frontier:comm=2", ...)."""
+    """Policy folder, baseline ("frontier", "coordinated", "random", "frontier:comm=2", ...) or your own code
+    FILE.py:NAME / package.module:NAME (it runs that code: give it only here, on the command line)."""
     out: Path
     """Recording to write (.rrd); streamed as the run goes, finalized at the end."""
     seed: int = 0
@@ -27,7 +28,8 @@ class RecordArgs:
     case: int | None = None
     """Study case 1-4 (reward / communication variant; default: the policy's own, else 4)."""
     arena: Path | None = None
-    """Arena JSON file to explore instead of a generated one."""
+    """Arena JSON file, or ROS map .yaml beside its image, to explore instead of a generated one (the env
+    takes its size)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -89,9 +91,11 @@ def run_record(args: RecordArgs) -> int:
             arena = load_arena(args.arena)
         except ValueError as e:
             raise UserError(str(e)) from None
-        if arena.grid.shape != (config.grid_size, config.grid_size):
-            raise UserError(f"{args.arena}: arena is {arena.grid.shape[0]}x{arena.grid.shape[1]}, "
-                            f"expected {config.grid_size}x{config.grid_size}")
+        if arena.grid.shape != (config.grid_size, config.grid_size):  # the env takes the arena's size
+            try:
+                config = config.replace(grid_size=int(arena.grid.shape[0]))
+            except ValueError as e:
+                raise UserError(f"{args.arena}: {e}") from None
         options["arena"] = arena.grid
         if arena.starts:
             options["starts"] = arena.starts

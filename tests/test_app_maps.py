@@ -1,0 +1,68 @@
+"""The app and ROS maps / user policies, server side (no browser): Load a map YAML, Save one by
+extension, Upload refused, user code only from the command line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+import explore_viz.app.policies as app_policies
+from explore_viz.app.session import Session
+from explore_viz.env import Arena, load_arena, save_arena
+from explore_viz.errors import UserError
+
+POLICY = '''
+class Still:
+    def __init__(self, config):
+        self.agents = config.agent_names
+
+    def reset(self, seed):
+        pass
+
+    def act(self, observations):
+        return {a: 0 for a in observations}
+'''
+
+
+def lab_map(folder: Path, n: int = 12) -> Path:
+    grid = np.zeros((n, n), dtype=np.uint8)
+    grid[3:9, 6] = 1
+    save_arena(Arena("lab", grid, 0.5, starts=[(1, 1), (1, 10), (10, 1), (10, 10)]), folder / "lab.yaml")
+    return folder / "lab.yaml"
+
+
+def test_load_a_map_yaml_and_save_one_by_extension(tmp_path: Path) -> None:
+    path = lab_map(tmp_path)
+    s = Session(policy="frontier", seed=0, grid_size=12)  # serve --arena sizes the session from the map
+    s.load_arena_file(path)
+    np.testing.assert_array_equal(s.env.arena, load_arena(path).grid)
+    assert [tuple(p) for p in s.starts] == [(1, 1), (1, 10), (10, 1), (10, 10)]
+    out = s.save_arena_file(tmp_path / "saved.yaml")
+    assert yaml.safe_load(out.read_text())["image"] == "saved.pgm" and (tmp_path / "saved.pgm").is_file()
+    np.testing.assert_array_equal(load_arena(out).grid, s.env.arena)
+    with pytest.raises(UserError, match="not Upload"):
+        s.load_arena_bytes("lab.yaml", path.read_bytes())
+    big = Session(policy="frontier", seed=0)  # 50x50: the 12x12 map does not fit, one line, nothing changes
+    before = big.env.arena.copy()
+    with pytest.raises(UserError, match="12x12, the app runs 50x50"):
+        big.load_arena_file(path)
+    np.testing.assert_array_equal(big.env.arena, before)
+
+
+def test_user_code_runs_only_when_named_on_the_command_line(tmp_path: Path, monkeypatch) -> None:
+    (tmp_path / "mine.py").write_text(POLICY)
+    spec = f"{tmp_path / 'mine.py'}:Still"
+    monkeypatch.setattr(app_policies, "_command_line_code", [])
+    s = Session(policy="frontier", seed=0)
+    with pytest.raises(UserError, match="only when named on the command line"):
+        s.set_policy(spec)  # what a browser could send
+    assert s.policy_spec == "frontier"
+    app_policies.allow_command_line_code([spec, "frontier", "policies/case4"])
+    assert app_policies.policy_choices()[-2:] == [spec, "manual"]
+    s.set_policy(spec)
+    assert s.policy_spec == spec
+    s.step()
+    assert s.snapshot().step == 1
