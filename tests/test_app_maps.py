@@ -24,6 +24,11 @@ class Still:
 
     def act(self, observations):
         return {a: 0 for a in observations}
+
+
+class Bad(Still):
+    def act(self, observations):
+        return {a: 12 for a in observations}
 '''
 
 
@@ -66,3 +71,17 @@ def test_user_code_runs_only_when_named_on_the_command_line(tmp_path: Path, monk
     assert s.policy_spec == spec
     s.step()
     assert s.snapshot().step == 1
+
+
+def test_a_failing_user_policy_is_one_message_and_no_run_moves(tmp_path: Path, monkeypatch) -> None:
+    (tmp_path / "mine.py").write_text(POLICY)
+    bad = f"{tmp_path / 'mine.py'}:Bad"
+    monkeypatch.setattr(app_policies, "_command_line_code", [])
+    app_policies.allow_command_line_code([bad])
+    s = Session(policy="frontier", seed=0)
+    s.compare(["frontier", bad])
+    before = [r.env.step_count for r in s.runs]
+    with pytest.raises(UserError, match="action 12 for agent_0 is not an integer 0-9") as err:
+        s.step()
+    assert "\n" not in str(err.value) and "mine.py:Bad" in str(err.value)
+    assert [r.env.step_count for r in s.runs] == before == [0, 0]

@@ -321,7 +321,8 @@ class App(LabBenchActions):
                     last_draw = time.perf_counter()
             except Exception as err:  # keep serving; say what broke
                 s.set_playing(False)
-                self.notify(None, "Simulation stopped", f"{type(err).__name__}: {err}")
+                self.notify(None, "Simulation stopped", str(err) if isinstance(err, UserError)
+                            else f"{type(err).__name__}: {err}")
                 continue
             due = max(due + period, time.perf_counter() - period)  # late: no catch-up burst
             if stepped and s.done:

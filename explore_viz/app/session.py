@@ -180,10 +180,10 @@ class Session(LayoutEditing, RunsControl):
             if self.done:
                 self.playing = False
                 return False
-            for run in self.runs:
-                if run.episode.done:
-                    continue  # a finished run waits for the others
-                actions = self._actions(run)
+            # A finished run waits for the others. Every policy acts first: one that fails (a user's
+            # code) leaves every run where it was.
+            joint = [(run, self._actions(run)) for run in self.runs if not run.episode.done]
+            for run, actions in joint:
                 obs, rewards, terms, truncs, infos = run.env.step(actions)
                 run.obs = obs
                 run.forced.clear()
