@@ -172,7 +172,8 @@ class Panels:
             self.box_h = gui.add_number("Box depth (m)", initial_value=1.0, min=0.1, step=0.1)
             self.resize_box = gui.add_button("Resize box")
             self.delete_box = gui.add_button("Delete box", icon=viser.Icon.TRASH)
-            self.arena_path = gui.add_text("Arena file", initial_value="arena.json", hint="TurtleBot3 world: a file, or a shipped world's name to Load: " + ", ".join(sorted(p.stem for p in (STATIC_DIR / "worlds").glob("*.json"))))
+            self.arena_path = gui.add_text("Arena file", initial_value="arena.json", hint="an arena .json, or a ROS map .yaml beside its image (Save writes a map_server pair); "
+                                           "TurtleBot3 world: a file, a map .yaml, or a shipped world's name to Load: " + ", ".join(sorted(p.stem for p in (STATIC_DIR / "worlds").glob("*.json"))))
             self.save = gui.add_button("Save arena", icon=viser.Icon.DEVICE_FLOPPY)
             self.load = gui.add_button("Load arena", icon=viser.Icon.FOLDER_OPEN)
             self.download_arena = gui.add_button("Download arena", icon=viser.Icon.DOWNLOAD)
