@@ -44,6 +44,7 @@ from explore_viz.errors import UserError
 from explore_viz.robots.bridge import detection_update
 from explore_viz.robots.controller import ControllerConfig, control
 from explore_viz.robots.laser import Laser, LaserConfig
+from explore_viz.robots.localization import Localizer, PoseErrors, ScanMatchConfig
 from explore_viz.robots.mapper import MapperConfig, OccupancyMapper
 from explore_viz.robots.motion import Lockstep, plan_moves
 from explore_viz.robots.odometry import Odometry
@@ -71,15 +72,24 @@ class SimConfig:
     # Optional realism, off by default (a world file's "realism" turns it on, see ``with_realism``):
     # the mapper's pose from noisy wheel odometry, (translation m/√m, rotation rad/√rad).
     odometry_noise: tuple[float, float] = (0.0, 0.0)
+    # "scan_matching": each robot's estimate (odometry corrected by registering each scan against
+    # its own map) drives its mapper, its controller and its RL cell; "" keeps the above.
+    localization: str = ""
+    scan_match: ScanMatchConfig = field(default_factory=ScanMatchConfig)
 
     def __post_init__(self) -> None:
         if not 0 < self.dt <= 0.1:
             raise ValueError(f"dt must be in (0, 0.1] s, got {self.dt}")
+        if self.localization not in ("", "scan_matching"):
+            raise ValueError(f"localization must be '' or 'scan_matching', got {self.localization!r}")
 
     def with_realism(self, realism: dict[str, Any]) -> "SimConfig":
         """This config with a world file's ``realism`` block applied (``odometry_noise``:
-        ``[translation, rotation]``, ``laser_dropout``: a share of beams); {} changes nothing."""
+        ``[translation, rotation]``, ``laser_dropout``: a share of beams, ``localization``:
+        ``"scan_matching"``); {} changes nothing."""
         out = self
+        if "localization" in realism:
+            out = dataclasses.replace(out, localization=str(realism["localization"]))
         if "odometry_noise" in realism:
             t, r = realism["odometry_noise"]
             out = dataclasses.replace(out, odometry_noise=(float(t), float(r)))
@@ -105,6 +115,10 @@ class _TurtleBotCore(BatchedExplorationEnv):
         self.mapper = OccupancyMapper(sim.mapper, N, world.size, world.cell_size,
                                       sim.laser.range_max, sim.spec.radius)
         self.odometry = Odometry(N, *sim.odometry_noise)
+        self.localizer = Localizer(sim.scan_match, N, world.size, sim.laser.beam_angles, sim.laser.mount_x,
+                                   sim.laser.range_min, sim.spec.radius, sim.mapper.robot_filter_margin
+                                   ) if sim.localization == "scan_matching" else None
+        self.pose_errors = PoseErrors(N)
         self.scans = np.full((N, sim.laser.n_beams), np.inf, dtype=np.float32)
         self.ticks = 0
         self._last_integrated = np.zeros((N, 3))
@@ -123,12 +137,24 @@ class _TurtleBotCore(BatchedExplorationEnv):
     # sensing
 
     def mapping_poses(self) -> np.ndarray:
-        """The poses each robot's mapper believes (odometry, when noisy; else the true ones)."""
+        """The poses each robot's mapper believes: its scan-matched estimate (localization on),
+        its odometry (when noisy), else the true ones."""
+        if self.localizer is not None:
+            return self.localizer.poses
         return self.odometry.poses if self.sim_config.odometry_noise != (0.0, 0.0) else self.sim.poses
 
+    def control_poses(self) -> list[tuple[float, float, float]]:
+        """The poses the controllers and RL cells go by: the estimates with localization on
+        (a bad one can drive a robot into a box), else the true ones."""
+        return self.localizer.poses.tolist() if self.localizer is not None else self.sim.pose_list()
+
     def _scan(self, force: bool = False) -> None:
-        self.scans = self.laser.scan(self.sim.poses)
+        truth = self.sim.poses
+        self.scans = self.laser.scan(truth)
+        if self.localizer is not None and not force:
+            self.localizer.correct(self.scans)
         poses = self.mapping_poses()
+        self.pose_errors.add(truth, poses, self.odometry.poses)
         moved = np.hypot(*(poses[:, :2] - self._last_integrated[:, :2]).T)
         turned = np.abs((poses[:, 2] - self._last_integrated[:, 2] + math.pi) % (2 * math.pi) - math.pi)
         c = self.sim_config
@@ -139,6 +165,8 @@ class _TurtleBotCore(BatchedExplorationEnv):
                                   c.laser.range_min, which=which, all_poses=poses)
             self._last_integrated[which] = poses[which]
             self._occupancy = None
+            if self.localizer is not None:
+                self.localizer.add_scans(which, self.scans)
 
     def occupancy(self, k: int) -> np.ndarray:
         """Robot k's occupancy grid at the RL resolution (ROS values), cached until the next scan."""
@@ -160,6 +188,9 @@ class _TurtleBotCore(BatchedExplorationEnv):
         self.sim.reset([(*cell_centre(cell, l), self.sim_config.start_yaw) for cell in cells])
         self.laser.reset(np.random.default_rng(seed))
         self.odometry.reset(self.sim.poses, np.random.default_rng(None if seed is None else [seed, 1]))
+        if self.localizer is not None:
+            self.localizer.reset(self.sim.poses)
+        self.pose_errors.reset()
         self.mapper.reset()
         self.ticks = 0
         self.contact_robot = None
@@ -248,9 +279,10 @@ class _TurtleBotCore(BatchedExplorationEnv):
         moving = ((act < N_MOVES) & ~failed).tolist()
         waiting = [bool(waits[k]) for k in range(N)]
         group_of = {k: g for g in plan.groups for k in g}
-        lockstep = {tuple(g): Lockstep(g, sim.pose_list(), goal_list) for g in plan.groups}
+        lockstep = {tuple(g): Lockstep(g, self.control_poses(), goal_list) for g in plan.groups}
         any_moving = any(moving)
-        odometry = c.odometry_noise != (0.0, 0.0)
+        localizer = self.localizer
+        odometry = c.odometry_noise != (0.0, 0.0) or localizer is not None
         self.timed_out[:] = False
         start_time = sim.time
         timeout_ticks = int(math.ceil(c.controller.timeout / c.dt))
@@ -258,7 +290,7 @@ class _TurtleBotCore(BatchedExplorationEnv):
         started = [0] * N
         while True:
             if any_moving:
-                poses = sim.pose_list()
+                poses = self.control_poses()
                 for k in range(N):
                     if not moving[k]:
                         continue
@@ -282,7 +314,9 @@ class _TurtleBotCore(BatchedExplorationEnv):
             before = sim.pose_list() if odometry else None
             sim.tick()
             if before is not None:
-                self.odometry.update(before, sim.pose_list())
+                increments = self.odometry.update(before, sim.pose_list())
+                if localizer is not None:
+                    localizer.predict(increments)
             ticks += 1
             self.ticks += 1
             if self.ticks % c.scan_every == 0:
@@ -303,7 +337,7 @@ class _TurtleBotCore(BatchedExplorationEnv):
         self.step_sim_time = sim.time - start_time
         if not c.end_on_contact:
             sim.record_touching()  # still against it at the step's end: in contact this step too
-        self.positions[0] = [metres_to_cell(p[:2], l, n) for p in sim.pose_list()]
+        self.positions[0] = [metres_to_cell(p[:2], l, n) for p in self.control_poses()]
         collided = failed.copy()
         for k, _ in sim.contacts:
             collided[k] = True
@@ -455,6 +489,22 @@ class TurtleBotEnv(ExplorationEnv):
         """agent -> the pose its mapper believes (equal to ``robot_poses`` without odometry noise)."""
         p = self.core.mapping_poses().tolist()
         return {a: (p[k][0], p[k][1], p[k][2]) for k, a in enumerate(self.possible_agents)}
+
+    @property
+    def localizes(self) -> bool:
+        """Whether robots go by a pose estimate of their own (odometry noise or scan matching)."""
+        c = self.core.sim_config
+        return c.localization != "" or c.odometry_noise != (0.0, 0.0)
+
+    @property
+    def pose_errors(self) -> dict[str, dict[str, float]]:
+        """agent -> RMS error of its estimate (``mapping_poses``) against the truth over the
+        episode's scans: ``position_m``, ``heading_deg``, and of its dead reckoning alone
+        (``odometry_position_m``, ``odometry_heading_deg``)."""
+        rms = self.core.pose_errors.rms()
+        keys = (("position_m", 0, 0), ("heading_deg", 0, 1), ("odometry_position_m", 1, 0),
+                ("odometry_heading_deg", 1, 1))
+        return {a: {key: float(rms[i, j, k]) for key, i, j in keys} for k, a in enumerate(self.possible_agents)}
 
     def occupancy(self, agent: str) -> np.ndarray:
         """The agent's occupancy grid at the RL resolution: ``int8[n, n]``, ROS values (-1

@@ -6,12 +6,15 @@ World JSON (``static/worlds/*.json``)::
     {"name": "paper", "size": 25.0, "cell_size": 0.5,
      "boxes": [{"x": 6.0, "y": 8.5, "w": 4.0, "h": 1.5, "yaw": 0.5236}, ...],
      "setups": {"1": [[1.25, 1.25], [1.25, 23.75], [23.75, 1.25], [23.75, 23.75]], ...},
-     "realism": {"odometry_noise": [0.02, 0.02], "laser_dropout": 0.05}}
+     "realism": {"odometry_noise": [0.02, 0.02], "laser_dropout": 0.05,
+                 "localization": "scan_matching"}}
 
 ``realism`` is optional and off when absent (the mapper uses the true pose, every beam returns):
 ``odometry_noise`` ``[translation, rotation]`` makes each robot's mapper use its noisy wheel
 odometry (:mod:`explore_viz.robots.odometry`); ``laser_dropout`` is the share of beams that return
-nothing.
+nothing; ``localization`` ``"scan_matching"`` makes each robot go by its odometry corrected by
+matching every scan against its own map (:mod:`explore_viz.robots.localization`): the estimate
+drives the mapper, the controller and the RL cell.
 
 ``x, y`` is a box's centre, ``w`` its extent along its own x axis, ``h`` along its y axis,
 ``yaw`` its rotation in radians, counter-clockwise (REP-103). Setup positions are ``[x, y]``
@@ -233,12 +236,13 @@ def validate_world(world: World, inflation: float = ROBOT_RADIUS, source: str | 
 
 def _realism(r: object, source: str) -> dict[str, Any]:
     """The optional ``realism`` block, checked: ``odometry_noise`` two numbers >= 0,
-    ``laser_dropout`` a number in [0, 1)."""
+    ``laser_dropout`` a number in [0, 1), ``localization`` ``"scan_matching"``."""
     if not isinstance(r, dict):
         raise UserError(f"{source}: 'realism' must be an object")
-    unknown = set(r) - {"odometry_noise", "laser_dropout"}
+    unknown = set(r) - {"odometry_noise", "laser_dropout", "localization"}
     if unknown:
-        raise UserError(f"{source}: unknown realism key(s) {sorted(unknown)} (odometry_noise, laser_dropout)")
+        raise UserError(f"{source}: unknown realism key(s) {sorted(unknown)} "
+                        "(odometry_noise, laser_dropout, localization)")
     out: dict[str, Any] = {}
     if "odometry_noise" in r:
         v = r["odometry_noise"]
@@ -251,6 +255,10 @@ def _realism(r: object, source: str) -> dict[str, Any]:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v < 1:
             raise UserError(f"{source}: realism 'laser_dropout' must be a number in [0, 1), got {v!r}")
         out["laser_dropout"] = float(v)
+    if "localization" in r:
+        if r["localization"] != "scan_matching":
+            raise UserError(f"{source}: realism 'localization' must be \"scan_matching\", got {r['localization']!r}")
+        out["localization"] = "scan_matching"
     return out
 
 

@@ -1,0 +1,369 @@
+"""Scan-matching localization per robot: noisy wheel odometry corrected at every scan.
+
+Off by default; a world file turns it on with ``"realism": {"localization": "scan_matching"}``
+(with ``odometry_noise`` it is the middle the paper's Gazebo runs live in: a pose estimate that
+drifts with the wheels and is pulled back by the laser). Each robot's estimate moves with its
+measured odometry increments (:class:`explore_viz.robots.odometry.Odometry`) every tick; at every
+scan taken after it moved, the scan is registered against the robot's own map and the estimate
+replaced by the registered pose. No loop closure (slam_toolbox without it).
+
+The map a scan is matched against is a likelihood field built from the robot's own integrated
+scans (the same scans, at the same estimated poses, as its occupancy grid): the value of a cell
+is ``exp(-d² / 2σ²)`` with ``d`` the distance from the cell centre to the nearest hit point
+(Thrun's likelihood field; Cartographer's and Hector SLAM's smoothed probability grid). It is
+kept at 2.5 cm, finer than the 0.1 m occupancy grid, so that the grid's cells do not quantize the
+pose. Registration is Gauss-Newton on the field (bilinear interpolation, as Hector SLAM does),
+coarse (σ 0.2 m on a 0.1 m field, a basin of some 0.4 m) then fine (σ 5 cm), with a weak prior
+towards the odometry so that directions the scan cannot see (a corridor's axis) stay at odometry.
+A scan with too few beams near mapped surfaces (a featureless room) leaves the odometry as it is.
+Chosen over KISS-ICP, small_gicp and a scipy KD-tree ICP by measurement (docs/localization.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+
+@dataclass(frozen=True)
+class ScanMatchConfig:
+    fine_resolution: float = 0.025  # m per cell of the fine likelihood field
+    fine_sigma: float = 0.05  # m
+    coarse_resolution: float = 0.1  # m
+    coarse_sigma: float = 0.15  # m
+    iterations: int = 8  # Gauss-Newton iterations per level
+    min_points: int = 20  # beams near mapped surfaces a match needs (else: odometry)
+    max_gap: float = 0.3  # m: neighbouring hits closer than this are taken to lie on one surface
+    trim: int = 3  # hits at either end of a surface that a match leaves out (see scan_surface)
+    prior: float = 50.0  # pull towards odometry, per m² / rad² (a beam on a fine-field slope weighs ~150)
+
+    def __post_init__(self) -> None:
+        if min(self.fine_resolution, self.fine_sigma, self.coarse_resolution, self.coarse_sigma) <= 0:
+            raise ValueError("scan matching needs positive resolutions and sigmas")
+        if self.iterations < 1 or self.min_points < 1 or self.prior < 0:
+            raise ValueError("scan matching needs iterations >= 1, min_points >= 1 and prior >= 0")
+
+
+@numba.njit(cache=True, nogil=True)
+def splat_scan(field: np.ndarray, res: float, sigma: float, xs: np.ndarray, ys: np.ndarray,
+               joined: np.ndarray) -> None:
+    """``field[y, x] = max(field, exp(-d²/2σ²))`` within 3σ of a scan's surface: ``d`` is the
+    distance to hit ``i``, or to the segment from hit ``i`` to hit ``i + 1`` where
+    ``joined[i]`` (neighbouring beams on one surface; points alone would leave ripples along
+    a wall that hold a sliding estimate back). Coordinates: metres from the field's corner."""
+    H, W = field.shape
+    pad = 3.0 * sigma
+    inv2s2 = 1.0 / (2.0 * sigma * sigma)
+    n = xs.shape[0]
+    for i in range(n):
+        ax, ay = xs[i], ys[i]
+        j = i + 1 if i + 1 < n else 0
+        bx, by = (xs[j], ys[j]) if joined[i] else (ax, ay)
+        ex, ey = bx - ax, by - ay
+        ee = ex * ex + ey * ey
+        x0 = max(int(math.floor((min(ax, bx) - pad) / res)), 0)
+        x1 = min(int(math.floor((max(ax, bx) + pad) / res)), W - 1)
+        y0 = max(int(math.floor((min(ay, by) - pad) / res)), 0)
+        y1 = min(int(math.floor((max(ay, by) + pad) / res)), H - 1)
+        for iy in range(y0, y1 + 1):
+            cy = (iy + 0.5) * res
+            for ix in range(x0, x1 + 1):
+                cx = (ix + 0.5) * res
+                t = 0.0
+                if ee > 0.0:
+                    t = min(max(((cx - ax) * ex + (cy - ay) * ey) / ee, 0.0), 1.0)
+                dx = cx - ax - t * ex
+                dy = cy - ay - t * ey
+                d2 = dx * dx + dy * dy
+                if d2 > pad * pad:
+                    continue
+                v = math.exp(-d2 * inv2s2)
+                if v > field[iy, ix]:
+                    field[iy, ix] = v
+
+
+@numba.njit(cache=True, nogil=True)
+def _sample(field: np.ndarray, res: float, x: float, y: float) -> tuple[float, float, float]:
+    """Bilinear value and gradient (per metre) of the field at ``(x, y)`` (metres from its
+    corner); 0 outside."""
+    H, W = field.shape
+    gx = x / res - 0.5
+    gy = y / res - 0.5
+    ix = int(math.floor(gx))
+    iy = int(math.floor(gy))
+    if ix < 0 or iy < 0 or ix + 1 >= W or iy + 1 >= H:
+        return 0.0, 0.0, 0.0
+    fx = gx - ix
+    fy = gy - iy
+    v00 = field[iy, ix]
+    v10 = field[iy, ix + 1]
+    v01 = field[iy + 1, ix]
+    v11 = field[iy + 1, ix + 1]
+    v = (v00 * (1 - fx) + v10 * fx) * (1 - fy) + (v01 * (1 - fx) + v11 * fx) * fy
+    dvx = ((v10 - v00) * (1 - fy) + (v11 - v01) * fy) / res
+    dvy = ((v01 - v00) * (1 - fx) + (v11 - v10) * fx) / res
+    return v, dvx, dvy
+
+
+@numba.njit(cache=True, nogil=True)
+def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, pose: np.ndarray,
+                  prior_pose: np.ndarray, prior: float, iterations: int) -> int:
+    """Refine ``pose`` (in place) to maximize the field under the points ``(px, py)`` (robot
+    frame); returns how many points lay on the field's support at the end."""
+    n_on = 0
+    for _ in range(iterations):
+        c = math.cos(pose[2])
+        s = math.sin(pose[2])
+        H = np.zeros((3, 3))
+        g = np.zeros(3)
+        n_on = 0
+        for i in range(px.shape[0]):
+            wx = pose[0] + c * px[i] - s * py[i]
+            wy = pose[1] + s * px[i] + c * py[i]
+            v, dvx, dvy = _sample(field, res, wx, wy)
+            if v <= 1e-3 and dvx == 0.0 and dvy == 0.0:
+                continue
+            if v > 0.1:
+                n_on += 1
+            # d(world point)/d(theta)
+            jt = dvx * (-s * px[i] - c * py[i]) + dvy * (c * px[i] - s * py[i])
+            J0, J1, J2 = dvx, dvy, jt
+            r = 1.0 - v
+            H[0, 0] += J0 * J0
+            H[0, 1] += J0 * J1
+            H[0, 2] += J0 * J2
+            H[1, 1] += J1 * J1
+            H[1, 2] += J1 * J2
+            H[2, 2] += J2 * J2
+            g[0] += J0 * r
+            g[1] += J1 * r
+            g[2] += J2 * r
+        # weak prior towards odometry: keeps unconstrained directions where odometry put them
+        for k in range(3):
+            H[k, k] += prior
+            d = prior_pose[k] - pose[k]
+            if k == 2:
+                d = (d + math.pi) % (2 * math.pi) - math.pi
+            g[k] += prior * d
+        H[1, 0] = H[0, 1]
+        H[2, 0] = H[0, 2]
+        H[2, 1] = H[1, 2]
+        step = np.linalg.solve(H, g)
+        pose[0] += step[0]
+        pose[1] += step[1]
+        pose[2] += step[2]
+        if abs(step[0]) < 1e-5 and abs(step[1]) < 1e-5 and abs(step[2]) < 1e-5:
+            break
+    return n_on
+
+
+@numba.njit(cache=True, nogil=True)
+def match_scan(coarse: np.ndarray, coarse_res: float, fine: np.ndarray, fine_res: float,
+               px: np.ndarray, py: np.ndarray, pose: np.ndarray, prior: float, iterations: int,
+               min_points: int) -> bool:
+    """Register the points (robot frame) against the two fields, starting from ``pose`` (the
+    odometry prediction), coarse then fine; ``pose`` becomes the match, or stays where it was
+    when too few points lie near mapped surfaces. True when matched."""
+    guess = pose.copy()
+    trial = pose.copy()
+    _gauss_newton(coarse, coarse_res, px, py, trial, guess, prior, max(iterations // 2, 1))
+    n_on = _gauss_newton(fine, fine_res, px, py, trial, guess, prior, iterations)
+    if n_on < min_points:
+        return False
+    pose[0] = trial[0]
+    pose[1] = trial[1]
+    pose[2] = (trial[2] + math.pi) % (2 * math.pi) - math.pi
+    return True
+
+
+class ScanMatcher:
+    """Pose estimates ``float64[R, 3]`` of R robots, each with its own likelihood fields over a
+    ``size × size`` m arena and a margin around it (the walls stand on its edges)."""
+
+    MARGIN = 1.0  # m of field beyond each edge of the arena
+
+    def __init__(self, config: ScanMatchConfig, n_robots: int, size: float) -> None:
+        self.config = config
+        c = config
+        nf = int(math.ceil((size + 2 * self.MARGIN) / c.fine_resolution))
+        nc = int(math.ceil((size + 2 * self.MARGIN) / c.coarse_resolution))
+        self.fine = np.zeros((n_robots, nf, nf), dtype=np.float32)
+        self.coarse = np.zeros((n_robots, nc, nc), dtype=np.float32)
+        self.poses = np.zeros((n_robots, 3))
+        self.matched = np.zeros(n_robots, dtype=np.int64)  # scans registered, per robot
+        self.unmatched = np.zeros(n_robots, dtype=np.int64)  # scans left at odometry
+
+    def reset(self, poses: np.ndarray) -> None:
+        self.poses = np.array(poses, dtype=np.float64)
+        self.fine[:] = 0.0
+        self.coarse[:] = 0.0
+        self.matched[:] = 0
+        self.unmatched[:] = 0
+
+    def predict(self, ds: np.ndarray, dth: np.ndarray, moved: np.ndarray) -> None:
+        """Move each estimate by its measured odometry increment (the odometry's own rule)."""
+        p = self.poses
+        mid = p[:, 2] + dth / 2
+        p[:, 0] += np.where(moved, ds * np.cos(mid), 0.0)
+        p[:, 1] += np.where(moved, ds * np.sin(mid), 0.0)
+        p[:, 2] = (p[:, 2] + np.where(moved, dth, 0.0) + math.pi) % (2 * math.pi) - math.pi
+
+    def correct(self, which: np.ndarray, points: list[tuple[np.ndarray, np.ndarray]]) -> None:
+        """Register robot ``which[i]``'s scan points (robot frame, ``points[i] = (px, py)``)."""
+        c = self.config
+        for k, (px, py) in zip(which.tolist(), points):
+            pose = self.poses[k].copy()
+            pose[:2] += self.MARGIN  # field coordinates
+            ok = match_scan(self.coarse[k], c.coarse_resolution, self.fine[k], c.fine_resolution,
+                            px, py, pose, c.prior, c.iterations, c.min_points)
+            if ok:
+                pose[:2] -= self.MARGIN
+                self.poses[k] = pose
+                self.matched[k] += 1
+            else:
+                self.unmatched[k] += 1
+
+    def add_hits(self, k: int, xs: np.ndarray, ys: np.ndarray, joined: np.ndarray) -> None:
+        """Add a scan's hit points (world frame, from the estimated pose, in beam order;
+        ``joined[i]``: point i and the next lie on one surface) to robot k's fields."""
+        c = self.config
+        xs, ys = xs + self.MARGIN, ys + self.MARGIN
+        splat_scan(self.fine[k], c.fine_resolution, c.fine_sigma, xs, ys, joined)
+        splat_scan(self.coarse[k], c.coarse_resolution, c.coarse_sigma, xs, ys, joined)
+
+
+@numba.njit(cache=True, nogil=True)
+def scan_surface(ranges: np.ndarray, angles: np.ndarray, mount_x: float, range_min: float,
+                 pose: np.ndarray, others: np.ndarray, other_radius: float, max_gap: float, trim: int
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A scan's hit points in the robot frame (laser ``mount_x`` ahead of the base): finite
+    ranges >= ``range_min`` not ending within ``other_radius`` of another robot (``others[M, 2]``,
+    world frame, seen from ``pose``; the mapper drops those too). Returns ``(px, py, joined,
+    inner)``: ``joined[i]``, hit i and the next (cyclically) come from neighbouring beams within
+    ``max_gap`` of each other, so a surface runs between them; ``inner[i]``, hit i lies at least
+    ``trim`` places from either end of its run of joined hits. A run's ends are where a surface
+    leaves the laser's range or goes behind something: the part that the last step brought into
+    view lies there, beyond the mapped surface, and would pull a moving estimate back (it would
+    stick along walls), so matches use the inner hits only."""
+    B = ranges.shape[0]
+    px = np.empty(B)
+    py = np.empty(B)
+    beam = np.empty(B, dtype=np.int64)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    n = 0
+    r2 = other_radius * other_radius
+    for b in range(B):
+        r = ranges[b]
+        if not (math.isfinite(r) and r >= range_min):
+            continue
+        x = mount_x + r * math.cos(angles[b])
+        y = r * math.sin(angles[b])
+        wx, wy = pose[0] + c * x - s * y, pose[1] + s * x + c * y
+        near = False
+        for m in range(others.shape[0]):
+            dx, dy = wx - others[m, 0], wy - others[m, 1]
+            if dx * dx + dy * dy < r2:
+                near = True
+        if near:
+            continue
+        px[n], py[n], beam[n] = x, y, b
+        n += 1
+    joined = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        j = i + 1 if i + 1 < n else 0
+        if n > 1 and (beam[j] - beam[i]) % B == 1 and math.hypot(px[j] - px[i], py[j] - py[i]) <= max_gap:
+            joined[i] = True
+    inner = np.zeros(n, dtype=np.bool_)
+    i = 0
+    while i < n:  # runs, the last one not wrapped round
+        k = i
+        while k < n - 1 and joined[k]:
+            k += 1
+        for m in range(i + trim, k - trim + 1):
+            inner[m] = True
+        i = k + 1
+    return px[:n], py[:n], joined, inner
+
+
+class Localizer:
+    """The environment's side of scan matching for R robots: estimates moved by odometry
+    increments every tick, corrected at each scan of a robot that moved since its last one, and
+    the scans the mapper integrates added to the robot's fields (from the corrected pose)."""
+
+    def __init__(self, config: ScanMatchConfig, n_robots: int, size: float, angles: np.ndarray,
+                 mount_x: float, range_min: float, robot_radius: float, filter_margin: float) -> None:
+        self.matcher = ScanMatcher(config, n_robots, size)
+        self.angles = np.asarray(angles, dtype=np.float64)
+        self.mount_x, self.range_min = mount_x, range_min
+        self.other_robot = robot_radius + filter_margin  # hits this close to another robot: ignored
+        self.max_gap, self.trim = config.max_gap, config.trim
+        self.moved = np.zeros(n_robots, dtype=bool)
+
+    @property
+    def poses(self) -> np.ndarray:
+        return self.matcher.poses
+
+    def reset(self, poses: np.ndarray) -> None:
+        self.matcher.reset(poses)
+        self.moved[:] = False
+
+    def predict(self, increments: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> None:
+        if increments is not None:
+            self.matcher.predict(*increments)
+            self.moved |= increments[2]
+
+    def _surface(self, k: int, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        poses = self.matcher.poses
+        others = np.ascontiguousarray(np.delete(poses, k, axis=0)[:, :2])
+        return scan_surface(ranges, self.angles, self.mount_x, self.range_min, poses[k], others,
+                            self.other_robot, self.max_gap, self.trim)
+
+    def correct(self, scans: np.ndarray) -> None:
+        """Register the scans of the robots that moved since their last registration."""
+        which = np.flatnonzero(self.moved)
+        if not len(which):
+            return
+        pts = []
+        for k in which.tolist():
+            px, py, _, inner = self._surface(k, scans[k])
+            pts.append((px[inner], py[inner]))
+        self.matcher.correct(which, pts)
+        self.moved[which] = False
+
+    def add_scans(self, which: np.ndarray, scans: np.ndarray) -> None:
+        """Add robots ``which``'s scans to their fields, from their (corrected) estimates."""
+        poses = self.matcher.poses
+        for k in np.asarray(which).tolist():
+            p = poses[k]
+            px, py, joined, _ = self._surface(k, scans[k])
+            c, s = math.cos(p[2]), math.sin(p[2])
+            self.matcher.add_hits(k, p[0] + c * px - s * py, p[1] + s * px + c * py, joined)
+
+
+class PoseErrors:
+    """Squared pose errors of R robots' estimates and of their dead reckoning, summed over the
+    samples taken (one per scan): RMS position (m) and heading (deg) per robot."""
+
+    def __init__(self, n_robots: int) -> None:
+        self.sums = np.zeros((2, 2, n_robots))  # [estimate | dead reckoning, position | heading]
+        self.count = 0
+
+    def reset(self) -> None:
+        self.sums[:] = 0.0
+        self.count = 0
+
+    def add(self, truth: np.ndarray, estimate: np.ndarray, dead_reckoning: np.ndarray) -> None:
+        for i, p in enumerate((estimate, dead_reckoning)):
+            d = p - truth
+            self.sums[i, 0] += d[:, 0] ** 2 + d[:, 1] ** 2
+            self.sums[i, 1] += ((d[:, 2] + math.pi) % (2 * math.pi) - math.pi) ** 2
+        self.count += 1
+
+    def rms(self) -> np.ndarray:
+        """``[2, 2, R]``: RMS of [estimate | dead reckoning] x [position m | heading deg]."""
+        out = np.sqrt(self.sums / max(self.count, 1))
+        out[:, 1] = np.degrees(out[:, 1])
+        return out
