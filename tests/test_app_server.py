@@ -302,7 +302,7 @@ def test_turtlebot_world_boxes(tmp_path: Path) -> None:
 def test_world_dropdown_lists_shipped_worlds(app) -> None:
     """The World dropdown offers the grid and every shipped TurtleBot3 world, and shows the
     one chosen."""
-    assert list(app.panels.world.options) == ["grid", "turtlebot", "turtlebot:paper-noisy", "turtlebot:rooms",
+    assert list(app.panels.world.options) == ["grid", "turtlebot", "turtlebot:paper-noisy", "turtlebot:paper-slam", "turtlebot:rooms",
                                               "turtlebot:warehouse"]
     app.session.set_world("turtlebot:rooms")
     app.panels.sync_inputs(app.session.snapshot())

@@ -148,7 +148,7 @@ def test_shipped_worlds_have_four_setups() -> None:
     for name in names:
         w = load_world(name)  # validates: connected free space, starts on free cells
         assert sorted(w.setups) == [1, 2, 3, 4] and all(len(v) == 4 for v in w.setups.values())
-        assert w.grid_size == 50 and bool(w.realism) == name.endswith("-noisy")
+        assert w.grid_size == 50 and bool(w.realism) == name.endswith(("-noisy", "-slam"))
 
 
 # ---------------------------------------------------------------------------------------------

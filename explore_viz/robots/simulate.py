@@ -230,7 +230,20 @@ def simulate(args: SimulateArgs, progress: bool = True,
         "starts_m": [list(p) for p in world.setups[setup]],
         "final_poses": {a: [round(v, 4) for v in p] for a, p in env.robot_poses.items()},
     }
+    if env.localizes:
+        metrics["localization"] = localization_metrics(env)
     return SimulateResult(metrics=metrics, env=env)
+
+
+def localization_metrics(env: TurtleBotEnv) -> dict[str, Any]:
+    """RMS pose error over the run (every scan, all robots pooled; and per robot) of the robots'
+    estimates and of their dead reckoning alone."""
+    per = env.pose_errors
+    pooled = {key: round(float(np.sqrt(np.mean([e[key] ** 2 for e in per.values()]))), 4)
+              for key in next(iter(per.values()))}
+    return {"mode": env.sim_config.with_realism(env.world.realism).localization or "dead_reckoning",
+            **{f"rms_{k}": v for k, v in pooled.items()},
+            "per_robot": {a: {k: round(v, 4) for k, v in e.items()} for a, e in per.items()}}
 
 
 def format_table6(m: dict[str, Any]) -> str:
@@ -242,6 +255,11 @@ def format_table6(m: dict[str, Any]) -> str:
     for key, v in m["jaccard"].items():
         i, j = key.split("_")[1:]
         lines.append(f"  J(i{i},i{j})     {v:.3f}")
+    loc = m.get("localization")
+    if loc:
+        lines.append(f"  pose error ({loc['mode']}): RMS {100 * loc['rms_position_m']:.1f} cm, "
+                     f"{loc['rms_heading_deg']:.2f} deg (dead reckoning alone {100 * loc['rms_odometry_position_m']:.1f} cm, "
+                     f"{loc['rms_odometry_heading_deg']:.2f} deg)")
     first = m.get("at_first_contact")
     if m.get("continued_after_collision"):
         lines.append(f"  went on after collisions: {m['contacts']} robot contacts; " + (

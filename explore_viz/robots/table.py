@@ -102,6 +102,10 @@ def summarize_cell(runs: list[dict[str, Any]]) -> dict[str, Any]:
     out["steps"] = _mean_std([r["steps"] for r in runs])
     out["collisions"] = sum(r["first_contact_step"] is not None for r in runs)
     out["reached_target"] = sum(r["outcome"] == "coverage_target" for r in runs)
+    if runs and runs[0].get("localization"):
+        out["pose_error_cm"] = _mean_std([100 * r["localization"]["rms_position_m"] for r in runs])
+        out["heading_error_deg"] = _mean_std([r["localization"]["rms_heading_deg"] for r in runs])
+        out["map_correctness"] = _mean_std([r["map_correctness"] for r in runs])
     if runs and runs[0]["continued_after_collision"]:
         out["coverage_at_first_contact"] = _mean_std(
             [(r["at_first_contact"] or r)["map_coverage"] for r in runs])
@@ -122,7 +126,7 @@ def format_table(summary: dict[str, Any]) -> str:
     lines: list[str] = []
     for setup in summary["setups"]:
         cells = [summary["cells"][f"{label}/setup{setup}"] for label in labels]
-        paper = [PAPER_TABLE6.get(setup, {}).get(c) if world == "paper" and c is not None else None
+        paper = [PAPER_TABLE6.get(setup, {}).get(c) if world.startswith("paper") and c is not None else None
                  for c in cases]
         heads = [f"{label}" + (f" (SC {c})" if c is not None else "") for label, c in zip(labels, cases)]
         lines += [f"**Setup {setup}** — ours (paper)", "",
@@ -143,6 +147,10 @@ def format_table(summary: dict[str, Any]) -> str:
         lines.append("| runs ended by collision | " + " | ".join(
             f"{c['collisions']}/{c['episodes']}" for c in cells) + " |")
         lines.append("| RL steps | " + " | ".join(_fmt(c["steps"], c["episodes"], 1.0, 0) for c in cells) + " |")
+        if "pose_error_cm" in cells[0]:  # robots going by their own pose estimate
+            lines.append("| RMS pose error (cm) | " + " | ".join(_fmt(c["pose_error_cm"], c["episodes"], 1.0, 1) for c in cells) + " |")
+            lines.append("| RMS heading error (°) | " + " | ".join(_fmt(c["heading_error_deg"], c["episodes"], 1.0, 2) for c in cells) + " |")
+            lines.append("| known cells right (%) | " + " | ".join(_fmt(c["map_correctness"], c["episodes"], 100.0, 1) for c in cells) + " |")
         if cont:
             lines.append("| Map coverage (%), going on after collisions | " + " | ".join(
                 _fmt(c["map_coverage"], c["episodes"], 100.0, 1) for c in cells) + " |")
