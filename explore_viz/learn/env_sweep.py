@@ -17,6 +17,7 @@ from explore_viz.env import EnvConfig, metrics
 from explore_viz.env.config import parse_env_overrides
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn.env_resolution import with_env as with_env  # re-exported: its old home
 
 SWEEP_METRICS = ("n_steps_mean", "n_steps_std", "robustness", "final_coverage_mean", "d_shared_mean")
 
@@ -27,14 +28,6 @@ def split_env_items(items: Sequence[str]) -> tuple[dict[str, Any], dict[str, lis
     fixed = {k: v[0] for k, v in parsed.items() if len(v) == 1}
     swept = {k: v for k, v in parsed.items() if len(v) > 1}
     return fixed, swept
-
-
-def with_env(config: EnvConfig, changes: dict[str, Any]) -> EnvConfig:
-    """``config`` with ``changes``; an out-of-range value is a one-line UserError naming it."""
-    try:
-        return config.replace(**changes)
-    except (TypeError, ValueError) as e:
-        raise UserError(f"--env {', '.join(f'{k}={v}' for k, v in changes.items())}: {e}") from None
 
 
 def sweep_env(policies: Sequence[str], config: EnvConfig, swept: dict[str, list[Any]], tasks: Sequence[Any],

@@ -23,6 +23,8 @@ from explore_viz.fileio import atomic_write_text, check_writable_output
 from explore_viz.learn.episodes import (EVAL_BLOCK, EVAL_SEED_OFFSET, VALIDATION_SEED, Task, block_seed, check_tasks,
                                         eval_seed, evaluate_policy, make_tasks, mean_episode_return, run_block,
                                         run_episodes)
+from explore_viz.learn.env_resolution import Comparison, resolve
+from explore_viz.learn.env_sweep import split_env_items
 from explore_viz.learn.paper import markdown_table
 from explore_viz.learn.pareto import format_pareto_table, pareto_baseline_specs, write_pareto
 from explore_viz.learn.results import nan_to_none, save_results
@@ -75,9 +77,12 @@ def format_table(rows: dict[str, dict[str, float]]) -> str:
 
 
 def write_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
-                  results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]]) -> None:
+                  results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]],
+                  policies: dict[str, dict[str, Any]] | None = None, header: Sequence[str] = ()) -> None:
+    """results.json, curves.npz, episodes.csv, results.md, plots; ``policies``: each result's
+    environment record (:meth:`Comparison.record`), ``header``: the lines above results.md's table."""
     try:
-        save_results(out, config, args_dict, results, summaries)
+        save_results(out, config, args_dict, results, summaries, policies=policies)
         tmp = out / ".episodes.csv.tmp"
         with open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)
@@ -88,7 +93,8 @@ def write_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
                     w.writerow([name, j, r.seed, r.arena or "", int(r.reached), "" if r.n_steps is None else r.n_steps,
                                 r.steps_run, f"{r.final_coverage:.4f}", f"{r.jaccard:.4f}", r.d_shared])
         os.replace(tmp, out / "episodes.csv")
-        atomic_write_text(out / "results.md", markdown_table(summaries))  # with the paper's Table 5 rows
+        lead = "".join(f"{line}  \n" for line in header) + ("\n" if header else "")
+        atomic_write_text(out / "results.md", lead + markdown_table(summaries))  # with the paper's Table 5 rows
         plot_results(out, config, results)
     except OSError as e:
         raise UserError(f"--out {out}: cannot write ({e.strerror or e})") from None
@@ -142,32 +148,27 @@ def evaluate_pareto_baselines(config: EnvConfig, tasks: Sequence[Task],
             for specs in pareto_baseline_specs().values() for spec in specs}
 
 
-def resolve_config(args: EvaluateArgs) -> EnvConfig:
-    from explore_viz.learn.policy import is_baseline, read_policy_meta
-
-    folders = [p for p in args.policy if not is_baseline(p)]
-    if folders:
-        meta = read_policy_meta(folders[0])
-        try:
-            base = EnvConfig.from_dict(meta.get("env_config", {})) if meta.get("env_config") else EnvConfig(
-                grid_size=int(meta["grid_size"]), n_agents=int(meta["n_agents"]))
-        except (TypeError, ValueError) as e:
-            raise UserError(f"policy {folders[0]}: bad env_config in policy.json ({e})") from None
-        if args.grid_size is not None and args.grid_size != base.grid_size:
-            raise UserError(f"--grid-size {args.grid_size} does not match policy {folders[0]} ({base.grid_size})")
-        if args.agents is not None and args.agents != base.n_agents:
-            raise UserError(f"--agents {args.agents} does not match policy {folders[0]} ({base.n_agents})")
-    else:
-        base = EnvConfig(grid_size=args.grid_size or 50, n_agents=args.agents or 4)
-    # Evaluation arenas stay the test (or validation) arenas whatever a policy trained on: its
-    # training generator (e.g. "mix") is not inherited; --env arena_generator=... still sets one.
-    changes: dict[str, Any] = {"max_steps": args.max_steps, "arena_generator": EnvConfig().arena_generator}
+def resolve_comparison(args: EvaluateArgs) -> Comparison:
+    """The one environment every policy runs in (:mod:`explore_viz.learn.env_resolution`): the
+    folders' agreed condition, ``--env`` (a single value settles a disagreement; a swept field is
+    set value by value), evaluation ``max_steps`` and arenas, ``--case`` for every policy if given."""
+    fixed, swept = split_env_items(args.env) if args.env else ({}, {})
+    command: dict[str, Any] = {"max_steps": args.max_steps}
     if args.case is not None:
-        changes["study_case"] = args.case
-    try:
-        return base.replace(**changes)
-    except ValueError as e:
-        raise UserError(str(e)) from None
+        command["study_case"] = args.case
+    baseline = {"grid_size": args.grid_size or 50, "n_agents": args.agents or 4}
+    comparison = resolve(args.policy, settled=fixed, swept=swept, command=command, baseline=baseline)
+    if comparison.trained:
+        first = next(iter(comparison.trained))
+        for flag, value, name in (("--grid-size", args.grid_size, "grid_size"), ("--agents", args.agents, "n_agents")):
+            if value is not None and value != getattr(comparison.config, name):
+                raise UserError(f"{flag} {value} does not match policy {first} ({getattr(comparison.config, name)})")
+    return comparison
+
+
+def resolve_config(args: EvaluateArgs) -> EnvConfig:
+    """The comparison's environment (:func:`resolve_comparison`), ``--env`` included."""
+    return resolve_comparison(args).config
 
 
 def run_evaluate(args: EvaluateArgs) -> int:
@@ -177,13 +178,9 @@ def run_evaluate(args: EvaluateArgs) -> int:
         raise UserError("--workers and --num-envs must be positive")
     if args.address is not None and not args.ray:
         raise UserError("--address needs --ray")
-    config = resolve_config(args)
-    swept: dict[str, list[Any]] = {}
-    if args.env:
-        from explore_viz.learn.env_sweep import split_env_items, with_env
-
-        fixed, swept = split_env_items(args.env)
-        config = with_env(config, fixed)
+    comparison = resolve_comparison(args)
+    config = comparison.config
+    swept = split_env_items(args.env)[1] if args.env else {}
     tasks = make_tasks(args.episodes, args.seed, args.arenas)
     check_tasks(tasks, config)
     if args.out is not None:  # before the first episode: a bad --out must not cost the run
@@ -193,46 +190,58 @@ def run_evaluate(args: EvaluateArgs) -> int:
 
         ray_cluster.connect(args.address, num_cpus=args.workers if args.workers > 1 else None)
     if swept:
-        return run_env_sweep(args, config, tasks, swept)
+        return run_env_sweep(args, config, tasks, swept, comparison)
     results: dict[str, list[metrics.EpisodeResult]] = {}
     summaries: dict[str, dict[str, float]] = {}
+    spec_of: dict[str, str] = {}
     t0 = time.perf_counter()
     for spec in args.policy:
         key = spec if spec not in results else f"{spec}#{len(results)}"
-        rs = evaluate_policy(spec, config, tasks, seed=args.seed, workers=args.workers,
+        spec_of[key] = spec
+        rs = evaluate_policy(spec, comparison.environments[spec], tasks, seed=args.seed, workers=args.workers,
                              deterministic=args.deterministic, use_ray=args.ray)
         results[key] = rs
         summaries[key] = metrics.summarize(rs)
     print(f"{len(tasks)} test arenas ({'files ' + str(args.arenas) if args.arenas else 'seeds from ' + str(eval_seed(args.seed, 0))}), "
           f"max_steps {config.max_steps}, {time.perf_counter() - t0:.1f} s")
+    print("\n".join(comparison.header()))
     print(format_table(summaries))
     curve = evaluate_pareto_baselines(config, tasks, args) if args.pareto_baselines else {}
     print(format_pareto_table({**curve, **summaries}))
     if args.out is not None:
         args_dict = {k: (str(v) if isinstance(v, Path) else v) for k, v in asdict(args).items()}
-        write_outputs(Path(args.out), config, args_dict, results, summaries)
+        write_outputs(Path(args.out), config, args_dict, results, summaries,
+                      {key: comparison.record(spec) for key, spec in spec_of.items()}, comparison.header())
         write_pareto(Path(args.out), summaries, curve)
         print(f"wrote {Path(args.out) / 'results.json'}, curves.npz, results.md, episodes.csv, steps.png, coverage.png, "
               "pareto.png, pareto.csv")
     return 0
 
 
-def run_env_sweep(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], swept: dict[str, list[Any]]) -> int:
-    """Every policy at every value of the swept EnvConfig fields, on the same test arenas."""
+def run_env_sweep(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], swept: dict[str, list[Any]],
+                  comparison: Comparison | None = None) -> int:
+    """Every policy at every value of the swept EnvConfig fields, on the same test arenas (each
+    with its own rewards, ``comparison``)."""
     from explore_viz.learn import env_sweep
 
     def evaluate(spec: str, cfg: EnvConfig, ts: Sequence[Task]) -> list[metrics.EpisodeResult]:
         changed = ", ".join(f"{k}={getattr(cfg, k)}" for k in swept)
+        if comparison is not None:  # its own study case and rewards, the swept value
+            cfg = comparison.environments[spec].replace(**{k: getattr(cfg, k) for k in swept})
         return evaluate_policy(spec, cfg, ts, seed=args.seed, num_envs=args.num_envs, workers=args.workers,
                                deterministic=args.deterministic, desc=f"{Path(spec).name} {changed}")
 
     sweep = env_sweep.sweep_env(args.policy, config, swept, tasks, evaluate)
     print(f"{len(tasks)} test arenas, seed {args.seed}, max_steps {config.max_steps}")
+    if comparison is not None:
+        print("\n".join(comparison.header()))
     print(env_sweep.format_sweep(sweep))
     if args.out is not None:
         env_sweep.write_sweep(Path(args.out), sweep, {"episodes": len(tasks), "seed": args.seed,
                                                       "max_steps": config.max_steps, "policies": list(args.policy),
-                                                      "env_config": config.to_dict()})
+                                                      "env_config": config.to_dict(),
+                                                      **({"environments": {s: comparison.record(s) for s in args.policy}}
+                                                         if comparison is not None else {})})
         print(f"wrote {Path(args.out) / 'env_sweep.png'}, env_sweep.json")
     return 0
 
