@@ -126,3 +126,26 @@ def test_running_note_of_a_loaded_policy_against_the_sessions_environment() -> N
     assert running_note(meta, SMALL) == "trained with comm_loss 0.2, running at 0"
     assert running_note(meta, SMALL.replace(comm_loss=0.2, study_case=3, max_steps=999)) == ""
     assert running_note(None, SMALL) == "" and running_note({}, SMALL) == ""
+
+
+def test_simulate_table_resolves_one_environment_and_names_who_runs_outside(tmp_path, capsys) -> None:
+    from explore_viz.robots.world import load_world
+
+    world = tmp_path / "paper.json"
+    world.write_text(json.dumps(load_world("paper").to_dict()))
+    plain = _folder(tmp_path / "plain", EnvConfig(study_case=1))
+    lossy = _folder(tmp_path / "lossy", EnvConfig(comm_loss=0.2, study_case=2))
+    argv = ["simulate", "--setup", "1", "--policy", plain, lossy, "frontier", "--world", str(world),
+            "--max-steps", "2", "--workers", "1", "--out", str(tmp_path / "table")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"comm_loss ({plain} 0, {lossy} 0.2)" in err
+    assert not (tmp_path / "table").exists()  # refused before --out was made
+    assert main([*argv, "--env", "comm_loss=0"]) == 0
+    md = (tmp_path / "table" / "table6.md").read_text()
+    assert f"! {lossy} runs outside its training condition: trained with comm_loss 0.2, running at 0" in md
+    summary = json.loads((tmp_path / "table" / "table6.json").read_text())
+    assert summary["study_cases"] == [1, 2, None]
+    envs = summary["environments"]
+    assert [envs[k]["env_config"]["comm_loss"] for k in ("plain", "lossy", "frontier")] == [0.0, 0.0, 0.0]
+    assert envs["lossy"]["note"] and not envs["plain"]["note"]

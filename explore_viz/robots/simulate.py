@@ -12,6 +12,7 @@ in parallel, written to ``--out DIR`` (:mod:`explore_viz.robots.table`).
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import time
@@ -22,10 +23,11 @@ from typing import Any, Callable
 import numpy as np
 
 from explore_viz.fileio import atomic_write_text, check_writable_output
-from explore_viz.env.config import EnvConfig
+from explore_viz.env.config import EnvConfig, parse_env_overrides
 from explore_viz.env.grid import UNKNOWN
 from explore_viz.env.metrics import jaccard_matrix
 from explore_viz.errors import UserError
+from explore_viz.learn.env_resolution import Comparison, resolve
 from explore_viz.robots.env import SimConfig, TurtleBotEnv
 from explore_viz.robots.laser import LaserConfig
 from explore_viz.robots.world import World, load_world
@@ -49,6 +51,9 @@ class SimulateArgs:
     episodes: int = 1  # runs per policy x setup (seeds seed, seed+1, ...: laser noise, sampling)
     continue_after_collision: bool = False  # go on after contacts; report coverage then and at the end
     workers: int = 0  # table: parallel processes (0: one per CPU, at most one per run)
+    # EnvConfig fields, key=value (repeatable): set for every policy; settles a field the policy
+    # folders disagree on (e.g. comm_loss=0), and the table names who runs outside its training
+    env: list[str] = dataclasses.field(default_factory=list)
 
 
 def setups_of(args: SimulateArgs) -> list[int]:
@@ -67,23 +72,15 @@ class SimulateResult:
     env: TurtleBotEnv
 
 
+def comparison_of(args: SimulateArgs) -> Comparison:
+    """One environment for every policy of the run or table (``learn.env_resolution``): the
+    folders' agreed condition, ``--env``, ``--max-steps``; each policy keeps its study case."""
+    return resolve(policies_of(args), settled=parse_env_overrides(args.env), command={"max_steps": args.max_steps})
+
+
 def policy_config(spec: str, max_steps: int) -> EnvConfig:
     """The policy's own EnvConfig (a folder's policy.json) or the defaults, with max_steps."""
-    from explore_viz.learn.policy import is_baseline
-
-    p = Path(spec)
-    if not is_baseline(spec) and p.is_dir():
-        from explore_viz.learn.policy import read_policy_meta
-
-        meta = read_policy_meta(p)
-        if isinstance(meta.get("env_config"), dict):
-            try:
-                return EnvConfig.from_dict(meta["env_config"]).replace(max_steps=max_steps)
-            except (TypeError, ValueError) as e:
-                raise UserError(f"policy {p}: bad env_config in policy.json ({e})") from None
-    elif not is_baseline(spec):
-        raise UserError(f"policy {spec!r}: no such folder (or use 'frontier' / 'coordinated' / 'random')")
-    return EnvConfig(max_steps=max_steps)
+    return comparison_of(SimulateArgs(policy=(spec,), max_steps=max_steps)).environments[spec]
 
 
 def table6_metrics(env: TurtleBotEnv) -> dict[str, Any]:
@@ -160,11 +157,12 @@ def explored_regions_png(env: TurtleBotEnv, path: Path, title: str = "") -> None
 
 
 def simulate(args: SimulateArgs, progress: bool = True,
-             recorder_factory: Callable[[Path], Any] | None = None) -> SimulateResult:
+             recorder_factory: Callable[[Path], Any] | None = None, config: EnvConfig | None = None) -> SimulateResult:
     """Run one simulation and return its metrics (no files written but the recording).
 
     ``recorder_factory`` (e.g. ``explore_viz.record.Recorder``) is passed in by the layer above:
-    robots never import the recorder themselves."""
+    robots never import the recorder themselves. ``config``: the environment a table resolved
+    for this policy (default: :func:`comparison_of` this run)."""
     if args.max_steps <= 0:
         raise UserError(f"--max-steps must be positive, got {args.max_steps}")
     if args.noise < 0:
@@ -173,7 +171,10 @@ def simulate(args: SimulateArgs, progress: bool = True,
     world: World = load_world(args.world)
     if setup not in world.setups:
         raise UserError(f"--setup must be one of {sorted(world.setups)} for world {world.name!r}, got {setup}")
-    config = policy_config(policy_spec, args.max_steps)
+    note = ""
+    if config is None:
+        comparison = comparison_of(args)
+        config, note = comparison.environments[policy_spec], comparison.note(policy_spec)
     sim = SimConfig(laser=LaserConfig(noise_std=args.noise), end_on_contact=not args.continue_after_collision)
     env = TurtleBotEnv(world, config, setup=setup, seed=args.seed, sim=sim)
     from explore_viz.learn.policy import load_policy
@@ -218,7 +219,8 @@ def simulate(args: SimulateArgs, progress: bool = True,
     wall = time.perf_counter() - t0
     metrics: dict[str, Any] = {
         "world": world.name, "setup": setup, "policy": policy_spec, "seed": args.seed,
-        "study_case": config.study_case, "outcome": outcome, "collided_robot": env.collided_robot,
+        "study_case": config.study_case, **({"outside_training": note} if note else {}),
+        "outcome": outcome, "collided_robot": env.collided_robot,
         "first_contact_step": env.first_contact_step, "contacts": env.contact_count,
         "continued_after_collision": args.continue_after_collision,
         "steps": env.step_count, "sim_time_s": round(env.sim_time, 2), "wall_time_s": round(wall, 2),
@@ -237,6 +239,8 @@ def format_table6(m: dict[str, Any]) -> str:
     lines = [f"setup {m['setup']} | policy {m['policy']} | {m['outcome']}"
              + (f" ({m['collided_robot']})" if m["collided_robot"] and m["outcome"] == "collision" else "")
              + f" after {m['steps']} steps, {m['sim_time_s']:.0f} s simulated ({m['real_time_factor']}x real time)",
+             *([f"  ! runs outside its training condition: {m['outside_training']}"]
+               if m.get("outside_training") else []),
              f"  Map coverage  {100 * m['map_coverage']:.1f}%",
              f"  (correctness  {100 * m['map_correctness']:.1f}% of its known cells match the true grid)"]
     for key, v in m["jaccard"].items():
@@ -288,6 +292,7 @@ def run_simulate(args: SimulateArgs, recorder_factory: Callable[[Path], Any] | N
             raise UserError("several setups, policies or episodes make a table: give --out DIR")
         if args.record is not None:
             raise UserError("--record records one run: give one --setup and one --policy")
+        comparison_of(args)  # policies that disagree on the environment: refused before --out is made
         check_output_path(Path(args.out), folder=True)
         from explore_viz.robots.table import run_table
 

@@ -25,10 +25,12 @@ from typing import Any
 
 import numpy as np
 
+from explore_viz.env.config import EnvConfig
 from explore_viz.errors import UserError
 from explore_viz.fileio import atomic_write_text
-from explore_viz.robots.simulate import (SimulateArgs, explored_regions_png, policies_of, policy_config,
-                                         setups_of, simulate)
+from explore_viz.learn.env_resolution import Comparison
+from explore_viz.robots.simulate import (SimulateArgs, comparison_of, explored_regions_png, policies_of, setups_of,
+                                         simulate)
 from explore_viz.robots.world import load_world
 
 PAIRS = ("J_1_2", "J_1_3", "J_1_4", "J_2_3", "J_2_4", "J_3_4")
@@ -72,9 +74,10 @@ def fig11_name(label: str, setup: int) -> str:
 
 
 def run_one(job: dict[str, Any]) -> dict[str, Any]:
-    """One run in a worker process: its metrics (and, for episode 0, its Fig. 11 image)."""
+    """One run in a worker process: its metrics (and, for episode 0, its Fig. 11 image), in the
+    environment the table resolved for its policy."""
     args = SimulateArgs(**job["args"])
-    result = simulate(args, progress=False)
+    result = simulate(args, progress=False, config=EnvConfig.from_dict(job["env_config"]))
     m = result.metrics
     if job.get("png"):
         explored_regions_png(result.env, Path(job["png"]),
@@ -152,9 +155,12 @@ def format_table(summary: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def table_jobs(args: SimulateArgs, out: Path) -> tuple[list[dict[str, Any]], list[str], list[str]]:
-    """Every (policy, setup, episode) run as a picklable job, in table order."""
+def table_jobs(args: SimulateArgs, out: Path,
+               comparison: Comparison | None = None) -> tuple[list[dict[str, Any]], list[str], list[str]]:
+    """Every (policy, setup, episode) run as a picklable job, in table order, each with the
+    environment ``comparison`` (default: :func:`comparison_of` the table) resolved for its policy."""
     policies, setups = policies_of(args), setups_of(args)
+    comparison = comparison or comparison_of(args)
     world = load_world(args.world)
     bad = [k for k in setups if k not in world.setups]
     if bad:
@@ -168,6 +174,7 @@ def table_jobs(args: SimulateArgs, out: Path) -> tuple[list[dict[str, Any]], lis
                 a = {**base, "setup": (setup,), "policy": (spec,), "seed": args.seed + e,
                      "out": None, "record": None, "png": None, "episodes": 1}
                 jobs.append({"args": a, "label": label, "episode": e,
+                             "env_config": comparison.environments[spec].to_dict(),
                              "png": str(out / fig11_name(label, setup)) if e == 0 else None})
     return jobs, labels, policies
 
@@ -177,8 +184,9 @@ def run_table(args: SimulateArgs) -> int:
     from tqdm import tqdm
 
     out = Path(args.out)
-    jobs, labels, policies = table_jobs(args, out)
-    cases = [None if p in BASELINES else policy_config(p, args.max_steps).study_case for p in policies]
+    comparison = comparison_of(args)  # one environment for every policy, or a one-line refusal
+    jobs, labels, policies = table_jobs(args, out, comparison)
+    cases = [comparison.environments[p].study_case if p in comparison.trained else None for p in policies]
     workers = args.workers or min(os.cpu_count() or 1, len(jobs))
     workers = max(1, min(workers, len(jobs)))
     results: list[dict[str, Any] | None] = [None] * len(jobs)
@@ -207,13 +215,15 @@ def run_table(args: SimulateArgs) -> int:
         "world": world, "setups": setups_of(args), "labels": labels, "policies": policies,
         "study_cases": cases, "episodes": args.episodes, "seed": args.seed, "max_steps": args.max_steps,
         "continue_after_collision": args.continue_after_collision, "noise": args.noise,
-        "cells": cells,
+        "environments": {label: comparison.record(p) for label, p in zip(labels, policies)}, "cells": cells,
     }
     table = format_table(summary)
-    print(table)
+    notes = [line for line in comparison.header() if line.startswith("!")]
+    print("\n".join([*notes, table]))
     files = {"table": out / "table6.md", "json": out / "table6.json"}
     header = (f"# Table 6 — world `{world}`, {args.episodes} episode(s) per cell, seed {args.seed}"
-              + (", going on after collisions" if args.continue_after_collision else "") + "\n\n")
+              + (", going on after collisions" if args.continue_after_collision else "") + "\n\n"
+              + "".join(f"{line}  \n" for line in comparison.header()) + "\n")
     paper = {str(k): {str(c): dict(zip(("map_coverage", *PAIRS), v)) for c, v in row.items()}
              for k, row in PAPER_TABLE6.items()}
     try:
