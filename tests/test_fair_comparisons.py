@@ -149,3 +149,51 @@ def test_simulate_table_resolves_one_environment_and_names_who_runs_outside(tmp_
     envs = summary["environments"]
     assert [envs[k]["env_config"]["comm_loss"] for k in ("plain", "lossy", "frontier")] == [0.0, 0.0, 0.0]
     assert envs["lossy"]["note"] and not envs["plain"]["note"]
+
+
+def test_sweep_says_when_a_cases_trials_ran_in_different_environments(tmp_path) -> None:
+    from explore_viz.learn.sweep import format_markdown, split_environments
+
+    two = _folder(tmp_path / "agents=2", SMALL)
+    three = _folder(tmp_path / "agents=3", SMALL.replace(n_agents=3))
+    rows = [{"trial": Path(f).name, "case": 4, "seed": 0, "config": {}, "status": "done", "updates": 1, "wall_s": 1.0,
+             "val_n_steps": 10.0, "val_jaccard": 0.1, "val_robustness": r, "folder": f, "error": None}
+            for f, r in ((two, 1.0), (three, 0.5))]
+    split = split_environments(rows)
+    assert split == {"4": f"the policies disagree on n_agents ({two} 2, {three} 3)"}
+    assert f"case 4: agents=2 (not one environment: {split['4']})" in format_markdown(rows, {"4": "agents=2"}, split)
+    assert split_environments(rows[:1]) == {}
+
+
+def test_sweep_validation_runs_the_trials_condition_on_the_validation_arenas(tmp_path, monkeypatch) -> None:
+    from ray import tune
+
+    from explore_viz.learn.sweep import SweepArgs, plan, run_trial
+
+    (trial,) = plan(SweepArgs(case=[4], seed=[0], set=["episodes=2", "grid_size=12", "agents=2", "num_envs=2",
+                                                       "max_steps=20"]))
+    trial["train"]["env"] = ["arena_generator=mix", "comm_loss=0.1"]
+    monkeypatch.setattr(tune, "get_checkpoint", lambda: None)
+    monkeypatch.setattr(tune, "report", lambda metrics, checkpoint=None: None)
+    root = tmp_path / "sw"
+    run_trial({"trial": trial, "sweep": {"root": str(root), "val_episodes": 2, "val_max_steps": 30}})
+    ran = json.loads((root / trial["name"] / "policy.json").read_text())["evaluation"]["env_config"]
+    assert (ran["arena_generator"], ran["max_steps"], ran["comm_loss"], ran["grid_size"]) == ("rectangles", 30, 0.1, 12)
+
+
+def test_app_compare_marks_a_policy_trained_in_another_environment(tmp_path) -> None:
+    from explore_viz.app.panels_lab import runs_html
+    from explore_viz.app.session import Session
+
+    lossy = _folder(tmp_path / "lossy", SMALL.replace(comm_loss=0.2))
+    same = _folder(tmp_path / "same", SMALL)
+    s = Session(policy="frontier", seed=0, grid_size=12, n_agents=2)
+    assert s.snapshot().trained_note == ""  # a single run: the main readout
+    s.compare(["frontier", lossy, same])
+    s.step()
+    snap = s.snapshot()
+    assert [r.trained_note for r in snap.runs] == ["", "trained with comm_loss 0.2, running at 0", ""]
+    assert s.config.comm_loss == 0.0 and all(r.comm_loss == 0.0 for r in snap.runs)  # nothing silently changes
+    text = runs_html(snap)
+    assert text.count("&#9888;") == 2 and '<div data-run-note="1"' in text and "data-run-note=\"2\"" not in text
+    assert "trained with comm_loss 0.2, running at 0" in text

@@ -34,9 +34,14 @@ def run_line(i: int, run: Snapshot) -> str:
     done = f" · <b>done at step {run.done_step}</b>" if run.done_step is not None else ""
     if run.comm_loss or run.comm_latency or run.comm_bandwidth:  # the comm knobs (#19) are on
         done = f" · lost links {run.lost_links} · late {run.late_sent}{done}"
+    # a policy outside its training condition: a marker by its name, the note under the line
+    marker = ' <span title="runs outside its training condition">&#9888;</span>' if run.trained_note else ""
+    note = (f'<div data-run-note="{i}" style="opacity:0.8">&#9888; {html.escape(run.trained_note)}</div>'
+            if run.trained_note else "")
     return (f'<div data-run="{i}"><span style="color:{RUN_STROKES[i % len(RUN_STROKES)]}">&#9632;</span> '
-            f"<b>{html.escape(run.run_name)}</b> · step {run.step} · coverage {100.0 * run.team_coverage:.1f} % · "
-            f"J {run.jaccard:.3f} · D_shared {run.d_shared} · comm {run.comm_actions}{done}</div>")
+            f"<b>{html.escape(run.run_name)}</b>{marker} · step {run.step} · "
+            f"coverage {100.0 * run.team_coverage:.1f} % · "
+            f"J {run.jaccard:.3f} · D_shared {run.d_shared} · comm {run.comm_actions}{done}{note}</div>")
 
 
 def runs_html(snap: Snapshot) -> str:

@@ -42,6 +42,7 @@ from explore_viz.env import EnvConfig, ExplorationEnv
 from explore_viz.env.config import check_study_case
 from explore_viz.env.grid import COMM, N_ACTIONS, STAY
 from explore_viz.errors import UserError
+from explore_viz.learn.env_resolution import running_note
 
 APP_MAX_STEPS = 1000
 
@@ -387,4 +388,6 @@ class Session(LayoutEditing, RunsControl):
                 recording=rec.active, record_path=rec.path, recorded=rec.last is not None,
                 run_name=run.name, comm_actions=ep.comm_actions, done_step=ep.done_step,
                 lost_links=ep.lost_links, late_sent=ep.late_sent,
+                trained_note=(running_note(getattr(run.policy, "meta", None), self.config)
+                              if len(self.runs) > 1 else ""),  # compare: against the session's environment
             )

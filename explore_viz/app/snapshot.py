@@ -86,6 +86,8 @@ class Snapshot:
     run_name: str = "run"  # this run's label (compare / fork)
     comm_actions: int = 0  # comm actions taken so far, all agents
     done_step: int | None = None  # the step this run finished at
+    # compare: where its policy runs outside its training ("trained with comm_loss 0.2, running at 0")
+    trained_note: str = ""
     # Communication that can fail (EnvConfig comm_loss / comm_latency / comm_bandwidth).
     comm_loss: float = 0.0
     comm_latency: int = 0

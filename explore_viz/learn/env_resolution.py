@@ -209,7 +209,8 @@ def resolve(specs: Sequence[str], settled: Mapping[str, Any] | None = None, swep
         pinned = {s: getattr(t.config, name) for s, t in under.items() if name not in t.spans}
         fallback = next(iter(pinned.values()), None)
         if fallback is None:
-            fallback = baseline.get(name, next((getattr(t.config, name) for t in under.values()), getattr(default, name)))
+            spanned = [getattr(t.config, name) for t in under.values()]  # every folder spans it: the first's own
+            fallback = baseline.get(name, spanned[0] if spanned else getattr(default, name))
         if name in settled or name in swept:
             values[name] = fallback  # the command sets it below (or a sweep, value by value)
             continue

@@ -240,7 +240,8 @@ def run_env_sweep(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], 
         env_sweep.write_sweep(Path(args.out), sweep, {"episodes": len(tasks), "seed": args.seed,
                                                       "max_steps": config.max_steps, "policies": list(args.policy),
                                                       "env_config": config.to_dict(),
-                                                      **({"environments": {s: comparison.record(s) for s in args.policy}}
+                                                      **({"environments": {s: comparison.record(s)
+                                                                           for s in args.policy}}
                                                          if comparison is not None else {})})
         print(f"wrote {Path(args.out) / 'env_sweep.png'}, env_sweep.json")
     return 0

@@ -119,4 +119,5 @@ def compact_results(out: Path) -> None:
     save_results(Path(out), config, args_dict, results, summaries, policies=policies)
 
 
-__all__ = ["save_results", "read_results", "read_environments", "compact_results", "nan_to_none", "RESULTS_FORMAT", "RESULTS_VERSION"]
+__all__ = ["save_results", "read_results", "read_environments", "compact_results", "nan_to_none", "RESULTS_FORMAT",
+           "RESULTS_VERSION"]
