@@ -152,17 +152,20 @@ def test_simulate_table_resolves_one_environment_and_names_who_runs_outside(tmp_
 
 
 def test_sweep_says_when_a_cases_trials_ran_in_different_environments(tmp_path) -> None:
-    from explore_viz.learn.sweep import format_markdown, split_environments
+    from explore_viz.learn.sweep import write_tables
 
     two = _folder(tmp_path / "agents=2", SMALL)
     three = _folder(tmp_path / "agents=3", SMALL.replace(n_agents=3))
     rows = [{"trial": Path(f).name, "case": 4, "seed": 0, "config": {}, "status": "done", "updates": 1, "wall_s": 1.0,
              "val_n_steps": 10.0, "val_jaccard": 0.1, "val_robustness": r, "folder": f, "error": None}
             for f, r in ((two, 1.0), (three, 0.5))]
-    split = split_environments(rows)
+    text = write_tables(tmp_path, {}, rows, "done")
+    split = json.loads((tmp_path / "sweep.json").read_text())["not_one_environment"]
     assert split == {"4": f"the policies disagree on n_agents ({two} 2, {three} 3)"}
-    assert f"case 4: agents=2 (not one environment: {split['4']})" in format_markdown(rows, {"4": "agents=2"}, split)
-    assert split_environments(rows[:1]) == {}
+    assert text == (tmp_path / "sweep.md").read_text()
+    assert f"case 4: agents=2 (not one environment: {split['4']})" in text
+    write_tables(tmp_path, {}, rows[:1], "done")
+    assert "not_one_environment" not in json.loads((tmp_path / "sweep.json").read_text())
 
 
 def test_sweep_validation_runs_the_trials_condition_on_the_validation_arenas(tmp_path, monkeypatch) -> None:
@@ -197,3 +200,10 @@ def test_app_compare_marks_a_policy_trained_in_another_environment(tmp_path) -> 
     text = runs_html(snap)
     assert text.count("&#9888;") == 2 and '<div data-run-note="1"' in text and "data-run-note=\"2\"" not in text
     assert "trained with comm_loss 0.2, running at 0" in text
+
+
+def test_one_study_case_for_every_policy_is_said_once(tmp_path) -> None:
+    a = _folder(tmp_path / "a", SMALL.replace(study_case=2))
+    b = _folder(tmp_path / "b", SMALL.replace(study_case=3))
+    assert resolve([a, b], command={"study_case": 1}).header()[1] == "study case (rewards only): 1, every policy"
+    assert resolve(["frontier"]).header()[1] == "study case (rewards only): 4, every policy"

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
@@ -107,7 +108,9 @@ class Comparison:
         outside its training condition."""
         lines = [f"environment (every policy): {describe(self.config)}"]
         cases = {spec: self.environments[spec].study_case for spec in self.trained}
-        if cases:
+        if set(cases.values()) <= {self.config.study_case}:
+            lines.append(f"study case (rewards only): {self.config.study_case}, every policy")
+        else:
             lines.append("study case (rewards only; each policy's own, baselines "
                          f"{self.config.study_case}): " + ", ".join(f"{s} {c}" for s, c in cases.items()))
         lines += [f"! {spec} runs outside its training condition: {self.note(spec)}"
@@ -243,6 +246,22 @@ def resolve(specs: Sequence[str], settled: Mapping[str, Any] | None = None, swep
     return Comparison(config, environments, {s: o for s, o in outside.items() if o}, under)
 
 
+def disagreements(pairs: Iterable[tuple[Any, str]]) -> dict[str, str]:
+    """``(group, folder)`` pairs -> ``{group: how its folders disagree on their environment}``,
+    for the groups that do (e.g. a sweep's trials per case); folders without a policy.json are left out."""
+    groups: dict[str, list[str]] = {}
+    for group, folder in pairs:
+        if (Path(folder) / "policy.json").is_file():
+            groups.setdefault(str(group), []).append(folder)
+    out: dict[str, str] = {}
+    for group, folders in sorted(groups.items()):
+        try:
+            resolve(folders)
+        except UserError as e:
+            out[group] = str(e).split(": settle it")[0]
+    return out
+
+
 def running_note(meta: Mapping[str, Any] | None, running: EnvConfig) -> str:
     """The app's one-line note for a loaded policy (its ``meta``) running in ``running``: empty
     when it runs in its training condition (or has no policy.json: a baseline)."""
@@ -254,5 +273,5 @@ def running_note(meta: Mapping[str, Any] | None, running: EnvConfig) -> str:
 
 
 __all__ = ["CONDITION_FIELDS", "REWARD_FIELDS", "PROTOCOL_FIELDS", "Span", "training_spans", "TrainedUnder",
-           "Outside", "Comparison", "resolve", "trained_under", "trained_under_meta", "with_env", "describe",
+           "Outside", "Comparison", "resolve", "disagreements", "trained_under", "trained_under_meta", "with_env", "describe",
            "value_text", "outside_note", "running_note"]

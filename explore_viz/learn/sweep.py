@@ -37,7 +37,7 @@ import tyro
 from explore_viz.errors import UserError
 from explore_viz.fileio import atomic_write_text
 from explore_viz.learn import checkpoint as ckpt
-from explore_viz.learn.env_resolution import resolve
+from explore_viz.learn.env_resolution import disagreements, resolve
 from explore_viz.learn.evaluate import VALIDATION_SEED
 from explore_viz.learn.networks import check_arch
 from explore_viz.learn.train import TrainArgs, env_config_of, happo_config_of, run_train
@@ -205,15 +205,13 @@ def run_trial(config: dict[str, Any]) -> None:
         rows = list(csv_rows(out))
         last.update(_numbers({k: float(v) for k, v in rows[-1].items() if v not in ("", None)}) if rows else {})
     if sweep["val_episodes"] > 0:
-        # as evaluate resolves it: the trial's own condition, the validation arenas and max_steps
-        cfg = resolve([str(out)], command={"max_steps": sweep["val_max_steps"]}).environments[str(out)]
+        cfg = resolve([str(out)], command={"max_steps": sweep["val_max_steps"]}).environments[str(out)]  # as evaluate
         rs = evaluate_policy(str(out), cfg, make_tasks(sweep["val_episodes"], VALIDATION_SEED, None),
                              seed=VALIDATION_SEED, show_progress=False)
         s = quick_summary(rs)
         meta = ckpt.load_json(out / "policy.json")
-        meta["evaluation"] = {"split": "validation", "episodes": sweep["val_episodes"],
-                              "max_steps": sweep["val_max_steps"], "seed": VALIDATION_SEED,
-                              "env_config": cfg.to_dict(), "summary": s}
+        meta["evaluation"] = {"split": "validation", "episodes": sweep["val_episodes"], "env_config": cfg.to_dict(),
+                              "max_steps": sweep["val_max_steps"], "seed": VALIDATION_SEED, "summary": s}
         ckpt.save_json_atomic(out / "policy.json", meta)
         last.update({"val_n_steps": s["n_steps_mean"] if s["n_steps_mean"] is not None else math.nan,
                      "val_jaccard": s["jaccard_mean"], "val_robustness": s["robustness"],
@@ -333,20 +331,6 @@ def best_per_case(rows: list[dict[str, Any]]) -> dict[str, str]:
     return best
 
 
-def split_environments(rows: list[dict[str, Any]]) -> dict[str, str]:
-    """Cases whose validated trials ran in different environments (a --set of grid_size, agents
-    or env): their best is not one comparison. {case: the one-line disagreement}."""
-    split: dict[str, str] = {}
-    for case in sorted({r["case"] for r in rows}):
-        folders = [r["folder"] for r in rows if r["case"] == case and r["val_robustness"] is not None
-                   and (Path(r["folder"]) / "policy.json").is_file()]
-        try:
-            resolve(folders)
-        except UserError as e:
-            split[str(case)] = str(e).split(": settle it")[0]
-    return split
-
-
 def format_markdown(rows: list[dict[str, Any]], best: dict[str, str], split: dict[str, str] | None = None) -> str:
     f = lambda v, d: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
     lines = ["| trial | case | seed | config | status | updates | wall-clock (s) | val n_steps | val 𝒥 | "
@@ -363,12 +347,12 @@ def format_markdown(rows: list[dict[str, Any]], best: dict[str, str], split: dic
     return "\n".join(lines) + "\n"
 
 
-def write_tables(root: Path, spec: dict[str, Any], rows: list[dict[str, Any]], state: str) -> dict[str, str]:
-    best, split = best_per_case(rows), split_environments(rows)
-    ckpt.save_json_atomic(root / "sweep.json", {"spec": spec, "state": state, "trials": rows, "best": best,
-                                                **({"not_one_environment": split} if split else {})})
-    atomic_write_text(root / "sweep.md", format_markdown(rows, best, split))
-    return best
+def write_tables(root: Path, spec: dict[str, Any], rows: list[dict[str, Any]], state: str) -> str:
+    split = disagreements((r["case"], r["folder"]) for r in rows if r["val_robustness"] is not None)  # said, if any
+    best, extra = best_per_case(rows), ({"not_one_environment": split} if split else {})
+    ckpt.save_json_atomic(root / "sweep.json", {"spec": spec, "state": state, "trials": rows, "best": best, **extra})
+    atomic_write_text(root / "sweep.md", text := format_markdown(rows, best, split))
+    return text
 
 
 def run_sweep(args: SweepArgs) -> int:
@@ -407,8 +391,7 @@ def run_sweep(args: SweepArgs) -> int:
     by_name = {r.config["trial"]["name"]: r for r in grid if r.config}
     rows = [_row(t, by_name.get(t["name"]), root) for t in trials]
     unfinished = [r for r in rows if r["status"] == "unfinished"]
-    best = write_tables(root, spec, rows, "interrupted" if unfinished else "done")
-    print(format_markdown(rows, best, split_environments(rows)), end="")
+    print(write_tables(root, spec, rows, "interrupted" if unfinished else "done"), end="")
     print(f"{len(rows) - len(unfinished)}/{len(rows)} trials ended in {time.perf_counter() - t0:.0f} s; "
           f"wrote {root / 'sweep.md'}, sweep.json" + ("; run again with --resume to finish" if unfinished else ""))
     return 0
