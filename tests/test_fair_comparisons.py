@@ -53,9 +53,9 @@ def test_env_settles_it_and_the_header_names_who_runs_outside_its_training(lossy
     assert f"! {plain} " not in header and "! frontier" not in header and "frontier" in rows
     data = json.loads((out / "results.json").read_text())
     assert data["env_config"]["comm_loss"] == 0.0
-    assert data["policies"][lossy]["note"] == "trained with comm_loss 0.2, running at 0"
-    assert data["policies"][lossy]["outside_training"] == [{"field": "comm_loss", "trained": "0.2", "running": 0.0}]
-    assert data["policies"][plain]["outside_training"] == [] and data["policies"]["frontier"]["study_case"] is None
+    assert data["environments"][lossy]["note"] == "trained with comm_loss 0.2, running at 0"
+    assert data["environments"][lossy]["outside_training"] == [{"field": "comm_loss", "trained": "0.2", "running": 0.0}]
+    assert data["environments"][plain]["outside_training"] == [] and data["environments"]["frontier"]["study_case"] is None
     assert {k: c.comm_loss for k, c in read_environments(out).items()} == {plain: 0.0, lossy: 0.0, "frontier": 0.0}
     assert "trained with comm_loss 0.2, running at 0" in (out / "results.md").read_text()
 
@@ -207,3 +207,24 @@ def test_one_study_case_for_every_policy_is_said_once(tmp_path) -> None:
     b = _folder(tmp_path / "b", SMALL.replace(study_case=3))
     assert resolve([a, b], command={"study_case": 1}).header()[1] == "study case (rewards only): 1, every policy"
     assert resolve(["frontier"]).header()[1] == "study case (rewards only): 4, every policy"
+
+
+def test_committed_results_record_each_policys_own_environment() -> None:
+    """policies/results (the README's command over cases 1-4 and the baselines): every trained
+    policy ran in its own training environment, evaluation max_steps and arenas, its own case."""
+    from explore_viz.learn.policy import read_policy_meta
+
+    root = Path(__file__).resolve().parents[1]
+    out = root / "policies" / "results"
+    ran = read_environments(out)
+    assert list(ran) == [f"policies/case{k}" for k in (1, 2, 3, 4)] + ["frontier", "coordinated", "random"]
+    for k in (1, 2, 3, 4):
+        own = EnvConfig.from_dict(read_policy_meta(root / "policies" / f"case{k}")["env_config"])
+        assert ran[f"policies/case{k}"] == own.replace(max_steps=1000, arena_generator="rectangles")
+        assert ran[f"policies/case{k}"].study_case == k
+    data = json.loads((out / "results.json").read_text())
+    assert all(not r["outside_training"] for r in data["environments"].values())
+    shared = {k: v for k, v in data["env_config"].items() if k in env_resolution.CONDITION_FIELDS}
+    assert all({k: r["env_config"][k] for k in shared} == shared for r in data["environments"].values())
+    assert ("study case (rewards only; each policy's own, baselines 4): policies/case1 1, policies/case2 2, "
+            "policies/case3 3, policies/case4 4") in (out / "results.md").read_text()

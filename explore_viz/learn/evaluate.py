@@ -78,11 +78,11 @@ def format_table(rows: dict[str, dict[str, float]]) -> str:
 
 def write_outputs(out: Path, config: EnvConfig, args_dict: dict[str, Any],
                   results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, float]],
-                  policies: dict[str, dict[str, Any]] | None = None, header: Sequence[str] = ()) -> None:
-    """results.json, curves.npz, episodes.csv, results.md, plots; ``policies``: each result's
+                  environments: dict[str, dict[str, Any]] | None = None, header: Sequence[str] = ()) -> None:
+    """results.json, curves.npz, episodes.csv, results.md, plots; ``environments``: each result's
     environment record (:meth:`Comparison.record`), ``header``: the lines above results.md's table."""
     try:
-        save_results(out, config, args_dict, results, summaries, policies=policies)
+        save_results(out, config, args_dict, results, summaries, environments=environments)
         tmp = out / ".episodes.csv.tmp"
         with open(tmp, "w", newline="") as fh:
             w = csv.writer(fh)

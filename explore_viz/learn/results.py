@@ -34,10 +34,10 @@ CURVE_SCALE = 10_000  # curves are rounded to 4 decimals: stored exactly as inte
 
 def save_results(out: Path, config: EnvConfig, args_dict: dict[str, Any],
                  results: dict[str, list[metrics.EpisodeResult]], summaries: dict[str, dict[str, Any]],
-                 policies: dict[str, dict[str, Any]] | None = None) -> None:
+                 environments: dict[str, dict[str, Any]] | None = None) -> None:
     """``results.json`` (arguments, summaries, one line per episode) and ``curves.npz`` (every
     episode's per-step team coverage, compressed): small enough to commit, re-evaluations diff by
-    line. The curves are written first; ``read_results`` checks that the two agree. ``policies``:
+    line. The curves are written first; ``read_results`` checks that the two agree. ``environments``:
     per result, the environment it ran in, its study case and where it ran outside its training
     condition (``env_resolution.Comparison.record``); ``env_config`` is the comparison's shared one."""
     out.mkdir(parents=True, exist_ok=True)
@@ -53,7 +53,7 @@ def save_results(out: Path, config: EnvConfig, args_dict: dict[str, Any],
     np.savez_compressed(buf, **arrays)
     atomic_write_bytes(out / "curves.npz", buf.getvalue())
     head = {"format": RESULTS_FORMAT, "version": RESULTS_VERSION, "args": args_dict, "env_config": config.to_dict(),
-            **({"policies": policies} if policies is not None else {}), "summary": summaries,
+            **({"environments": environments} if environments is not None else {}), "summary": summaries,
             "curves": "curves.npz: coverage_delta_<i> (policy i of 'policies'), per episode in order, "
                       f"steps_run steps each, int differences of coverage x {CURVE_SCALE}"}
     text = json.dumps(nan_to_none(head), indent=2)[:-2] + ',\n  "episodes": {'
@@ -103,20 +103,20 @@ def read_environments(out: Path) -> dict[str, EnvConfig]:
     record per policy: the shared ``env_config`` for each)."""
     config, _, results, _ = read_results(out)
     data = read_json(Path(out) / "results.json", "results")
-    records = data.get("policies") or {}
+    records = data.get("environments") or {}
     try:
         return {name: EnvConfig.from_dict(records[name]["env_config"]) if name in records else config
                 for name in results}
     except (KeyError, TypeError, ValueError) as e:
-        raise UserError(f"{Path(out) / 'results.json'}: bad policies record ({e})") from None
+        raise UserError(f"{Path(out) / 'results.json'}: bad environments record ({e})") from None
 
 
 def compact_results(out: Path) -> None:
     """Rewrite an evaluation folder's results in the current format (plots and CSV untouched):
     ``python -c "from explore_viz.learn.results import compact_results; compact_results('DIR')"``."""
     config, args_dict, results, summaries = read_results(Path(out))
-    policies = read_json(Path(out) / "results.json", "results").get("policies")
-    save_results(Path(out), config, args_dict, results, summaries, policies=policies)
+    environments = read_json(Path(out) / "results.json", "results").get("environments")
+    save_results(Path(out), config, args_dict, results, summaries, environments=environments)
 
 
 __all__ = ["save_results", "read_results", "read_environments", "compact_results", "nan_to_none", "RESULTS_FORMAT",
