@@ -33,6 +33,7 @@ def test_compare_shows_a_marker_and_the_note_for_the_policy_trained_with_comm_lo
         button(page, "Compare").click()
         wait_text(page, r"trained with comm_loss 0\.2, running at 0", TIMEOUT_MS)
         lossy_line = page.locator('[data-run="1"]').first.inner_text()
-        assert "lossy" in lossy_line and "⚠" in lossy_line and "trained with comm_loss 0.2, running at 0" in lossy_line
+        assert "lossy" in lossy_line and "⚠" in lossy_line
+        assert "trained with comm_loss 0.2, running at 0" in lossy_line
         assert "⚠" not in page.locator('[data-run="0"]').first.inner_text()  # frontier: no folder, no note
         assert live.session.config.comm_loss == 0.0  # the session's environment is as it was

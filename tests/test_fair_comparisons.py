@@ -55,7 +55,8 @@ def test_env_settles_it_and_the_header_names_who_runs_outside_its_training(lossy
     assert data["env_config"]["comm_loss"] == 0.0
     assert data["environments"][lossy]["note"] == "trained with comm_loss 0.2, running at 0"
     assert data["environments"][lossy]["outside_training"] == [{"field": "comm_loss", "trained": "0.2", "running": 0.0}]
-    assert data["environments"][plain]["outside_training"] == [] and data["environments"]["frontier"]["study_case"] is None
+    records = data["environments"]
+    assert records[plain]["outside_training"] == [] and records["frontier"]["study_case"] is None
     assert {k: c.comm_loss for k, c in read_environments(out).items()} == {plain: 0.0, lossy: 0.0, "frontier": 0.0}
     assert "trained with comm_loss 0.2, running at 0" in (out / "results.md").read_text()
 

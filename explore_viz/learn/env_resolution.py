@@ -217,7 +217,9 @@ def resolve(specs: Sequence[str], settled: Mapping[str, Any] | None = None, swep
         if name in settled or name in swept:
             values[name] = fallback  # the command sets it below (or a sweep, value by value)
             continue
-        distinct = [v for i, v in enumerate(pinned.values()) if not any(same(v, w) for w in list(pinned.values())[:i])]
+        distinct: list[Any] = []
+        for v in pinned.values():
+            distinct += [] if any(same(v, w) for w in distinct) else [v]
         refusing = [s for s, t in under.items() if not t.accepts(name, fallback)]
         if len(distinct) > 1 or refusing:
             listed = ", ".join(f"{s} {t.trained_text(name)}" for s, t in under.items())
@@ -251,7 +253,7 @@ def disagreements(pairs: Iterable[tuple[Any, str]]) -> dict[str, str]:
     for the groups that do (e.g. a sweep's trials per case); folders without a policy.json are left out."""
     groups: dict[str, list[str]] = {}
     for group, folder in pairs:
-        if (Path(folder) / "policy.json").is_file():
+        if (Path(folder) / "policy.json").is_file():  # a trial that failed before its first policy
             groups.setdefault(str(group), []).append(folder)
     out: dict[str, str] = {}
     for group, folders in sorted(groups.items()):
@@ -273,5 +275,5 @@ def running_note(meta: Mapping[str, Any] | None, running: EnvConfig) -> str:
 
 
 __all__ = ["CONDITION_FIELDS", "REWARD_FIELDS", "PROTOCOL_FIELDS", "Span", "training_spans", "TrainedUnder",
-           "Outside", "Comparison", "resolve", "disagreements", "trained_under", "trained_under_meta", "with_env", "describe",
-           "value_text", "outside_note", "running_note"]
+           "Outside", "Comparison", "resolve", "disagreements", "trained_under", "trained_under_meta", "with_env",
+           "describe", "value_text", "outside_note", "running_note"]
