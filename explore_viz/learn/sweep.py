@@ -36,6 +36,7 @@ import tyro
 from explore_viz.errors import UserError
 from explore_viz.fileio import check_writable_output
 from explore_viz.learn import checkpoint as ckpt
+from explore_viz.learn.env_resolution import resolve
 from explore_viz.learn.evaluate import VALIDATION_SEED
 from explore_viz.learn.networks import check_arch
 from explore_viz.learn.sweep_progress import best_per_case, format_markdown, or_inf, progress_callback, say, write_tables
@@ -217,12 +218,12 @@ def run_trial(config: dict[str, Any]) -> None:
         rows = list(csv_rows(out))
         last.update(_numbers({k: float(v) for k, v in rows[-1].items() if v not in ("", None)}) if rows else {})
     if sweep["val_episodes"] > 0:
-        cfg = env_config_of(args).replace(max_steps=sweep["val_max_steps"])
+        cfg = resolve([str(out)], command={"max_steps": sweep["val_max_steps"]}).environments[str(out)]  # as evaluate
         rs = evaluate_policy(str(out), cfg, make_tasks(sweep["val_episodes"], VALIDATION_SEED, None),
                              seed=VALIDATION_SEED, show_progress=False)
         s = quick_summary(rs)
         meta = ckpt.load_json(out / "policy.json")
-        meta["evaluation"] = {"split": "validation", "episodes": sweep["val_episodes"],
+        meta["evaluation"] = {"split": "validation", "episodes": sweep["val_episodes"], "env_config": cfg.to_dict(),
                               "max_steps": sweep["val_max_steps"], "seed": VALIDATION_SEED, "summary": s}
         ckpt.save_json_atomic(out / "policy.json", meta)
         last.update({"val_n_steps": s["n_steps_mean"] if s["n_steps_mean"] is not None else math.nan,
@@ -310,8 +311,7 @@ def run_sweep(args: SweepArgs) -> int:
         raise
     unfinished = [r for r in rows if r["status"] == "unfinished"]
     failed = [r for r in rows if r["status"] == "error"]
-    best = write_tables(root, spec, rows, "interrupted" if unfinished else "done")
-    print(format_markdown(rows, best), end="")
+    print(write_tables(root, spec, rows, "interrupted" if unfinished else "done"), end="")
     print(f"{len(rows) - len(unfinished) - len(failed)}/{len(rows)} trials done"
           + (f", {len(failed)} failed" if failed else "") + f" in {seconds:.0f} s; wrote {root / 'sweep.md'}, "
           f"sweep.json; Ray's log in {root / RAY_LOG}" + ("; run again with --resume to finish" if unfinished else ""))

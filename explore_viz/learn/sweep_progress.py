@@ -87,7 +87,7 @@ def best_per_case(rows: list[dict[str, Any]]) -> dict[str, str]:
     return best
 
 
-def format_markdown(rows: list[dict[str, Any]], best: dict[str, str]) -> str:
+def format_markdown(rows: list[dict[str, Any]], best: dict[str, str], split: dict[str, str] | None = None) -> str:
     f = lambda v, d: "—" if v is None else f"{v:.{d}f}"  # noqa: E731
     lines = ["| trial | case | seed | config | status | updates | wall-clock (s) | val n_steps | val 𝒥 | "
              "val robustness |", "|---|---:|---:|---|---|---:|---:|---:|---:|---:|"]
@@ -98,12 +98,18 @@ def format_markdown(rows: list[dict[str, Any]], best: dict[str, str]) -> str:
                      f"{r['wall_s']:.1f} | {f(r['val_n_steps'], 1)} | {f(r['val_jaccard'], 3)} | "
                      f"{f(r['val_robustness'], 2)} |")
     lines += ["", "Best trial per case (validation robustness, then n_steps): "
-              + ("; ".join(f"case {c}: {n}" for c, n in best.items()) or "none finished")]
+              + ("; ".join(f"case {c}: {n}" + (f" (not one environment: {split[c]})" if c in (split or {}) else "")
+                           for c, n in best.items()) or "none finished")]
     return "\n".join(lines) + "\n"
 
 
-def write_tables(root: Path, spec: dict[str, Any], rows: list[dict[str, Any]], state: str) -> dict[str, str]:
-    best = best_per_case(rows)
-    ckpt.save_json_atomic(root / "sweep.json", {"spec": spec, "state": state, "trials": rows, "best": best})
-    atomic_write_text(root / "sweep.md", format_markdown(rows, best))
-    return best
+def write_tables(root: Path, spec: dict[str, Any], rows: list[dict[str, Any]], state: str) -> str:
+    """sweep.json and sweep.md (atomic); returns sweep.md's text. A case whose finished trials ran
+    in different environments is said so (``env_resolution.disagreements``)."""
+    from explore_viz.learn.env_resolution import disagreements
+
+    split = disagreements((r["case"], r["folder"]) for r in rows if r["val_robustness"] is not None)
+    best, extra = best_per_case(rows), ({"not_one_environment": split} if split else {})
+    ckpt.save_json_atomic(root / "sweep.json", {"spec": spec, "state": state, "trials": rows, "best": best, **extra})
+    atomic_write_text(root / "sweep.md", text := format_markdown(rows, best, split))
+    return text
