@@ -15,11 +15,14 @@ FAILED_LINK_COLOR = tuple(int(v) for v in TX_COLORS[4])  # links that failed thi
 AGENT_COLORS = np.array([
     [31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40],
     [148, 103, 189], [140, 86, 75], [227, 119, 194], [23, 190, 207],
+    # agents 8-15 (the app runs up to 16): darker / lighter hues of their own, none a repeat
+    [188, 189, 34], [127, 127, 127], [0, 82, 147], [174, 199, 232],
+    [152, 223, 138], [255, 152, 150], [197, 176, 213], [120, 60, 0],
 ], dtype=np.uint8)
 MERGE_COLOR = (255, 215, 0)  # maps merged this step
 
 
 def agent_color(i: int) -> tuple[int, int, int]:
-    """Agent i's colour (the palette cycles)."""
+    """Agent i's colour: 16 distinct ones (the app's most agents), then the palette cycles."""
     c = AGENT_COLORS[i % len(AGENT_COLORS)]
     return int(c[0]), int(c[1]), int(c[2])

@@ -14,20 +14,20 @@ import numpy as np
 import viser
 import viser.uplot as uplot
 
-from explore_viz.app.images import MAP_LABELS, map_image, map_strip_html
 from explore_viz.app.panels_lab import LabActions, LabPanel, compare_plot_data, compare_series, runs_html
+from explore_viz.app.panels_team import HTML_BOX, AgentFolders, SettingsFolder, TeamActions, pct, swatch
 from explore_viz.app.scene import ARENA_DRAGS, OVERLAYS, ViewOptions
+from explore_viz.app.debounce import Debounced
 from explore_viz.app.settings import SCENE_HZ_RANGE
-from explore_viz.app.snapshot import Snapshot
+from explore_viz.app.snapshot import WORLD_GRID, Snapshot
 from explore_viz.env.config import STUDY_CASES
-from explore_viz.env.grid import ACTION_NAMES
-from explore_viz.palette import MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color
+from explore_viz.palette import FAILED_LINK_COLOR, MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color
 from explore_viz.paths import STATIC_DIR
 
 PLOT_PERIOD_S = 0.1  # plots redraw at most 10x a second; readouts and maps every step
 
 
-class PanelActions(LabActions, Protocol):
+class PanelActions(LabActions, TeamActions, Protocol):
     """What the panel's widgets ask for. `client` is the tab that asked; a refused request is
     told to that tab and changes nothing."""
 
@@ -42,9 +42,6 @@ class PanelActions(LabActions, Protocol):
     def set_comm(self, client: Any, loss: Any = None, latency: Any = None, bandwidth: Any = None) -> None: ...
     def all_communicate(self, client: Any) -> None: ...
     def set_always_comm(self, client: Any, on: bool) -> None: ...
-    def force_comm(self, client: Any, agent: str) -> None: ...
-    def set_manual_action(self, client: Any, agent: str, action: int) -> None: ...
-    def set_start_text(self, client: Any, agent: str, text: str) -> None: ...
     def set_view(self, client: Any, options: ViewOptions) -> None: ...
     def set_scene_hz(self, client: Any, hz: Any) -> None: ...
     def add_box(self, client: Any) -> None: ...
@@ -67,32 +64,32 @@ def comm_readout(snap: Snapshot) -> str:
     instant, lossless exchange)."""
     if not (snap.comm_loss or snap.comm_latency or snap.comm_bandwidth):
         return ""
+    if not snap.comm_knobs:  # the TurtleBot3 world: the knobs are set but nothing honours them
+        return "<br>\n<b>Comm</b> knobs not simulated in this world (exchanges are instant and lossless)"
     flying = 0 if snap.in_flight is None else int(snap.in_flight.sum())
     bw = snap.comm_bandwidth or "all"
     return (f"<br>\n<b>Comm</b> loss {snap.comm_loss:g} · latency {snap.comm_latency} · bandwidth {bw} · "
             f"<b>lost links</b> {snap.lost_links} · <b>late</b> {snap.late_sent} sent, {flying} in flight")
 
 
-def _swatch(rgb: Any) -> str:
-    r, g, b = (int(c) for c in rgb)
-    return f'<span style="color:rgb({r},{g},{b})">&#9632;</span>'
 
 
 def legend_markdown() -> str:
-    cls = " ".join(f"{_swatch(c)} {t}" for c, t in zip(MAP_COLORS, ("free", "occupied", "unknown")))
-    tx = " ".join(f"{_swatch(c)} {t}" for c, t in zip(
+    """Every mark the scene and the maps draw, with its colour."""
+    cls = " ".join(f"{swatch(c)} {t}" for c, t in zip(MAP_COLORS, ("free", "occupied", "unknown")))
+    tx = " ".join(f"{swatch(c)} {t}" for c, t in zip(
         TX_COLORS, ("outside comm square", "inside", "linked agent", "own cell", "failed link")))
+    gold, failed = swatch(MERGE_COLOR), swatch(FAILED_LINK_COLOR)
     return (f"**Maps** {cls} · own cell in agent colour  \n**Transmission** {tx}  \n"
-            "**Scene** dark blocks known, pale blocks not yet known; thin square = comm range, "
-            "thick = detection; link colour = network (its lowest agent's colour), "
-            f"{_swatch(MERGE_COLOR)} thick yellow = maps merged this step")
-
-
-_HTML_BOX = '<div style="font-size:0.875em;line-height:1.45;padding:0 0.6em 0.4em">'
-
-
-def _pct(v: float) -> str:
-    return f"{100.0 * v:.1f} %"
+            "**Scene** ground = the overlay's map (colours as Maps); dark blocks known, pale blocks not yet "
+            "known · robot in its agent's colour, white tick = heading, name above · agent-coloured line = "
+            "its path · thick square = detection range, thin square = comm range · solid line between "
+            "agents = link in range (colour: its network's lowest agent) · "
+            f"{gold} thick gold line = maps merged this step · {failed} dashed line = link that failed this "
+            f"step (Comm loss) · {gold} gold diamonds stacked above an agent = messages on their way to it "
+            "(Comm latency, one per message) · sphere with arrows = a start (Drag starts) · dots = laser "
+            "hits, arrows on a box = its handle (TurtleBot3 world) · a name above an arena = its run "
+            "(compare / fork)")
 
 
 def _slider_speed(speed: float) -> int:
@@ -117,6 +114,7 @@ class Panels:
         self._plot_len = -1
         self._plot_runs: list[str] = [snap.run_name]  # one run: per-agent curves; more: one curve per run
         self._readout_cache: dict[str, str] = {}
+        self.status = "ready"  # the start-up compilation: "preparing…" until the kernels are in
 
         with gui.add_folder("Simulation"):
             # Readouts are HTML, not markdown: the browser sets innerHTML instead of re-parsing
@@ -139,8 +137,12 @@ class Panels:
                                                initial_value=snap.comm_latency)
             self.comm_bandwidth = gui.add_slider("Comm bandwidth (cells, 0 = all)", min=0, max=COMM_BANDWIDTH_MAX,
                                                  step=50, initial_value=snap.comm_bandwidth)
+            self.comm_note = gui.add_markdown("*The TurtleBot3 world does not simulate comm loss, latency or "
+                                              "bandwidth yet: the Comm sliders apply to the grid world.*",
+                                              visible=False)
             self.new_arena = gui.add_button("New random arena", icon=viser.Icon.DICE)
 
+        self.settings = SettingsFolder(gui, snap, actions)
         self.lab = LabPanel(gui, snap, actions, policies, watch)
 
         with gui.add_folder("Communication"):
@@ -197,31 +199,7 @@ class Panels:
                                          scales={"x": uplot.Scale(time=False, auto=True)},
                                          legend=uplot.Legend(show=True), aspect=1.6)
 
-        self.agent_readouts: list[Any] = []
-        self.map_strips: list[Any] = []  # per agent: one HTML block with its three maps
-        self.map_pngs: list[list[bytes]] = []  # per agent: the PNGs shown (specific, collaborative, transmission)
-        self.map_changes: dict[str, int] = {}  # "agent_k/label" -> times its image was sent changed
-        self.start_texts: list[Any] = []
-        self.manual: list[Any] = []
-        self.action_names = list(ACTION_NAMES)
-        self.agent_names = list(snap.agents)
-        for i, a in enumerate(snap.agents):
-            with gui.add_folder(a, expand_by_default=True):
-                self.agent_readouts.append(gui.add_html(""))
-                b = gui.add_button(f"Force comm {a}", icon=viser.Icon.BROADCAST, color=None)
-                b.on_click(self._force_cb(a))
-                dd = gui.add_dropdown("Manual action", self.action_names,
-                                      initial_value=self.action_names[snap.manual_actions[i]],
-                                      hint="used when the policy is 'manual'")
-                dd.on_update(self._manual_cb(a, dd))
-                self.manual.append(dd)
-                y, x = snap.starts[i]
-                t = gui.add_text("Start (y, x)", initial_value=f"{y}, {x}")
-                sb = gui.add_button(f"Set start {a}")
-                sb.on_click(self._start_cb(a, t))
-                self.start_texts.append(t)
-                self.map_strips.append(gui.add_html(""))
-                self.map_pngs.append([b""] * len(MAP_LABELS))
+        self.team = AgentFolders(gui, snap, actions)  # the panel's last folders (rebuilt with the team)
         self._wire()
 
     # ----- callbacks: each widget calls one action with its value -----
@@ -254,9 +232,12 @@ class Panels:
         self.world.on_update(user(lambda e: act.set_world(e.client, self.world.value)))
         self.case.on_update(user(lambda e: act.set_study_case(e.client, int(self.case.value))))
         self.seed.on_update(user(lambda e: act.new_arena(e.client, self.seed.value)))
-        self.comm_loss.on_update(user(lambda e: act.set_comm(e.client, loss=float(self.comm_loss.value))))
-        self.comm_latency.on_update(user(lambda e: act.set_comm(e.client, latency=int(self.comm_latency.value))))
-        self.comm_bandwidth.on_update(user(lambda e: act.set_comm(e.client, bandwidth=int(self.comm_bandwidth.value))))
+        # A drag sends every notch; each knob restarts the episode: only the value a drag stops at is applied.
+        self.comm_apply = Debounced(lambda client: act.set_comm(
+            client, loss=float(self.comm_loss.value), latency=int(self.comm_latency.value),
+            bandwidth=int(self.comm_bandwidth.value)))
+        for h in (self.comm_loss, self.comm_latency, self.comm_bandwidth):
+            h.on_update(user(lambda e: self.comm_apply.call(e.client)))
         self.always.on_update(user(lambda e: act.set_always_comm(e.client, self.always.value)))
         self.record.on_update(user(lambda e: act.set_recording(e.client, self.record.value)))
         for h in (self.overlay, self.overlay_agent, self.squares, self.drag, self.edit_boxes, self.click_edits,
@@ -269,17 +250,11 @@ class Panels:
                            edit_boxes=self.edit_boxes.value, click_edits=self.click_edits.value,
                            brush=int(self.brush.value), arena_drag=self.arena_drag.value)
 
-    def _force_cb(self, agent: str) -> Any:
-        return lambda e: self.actions.force_comm(e.client, agent)
-
-    def _manual_cb(self, agent: str, dd: Any) -> Any:
-        def cb(e: Any) -> None:
-            if e.client is not None:
-                self.actions.set_manual_action(e.client, agent, self.action_names.index(dd.value))
-        return cb
-
-    def _start_cb(self, agent: str, text: Any) -> Any:
-        return lambda e: self.actions.set_start_text(e.client, agent, text.value)
+    # the agent folders' pieces, by their old names (tests and the benchmark read them)
+    map_pngs = property(lambda self: self.team.map_pngs)
+    map_strips = property(lambda self: self.team.map_strips)
+    map_changes = property(lambda self: self.team.map_changes)
+    agent_names = property(lambda self: self.team.agent_names)
 
     # ----- readouts -----
     @staticmethod
@@ -297,35 +272,34 @@ class Panels:
         chosen = snap.runs[snap.selected].forced
         forced = f" · forced comm: {', '.join(chosen)}" if chosen else ""
         self._set_html("main", self.readout,
-                     f"{_HTML_BOX}<b>Step</b> {snap.step} · {status}<br>\n"
-                     f"<b>Team coverage</b> {_pct(snap.team_coverage)} · <b>J</b> {snap.jaccard:.3f} · "
+                     f"{HTML_BOX}<b>Step</b> {snap.step} · {status} · <span data-status>{self.status}</span><br>\n"
+                     f"<b>Team coverage</b> {pct(snap.team_coverage)} · <b>J</b> {snap.jaccard:.3f} · "
                      f"<b>D_shared</b> {snap.d_shared}<br>\n"
                      f"<b>Edits</b> {snap.edits} · seed {snap.seed} · case {snap.study_case}{forced}"
                      f"{comm_readout(snap)}</div>")
         self._set_html("runs", self.runs_readout, runs_html(snap))
         self.lab.update(snap)
-        main, snap = snap, snap.runs[snap.selected]  # the agent folders show the selected run
-        for i, a in enumerate(snap.agents):
-            y, x = snap.positions[i]
-            self._set_html(a, self.agent_readouts[i],
-                         f"{_HTML_BOX}{_swatch(agent_color(i))} <b>{a}</b> at ({y}, {x}) · "
-                         f"network {int(snap.networks[i])}<br>\n"
-                         f"coverage {_pct(snap.coverage[i])} · reward {snap.rewards[i]:+.3f} "
-                         f"(Σ {snap.returns[i]:+.2f}) · last action <b>{snap.last_actions[i]}</b></div>")
-            own = (int(y), int(x))
-            pngs = [map_image(snap.maps[i, k], own, agent_color(i), transmission=k == 2, scale=1)
-                    for k in range(len(MAP_LABELS))]
-            if pngs != self.map_pngs[i]:
-                for label, new, old in zip(MAP_LABELS, pngs, self.map_pngs[i]):
-                    if new != old:
-                        self.map_changes[f"{a}/{label}"] = self.map_changes.get(f"{a}/{label}", 0) + 1
-                self.map_pngs[i] = pngs
-                self.map_strips[i].content = map_strip_html(pngs, MAP_LABELS, a, own=(*own, snap.n),
-                                                            color=agent_color(i))
-        snap = main
+        if snap.agents != self.team.agent_names:  # the team changed size: folders and choices anew
+            self.team.rebuild(snap)
+            self.overlay_agent.options = snap.agents
+            self._plot_runs = []
+        self.team.update(snap.runs[snap.selected])  # the agent folders show the selected run
         self._update_plots(snap)
         if sync_inputs:
             self.sync_inputs(snap)
+
+    def show_world_controls(self, snap: Snapshot) -> None:
+        """Only the running world's controls: box editing in the TurtleBot3 world, cell editing,
+        random arenas and Settings in the grid world; the Comm sliders only where they work."""
+        grid = snap.world == WORLD_GRID
+        for h in (self.edit_boxes, self.add_box, self.box_index, self.box_w, self.box_h, self.resize_box,
+                  self.delete_box):
+            h.visible = not grid
+        for h in (self.click_edits, self.brush, self.arena_drag, self.new_arena, self.settings.folder):
+            h.visible = grid
+        for h in (self.comm_loss, self.comm_latency, self.comm_bandwidth):
+            h.disabled = not snap.comm_knobs
+        self.comm_note.visible = not snap.comm_knobs
 
     def _update_plots(self, snap: Snapshot) -> None:
         now = time.perf_counter()
@@ -361,17 +335,17 @@ class Panels:
         """Reflect session state changed elsewhere (another tab, New random arena) in inputs."""
         self.seed.value = snap.seed
         self.speed.value = _slider_speed(snap.speed)
-        for i, a in enumerate(snap.agents):
-            self.manual[i].value = self.action_names[snap.manual_actions[i]]
+        self.team.sync(snap)
+        self.settings.sync(snap)
         self.case.value = str(snap.study_case)
         self.comm_loss.value = snap.comm_loss
         self.comm_latency.value = snap.comm_latency
         self.comm_bandwidth.value = snap.comm_bandwidth
         self.always.value = snap.always_comm
         self.world.value = snap.world_choice
-        if snap.policy in self.policy.options:
-            self.policy.value = snap.policy
+        if snap.policy not in self.policy.options:  # a watched training run, a folder typed in
+            self.policy.options = [snap.policy, *self.policy.options]
+        self.policy.value = snap.policy
+        self.show_world_controls(snap)
         self.record_status.content = record_text(snap)
         self.record.value = snap.recording
-        for i, (y, x) in enumerate(snap.starts):
-            self.start_texts[i].value = f"{y}, {x}"

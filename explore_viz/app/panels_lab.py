@@ -15,6 +15,7 @@ from explore_viz.app.snapshot import Snapshot
 
 RUN_STROKES = ("rgb(20,20,20)", "rgb(31,119,180)", "rgb(214,39,40)", "rgb(44,160,44)")  # run 0..3
 SAME_POLICY = "same policy"
+TOP_ORDER = -1000.0  # viser shows smaller orders first: the Training run folder above everything
 _BOX = '<div style="font-size:0.875em;line-height:1.45;padding:0 0.6em 0.4em">'
 
 
@@ -90,13 +91,15 @@ class LabPanel:
                                            hint="a train --out folder: its train.csv live, its newest policy "
                                                 "loaded at each checkpoint")
             self.watch = gui.add_button("Watch", icon=viser.Icon.EYE)
+        # The watched run's curve heads the panel (above Simulation): in view, not below the fold.
+        with gui.add_folder("Training run", order=TOP_ORDER, visible=False) as self.training_folder:
             self.watch_status = gui.add_html("")
             self.train_plot = gui.add_uplot(
                 (np.zeros(1), np.zeros(1)), (uplot.Series(label="update"),
                                              uplot.Series(label="episode coverage", stroke="rgb(31,119,180)", width=2)),
                 title="training: episode coverage", scales={"x": uplot.Scale(time=False, auto=True),
                                                             "y": uplot.Scale(range=(0.0, 1.0))},
-                legend=uplot.Legend(show=True), aspect=1.6, visible=False)
+                legend=uplot.Legend(show=True), aspect=2.4)
         self.compare.on_click(lambda e: actions.compare(e.client, self.compare_text.value.split(",")))
         self.fork.on_click(lambda e: actions.fork(
             e.client, None if self.fork_policy.value == SAME_POLICY else self.fork_policy.value))
@@ -115,6 +118,6 @@ class LabPanel:
 
     def show_training(self, status: str, curve: tuple[np.ndarray, np.ndarray] | None) -> None:
         self.watch_status.content = f"{_BOX}{status}</div>"
+        self.training_folder.visible = True
         if curve is not None and len(curve[0]):
             self.train_plot.data = curve
-            self.train_plot.visible = True

@@ -56,6 +56,11 @@ class ArenaEdits:
     paint: Callable[[Any, list[tuple[int, int]], int], None] | None = None  # cells, value
 
 
+def team_key(snap: Snapshot) -> tuple[Any, ...]:
+    """What the scene's nodes are built for: agents, arena side, squares (Settings change it)."""
+    return tuple(snap.agents), snap.n, snap.cell_size, snap.detection_pad, snap.comm_pad
+
+
 class SceneView:
     """Owns every scene node; `update(snap)` redraws what changed since the last call."""
 
@@ -69,26 +74,14 @@ class SceneView:
         self._overlay_key: Any = None
         self._gesture: dict[str, Any] = {}  # the arena drag under way
         self.box_gizmos: list[Any] = []
-        n, l = snap.n, snap.cell_size
-        side = n * l
         sc = self.scene
         sc.set_up_direction("+z")
         # Top-down view: shadows and the HDR environment cost a lot under software WebGL.
         sc.configure_default_lights(True, cast_shadow=False)
         sc.configure_environment_map(None)
-        # Looking down from the south, aimed right of centre so the panel does not hide the arena.
-        self.server.initial_camera.position = (0.62 * side, -0.16 * side, 0.86 * side)
-        self.server.initial_camera.look_at = (0.62 * side, 0.44 * side, 0.0)
-        self.layers: list[RunLayer] = [RunLayer(server, snap)]
+        self.layers: list[RunLayer] = []
         self.start_gizmos: list[Any] = []
-        for i, name in enumerate(snap.agents):
-            gz = sc.add_transform_controls(f"/starts/{name}", scale=1.2, active_axes=(True, True, False),
-                                           disable_rotations=True, disable_sliders=False, visible=False)
-            sc.add_icosphere(f"/starts/{name}/marker", radius=0.12, color=agent_color(i), position=(0, 0, 0.05),
-                             cast_shadow=False, receive_shadow=False)
-            gz.on_update(self._make_drag_cb(name))
-            self.start_gizmos.append(gz)
-        self._paint_bound = False
+        self._build(snap)
 
         @sc.on_click()
         def _(event: viser.SceneClickEvent) -> None:
@@ -97,6 +90,36 @@ class SceneView:
                 self.edits.click_cell(event.client, cell[0], cell[1])
 
         self.update(snap, force=True)
+
+    def _build(self, snap: Snapshot) -> None:
+        """Run 0's layer, the start gizmos and the first camera, for `snap`'s team and arena."""
+        side = snap.n * snap.cell_size
+        self._n, self._cell = snap.n, snap.cell_size
+        # Looking down from the south, aimed right of centre so the panel does not hide the arena.
+        self.server.initial_camera.position = (0.62 * side, -0.16 * side, 0.86 * side)
+        self.server.initial_camera.look_at = (0.62 * side, 0.44 * side, 0.0)
+        self.layers = [RunLayer(self.server, snap)]
+        self.start_gizmos = []
+        for i, name in enumerate(snap.agents):
+            gz = self.scene.add_transform_controls(f"/starts/{name}", scale=1.2, active_axes=(True, True, False),
+                                                   disable_rotations=True, disable_sliders=False, visible=False)
+            self.scene.add_icosphere(f"/starts/{name}/marker", radius=0.12, color=agent_color(i),
+                                     position=(0, 0, 0.05), cast_shadow=False, receive_shadow=False)
+            gz.on_update(self._make_drag_cb(name))
+            self.start_gizmos.append(gz)
+        self._paint_bound = False
+        self.team_key = team_key(snap)
+
+    def rebuild(self, snap: Snapshot) -> None:
+        """Every node anew for a team or arena of another size (Settings), then drawn."""
+        with self.server.atomic():
+            for layer in self.layers:
+                layer.remove()
+            for gz in [*self.start_gizmos, *self.box_gizmos]:
+                gz.remove()
+            self.box_gizmos = []
+            self._build(snap)
+            self.update(snap, force=True)
 
     # run 0's nodes, by their old names (tests and the benchmark read them)
     blocks = property(lambda self: self.layers[0].blocks)

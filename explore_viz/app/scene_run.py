@@ -131,9 +131,15 @@ class RunLayer:
         self.flight: Any = None  # markers of the messages in flight, likewise
 
     def remove(self) -> None:
-        """Drop every node of this run (a run that is closed)."""
+        """Drop every node of this run (a run that is closed, or a team / arena of another size)."""
         if self.root is not None:
             self.root.remove()  # children go with it
+            return
+        nodes = [self.label, self.overlay, self.blocks, self.edges, self.merges, self.failed, self.flight,
+                 *self.agent_frames, *self.robot_frames, *self.scan_clouds, *self.trajs]
+        for node in nodes:  # run 0 has no root frame: its nodes keep their plain names
+            if node is not None:
+                node.remove()
 
     # ----- blocks -----
     def build_blocks(self, snap: Snapshot) -> None:

@@ -34,7 +34,15 @@ class ServeArgs:
     """Run 2-4 policies side by side from the start, comma-separated (e.g. 'policies/case4,frontier')."""
     watch: str | None = None
     """A training run's folder (train --out): show its train.csv live and reload its newest policy
-    at every checkpoint (the episode restarts on the same arena)."""
+    at every checkpoint (the episode restarts on the same arena and goes on playing)."""
+    agents: int = 4
+    """Agents in the team (1-16); the Settings folder changes it live."""
+    grid_size: int = 50
+    """Arena side in cells (16-128; cells of 0.5 m)."""
+    comm_range: float = 5.0
+    """Communication range r_c in metres (a whole number of 0.5 m cells)."""
+    detection_range: float = 1.0
+    """Detection range r_d in metres (a whole number of 0.5 m cells)."""
 
 
 def check_listen(host: str, port: int) -> None:

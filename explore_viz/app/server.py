@@ -11,21 +11,25 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import viser
 
+from explore_viz.app.camera import framing
+from explore_viz.app.geometry import BLOCK_HEIGHT
 from explore_viz.app.layout import EditRefused
 from explore_viz.app.panels import Panels
 from explore_viz.app.policies import policy_choices
-from explore_viz.app.scene import ArenaEdits, SceneView, ViewOptions
+from explore_viz.app.scene import ArenaEdits, SceneView, ViewOptions, team_key
 from explore_viz.app.serve_args import DEFAULT_SCENE_HZ, ServeArgs, check_listen
+from explore_viz.app.server_edit import EditActions
 from explore_viz.app.server_lab import LabBenchActions
 from explore_viz.app.session import Session
+from explore_viz.app.session_team import TeamSettings
 from explore_viz.app.settings import checked_scene_hz
-from explore_viz.app.snapshot import WORLD_GRID
+from explore_viz.app.viser_js import SLIDER_KEYS_JS, run_on_every_tab
+from explore_viz.app.warmup import warm_up
 from explore_viz.app.watch import TrainingWatch, checked_watch_folder
 from explore_viz.app.worlds import available_worlds
 from explore_viz.env.config import check_study_case
@@ -37,7 +41,7 @@ SPLIT_WAIT_S = 0.004  # viser's window generator needs a moment to take the GUI 
 EPISODE_OVER = "the episode is over: press Reset or New random arena"
 
 
-class App(LabBenchActions):
+class App(LabBenchActions, EditActions):
     """The viser server, scene, panels and simulation thread around one `Session`.
 
     Its public methods taking `client` first are the panel's `PanelActions`: each runs through
@@ -45,7 +49,8 @@ class App(LabBenchActions):
     """
 
     def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 8080,
-                 record: str | None = None, scene_hz: float = DEFAULT_SCENE_HZ, watch: str | None = None) -> None:
+                 record: str | None = None, scene_hz: float = DEFAULT_SCENE_HZ, watch: str | None = None,
+                 prepare: bool = True) -> None:
         self.scene_hz = checked_scene_hz(scene_hz)
         check_listen(host, port)
         self.session = session
@@ -68,11 +73,36 @@ class App(LabBenchActions):
         self.view.set_options(self.view_options)
         self.panels = Panels(self.server.gui, snap, self, available_worlds(), policy_choices(), self.scene_hz,
                              self.view_options, watch)
+        run_on_every_tab(self.server, SLIDER_KEYS_JS)  # arrow keys on a focused slider leave the camera be
+        self.server.on_client_connect(self._on_connect)
+        self.ready = threading.Event()  # the kernels are compiled: Play answers at once
+        self.prepare_s: float | None = None  # how long the start-up compilation took
         if watch is not None:
             self.watch(None, watch)
+        if prepare:
+            self.panels.status = "preparing… (compiling the simulation; the first launch only)"
+            threading.Thread(target=self._prepare, name="explore-viz-prepare", daemon=True).start()
+        else:
+            self.ready.set()
         self.refresh(sync_inputs=True)
         self._thread = threading.Thread(target=self._loop, name="explore-viz-sim", daemon=True)
         self._thread.start()
+
+    def _prepare(self) -> None:
+        """Compile the kernels the first Play needs (warmup), then say "ready"."""
+        with self.session.lock:
+            config, specs, seed = self.session.config, [r.policy_spec for r in self.session.runs], self.session.seed
+        try:
+            self.prepare_s = warm_up(config, specs, seed)
+        finally:
+            self.panels.status = "ready"
+            self.ready.set()
+            self.refresh()
+
+    def _on_connect(self, client: Any) -> None:
+        """A new tab: side-by-side runs framed for its canvas (one run: the initial camera)."""
+        if self._n_runs > 1:
+            self.frame_client(client)
 
     @property
     def url(self) -> str:
@@ -93,6 +123,10 @@ class App(LabBenchActions):
         with self.render_lock:
             snap = self.session.snapshot()
             now = time.perf_counter()
+            if team_key(snap) != self.view.team_key:  # Settings: another team or arena size
+                self.view.rebuild(snap)
+                self._n_runs = 0  # frame the cameras anew below
+                sync_inputs = True
             scene_due = (force_agents or sync_inputs or not snap.playing
                          or now - self._last_scene >= 1.0 / self.scene_hz)
             with self.server.atomic():  # edits, Step, paused: scene and readouts in one window
@@ -124,16 +158,22 @@ class App(LabBenchActions):
     def frame_all(self) -> None:
         """Every tab's camera above all runs' arenas, left of the panel."""
         for c in self.server.get_clients().values():
-            side = self.session.config.grid_size * self.session.config.cell_size
-            width = self.view.scene_width(self._n_runs)
-            # Seen from above, a little from the south; the panel covers the right ~30 %.
-            tan_h = np.tan(c.camera.fov / 2) * c.camera.aspect  # horizontal half-angle's tangent
-            height = width / (0.56 * 2 * tan_h)
-            look = (width / 2 + 0.18 * 2 * height * tan_h, 0.5 * side, 0.0)
-            with self.server.atomic():  # one message: no half-moved camera
-                c.camera.up_direction = (0.0, 0.0, 1.0)
-                c.camera.position = (look[0], look[1] - 0.3 * height, height)
-                c.camera.look_at = look
+            self.frame_client(c)
+
+    def scene_corners(self) -> np.ndarray:
+        """float [8, 3]: the corners of all runs' arenas side by side, blocks and labels included."""
+        side = self.session.config.grid_size * self.session.config.cell_size
+        width = self.view.scene_width(max(1, self._n_runs))
+        return np.array([(x, y, z) for x in (0.0, width) for y, z in
+                         ((0.0, 0.0), (0.0, BLOCK_HEIGHT), (side, BLOCK_HEIGHT), (side + 1.2, 0.6))], float)
+
+    def frame_client(self, c: Any) -> None:
+        """One tab's camera: every run's arena and label inside its canvas, left of the panel."""
+        position, look = framing(self.scene_corners(), c.camera.fov, c.camera.aspect, c.camera.image_width)
+        with self.server.atomic():  # one message: no half-moved camera
+            c.camera.up_direction = (0.0, 0.0, 1.0)
+            c.camera.position = tuple(position)
+            c.camera.look_at = tuple(look)
 
     def wake(self) -> None:
         """Let the simulation thread see a change (playing) at once."""
@@ -200,6 +240,13 @@ class App(LabBenchActions):
     def set_comm(self, client: Any, loss: Any = None, latency: Any = None, bandwidth: Any = None) -> None:
         self.act(client, lambda: self.session.set_comm(loss, latency, bandwidth))
 
+    def set_team(self, client: Any, team: TeamSettings) -> None:
+        """Settings' Apply: a new episode for that team and arena, or one notification why not."""
+        was_recording = self.session.recording.active
+        if self.act(client, self.session.set_team, team) and was_recording:
+            self.notify(client, "Recording stopped", "a recording keeps one team and arena: it ends "
+                            "here and can be exported; switch Record on for a new one", color="blue")
+
     def all_communicate(self, client: Any) -> None:
         def now() -> None:
             if not self.session.all_communicate_now():
@@ -215,15 +262,6 @@ class App(LabBenchActions):
     def set_manual_action(self, client: Any, agent: str, action: int) -> None:
         self.act(client, self.session.set_manual_action, agent, action)
 
-    def set_start_text(self, client: Any, agent: str, text: str) -> None:
-        def set_start() -> None:
-            try:
-                y, x = (int(v) for v in text.replace("(", " ").replace(")", " ").replace(",", " ").split())
-            except ValueError as err:
-                raise EditRefused(f"start must be two integers 'y, x', got {text!r}") from err
-            self.session.set_start(agent, y, x)
-        self.act(client, set_start)
-
     def set_view(self, client: Any, options: ViewOptions) -> None:
         self.view_options = options
         self.view.set_options(options)
@@ -233,32 +271,6 @@ class App(LabBenchActions):
         def set_hz() -> None:
             self.scene_hz = checked_scene_hz(hz, "3-D updates/s")
         self.act(client, set_hz)
-
-    def add_box(self, client: Any) -> None:
-        half = self.session.config.grid_size * self.session.config.cell_size / 2
-        self.act(client, self.session.add_box, half, half)
-
-    def resize_box(self, client: Any, index: Any, w: Any, h: Any) -> None:
-        self.act(client, lambda: self.session.set_box(int(index), None, None, w=float(w), h=float(h)))
-
-    def delete_box(self, client: Any, index: Any) -> None:
-        self.act(client, lambda: self.session.delete_box(int(index)))
-
-    def save_arena(self, client: Any, path: str) -> None:
-        p = self.act(client, self.session.save_arena_file, Path(path).expanduser())
-        if p is not None:
-            self.notify(None, "Arena saved", str(p.resolve()), color="green")
-
-    def load_arena(self, client: Any, path: str) -> None:
-        self.act(client, self.session.load_arena_file, Path(path).expanduser())
-
-    def download_arena(self, client: Any) -> None:
-        data = self.act(client, self.session.arena_json_bytes)
-        if data is not None:
-            self.server.send_file_download("arena.json", data, save_immediately=True)
-
-    def upload_arena(self, client: Any, name: str, content: bytes) -> None:
-        self.act(client, self.session.load_arena_bytes, name, content)
 
     def set_recording(self, client: Any, on: bool) -> None:
         def switch() -> None:
@@ -275,24 +287,6 @@ class App(LabBenchActions):
         data = self.act(client, self.session.recording_bytes)
         if data is not None:
             self.server.send_file_download("explore-viz.rrd", data, save_immediately=True)
-
-    # ----- scene events -----
-    def click_cell(self, client: Any, y: int, x: int) -> None:
-        if self.view_options.click_edits and self.session.world == WORLD_GRID:
-            self.act(client, self.session.toggle_cell, y, x, self.view_options.brush)
-
-    def move_block(self, client: Any, y: int, x: int, dy: int, dx: int) -> None:
-        self.act(client, self.session.move_block, y, x, dy, dx)
-
-    def paint_cells(self, client: Any, cells: list[tuple[int, int]], value: int) -> None:
-        self.act(client, self.session.paint_cells, cells, value)
-
-    def drag_box(self, client: Any, index: int, x: float, y: float, yaw: float) -> None:
-        self.act(client, self.session.set_box, index, x, y, yaw)
-
-    def drag_start(self, client: Any, agent: str, px: float, py: float) -> None:
-        l = self.session.config.cell_size
-        self.act(client, self.session.set_start, agent, int(py // l), int(px // l))
 
     # ----- simulation thread -----
     def _loop(self) -> None:
@@ -350,7 +344,8 @@ def run_serve(args: ServeArgs) -> int:
         check_writable(args.record)  # UserError naming the problem, before anything starts
     if args.watch is not None:
         checked_watch_folder(args.watch)  # UserError naming it, before anything starts
-    session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case)
+    session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case, n_agents=args.agents,
+                      grid_size=args.grid_size, comm_range=args.comm_range, detection_range=args.detection_range)
     if args.compare is not None:
         session.compare(args.compare.split(","))
     app = App(session, host=args.host, port=args.port, record=args.record, scene_hz=args.scene_hz,
@@ -358,6 +353,11 @@ def run_serve(args: ServeArgs) -> int:
     print(f"explore-viz: open {app.url}  (policy {session.policy_spec}, study case {session.config.study_case}; "
           "Ctrl-C stops)", flush=True)
     try:
+        if not app.ready.wait(0.5):
+            print("explore-viz: preparing… (compiling the simulation, the first launch only; the page says "
+                  "when it is ready)", flush=True)
+            app.ready.wait()
+            print(f"explore-viz: ready ({app.prepare_s or 0.0:.0f} s)", flush=True)
         while True:
             time.sleep(1.0)
     except KeyboardInterrupt:

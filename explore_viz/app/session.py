@@ -35,6 +35,7 @@ from explore_viz.app.policies import default_policy, make_policy
 from explore_viz.app.recording import SessionRecording
 from explore_viz.app.runs import Run, RunsControl, run_name
 from explore_viz.app.session_edit import LayoutEditing
+from explore_viz.app.session_team import TeamControl, TeamSettings
 from explore_viz.app.settings import checked_seed, checked_speed
 from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT, SimEnv, Snapshot, env_fields
 from explore_viz.app.worlds import parse_world_choice, world_choice
@@ -43,10 +44,10 @@ from explore_viz.env.config import check_study_case
 from explore_viz.env.grid import COMM, N_ACTIONS, STAY
 from explore_viz.errors import UserError
 
-APP_MAX_STEPS = 1000
+APP_MAX_STEPS = 1000  # at the paper's configuration (settings.app_max_steps: more per agent area)
 
 
-class Session(LayoutEditing, RunsControl):
+class Session(LayoutEditing, RunsControl, TeamControl):
     """Shared, thread-safe live session (grid world; TurtleBot3 world when robots exists)."""
 
     def __init__(
@@ -57,15 +58,17 @@ class Session(LayoutEditing, RunsControl):
         n_agents: int = 4,
         grid_size: int = 50,
         world: str = WORLD_GRID,
+        comm_range: float | None = None,
+        detection_range: float | None = None,
     ) -> None:
         self.lock = threading.RLock()
         self.seed = checked_seed(seed)
         if study_case is not None:
             check_study_case(study_case)
-        self.config = EnvConfig(
-            grid_size=grid_size, n_agents=n_agents, study_case=study_case or 4, max_steps=APP_MAX_STEPS
-        )
-        self.agents = [f"agent_{i}" for i in range(n_agents)]
+        self.config = EnvConfig(study_case=study_case or 4, max_steps=APP_MAX_STEPS)
+        # the Settings folder's checks (serve --agents, --grid-size, --comm-range, --detection-range)
+        self.config = self.checked_team(TeamSettings(n_agents, grid_size, comm_range, detection_range))
+        self.agents = list(self.config.agent_names)
         self.world, self.world_name = parse_world_choice(world)  # kind, and the shipped world chosen
         self.playing = False
         self.speed = 10.0
@@ -75,6 +78,7 @@ class Session(LayoutEditing, RunsControl):
         self.edits = 0
         self.arena_version = 0
         self.step_version = 0
+        self.episodes = 0  # episodes started (every restart: reset, edit, knob, Settings)
         self.recording = SessionRecording()
         spec = policy or default_policy()
         first = make_policy(spec, self.config, self.seed)
@@ -87,7 +91,7 @@ class Session(LayoutEditing, RunsControl):
         env = self.make_env()
         self.runs: list[Run] = [Run(run_name(spec, []), spec, first, env, {}, Episode(env, self.agents))]
         self.reset_env(env, options={})
-        self.starts = self._env_starts()
+        self.starts = self.env_starts()
 
     # ----- run 0, the single run of a plain session -----
     @property
@@ -135,7 +139,7 @@ class Session(LayoutEditing, RunsControl):
             return TurtleBotEnv(world_data, self.config, setup=1, seed=self.seed)
         return ExplorationEnv(self.config)
 
-    def _env_starts(self) -> list[tuple[int, int]]:
+    def env_starts(self) -> list[tuple[int, int]]:
         return [tuple(map(int, self.env.positions[a])) for a in self.agents]
 
     def reset_env(self, env: SimEnv, options: dict, world_data: Any = None, fresh_policies: bool = False) -> None:
@@ -154,6 +158,7 @@ class Session(LayoutEditing, RunsControl):
             if r.policy is not None:
                 r.policy.reset()
         self.recording.log_reset(env, infos, self.runs)
+        self.episodes += 1
         self.arena_version += 1
         self.step_version += 1
 
@@ -221,7 +226,7 @@ class Session(LayoutEditing, RunsControl):
             self.seed, self.policy = seed, policy
             self.playing = False
             self.reset_env(self.make_env(), options={}, fresh_policies=True)
-            self.starts = self._env_starts()
+            self.starts = self.env_starts()
 
     def set_policy(self, spec: str) -> None:
         """Switch policy mid-episode; a trained policy brings its study case (the episode then
@@ -241,8 +246,10 @@ class Session(LayoutEditing, RunsControl):
 
     def reload_policy(self, spec: str) -> None:
         """Run 0 takes policy `spec` afresh (a watched training run's new checkpoint) and every
-        run restarts on the same arena and starts. A policy that cannot load changes nothing."""
+        run restarts on the same arena and starts, still playing if it was. A policy that cannot
+        load changes nothing."""
         with self.lock:
+            playing = self.playing
             policy = make_policy(spec, self.config, self.seed)
             r0 = self.runs[0]
             r0.policy_spec = spec
@@ -252,6 +259,7 @@ class Session(LayoutEditing, RunsControl):
             if case is not None and case != self.config.study_case:
                 self.config = dataclasses.replace(self.config, study_case=int(case))
             self.replay(policy, fresh_policies=True)
+            self.playing = playing
 
     def set_study_case(self, case: Any) -> None:
         case = check_study_case(case)
@@ -289,7 +297,10 @@ class Session(LayoutEditing, RunsControl):
             except ImportError as err:
                 self.world, self.world_name, self.world_data = old
                 raise UserError(f"the TurtleBot3 simulation is not available: {err}") from err
-            self.starts = self._env_starts()
+            except UserError as err:  # e.g. its world and the Settings' team or grid size differ
+                self.world, self.world_name, self.world_data = old
+                raise UserError(f"{err} (World {world!r} needs its own team and grid: change Settings first)") from err
+            self.starts = self.env_starts()
 
     def set_playing(self, playing: bool) -> None:
         with self.lock:

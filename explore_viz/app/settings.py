@@ -49,3 +49,35 @@ def checked_scene_hz(hz: Any, flag: str = "--scene-hz") -> float:
         lo, hi = SCENE_HZ_RANGE
         raise UserError(f"{flag} {hz!r} is not in {lo:g}..{hi:g} (3-D redraws per second while playing)")
     return v
+
+
+AGENTS_RANGE = (1, 16)  # the Settings folder and serve --agents (16 distinct colours)
+GRID_RANGE = (16, 128)  # cells per side (serve --grid-size)
+PAPER_FREE_CELLS_PER_AGENT = 50 * 50 / 4  # the paper's configuration, where the app runs 1000 steps
+APP_BASE_STEPS = 1000
+
+
+def checked_whole(value: Any, lo: int, hi: int, what: str) -> int:
+    """`value` as an int when it is a whole number in lo..hi, else UserError naming `what`."""
+    v = _in_range(value, lo, hi)
+    if v is None or not v.is_integer():
+        raise UserError(f"{what} must be a whole number {lo}..{hi}, got {value!r}")
+    return int(v)
+
+
+def checked_range_m(value: Any, cell_size: float, grid_size: int, what: str) -> float:
+    """A range in metres that is a whole number of cells (1 .. the arena's side), else UserError."""
+    side = grid_size * cell_size
+    v = _in_range(value, cell_size, side)
+    cells = None if v is None else v / cell_size
+    if cells is None or abs(cells - round(cells)) > 1e-9:
+        raise UserError(f"{what} must be a whole number of {cell_size:g} m cells, {cell_size:g}..{side:g} m, "
+                        f"got {value!r}")
+    return round(cells) * cell_size
+
+
+def app_max_steps(grid_size: int, n_agents: int) -> int:
+    """The app's episode length: 1000 steps at the paper's free area per agent (50x50, 4 agents),
+    growing with the area per agent (a lone agent on 128x128 needs far more), never below 1000."""
+    per_agent = grid_size * grid_size / n_agents
+    return max(APP_BASE_STEPS, int(round(APP_BASE_STEPS * per_agent / PAPER_FREE_CELLS_PER_AGENT)))

@@ -97,6 +97,7 @@ class Snapshot:
     others: list[Snapshot] = dataclasses.field(default_factory=list)  # runs 1.. (compare / fork)
     selected: int = 0  # the run whose agents the per-agent panels show
     world_choice: str = WORLD_GRID  # the World dropdown entry ("turtlebot:rooms"; see worlds)
+    comm_knobs: bool = True  # the env honours comm_loss / latency / bandwidth (see comm_knobs_work)
 
     @property
     def runs(self) -> list[Snapshot]:
@@ -123,8 +124,14 @@ def env_fields(env: SimEnv, agents: list[str]) -> dict[str, Any]:
         "scans": None if scans is None else np.stack([np.asarray(scans[a], dtype=np.float32) for a in agents]),
         "failed_links": failed_links_of(env), "in_flight": in_flight_of(env),
         "comm_loss": float(env.config.comm_loss), "comm_latency": int(env.config.comm_latency),
-        "comm_bandwidth": int(env.config.comm_bandwidth),
+        "comm_bandwidth": int(env.config.comm_bandwidth), "comm_knobs": comm_knobs_work(env),
     }
+
+
+def comm_knobs_work(env: Any) -> bool:
+    """Whether `env` honours the comm knobs: the grid world does; the TurtleBot3 world does not
+    yet (an env that does says so with a class attribute HONOURS_COMM_KNOBS = True)."""
+    return bool(getattr(env, "HONOURS_COMM_KNOBS", getattr(env, "robot_poses", None) is None))
 
 
 def failed_links_of(env: Any) -> np.ndarray | None:
