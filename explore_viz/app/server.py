@@ -26,12 +26,13 @@ from explore_viz.app.serve_args import DEFAULT_SCENE_HZ, ServeArgs, check_listen
 from explore_viz.app.server_edit import EditActions
 from explore_viz.app.server_lab import LabBenchActions
 from explore_viz.app.session import Session
-from explore_viz.app.session_team import TeamSettings
+from explore_viz.app.session_team import TeamSettings, team_config
 from explore_viz.app.settings import checked_scene_hz
 from explore_viz.app.viser_js import SLIDER_KEYS_JS, run_on_every_tab
 from explore_viz.app.warmup import warm_up
 from explore_viz.app.watch import TrainingWatch, checked_watch_folder
 from explore_viz.app.worlds import available_worlds
+from explore_viz.env import EnvConfig
 from explore_viz.env.config import check_study_case
 from explore_viz.errors import UserError
 
@@ -97,7 +98,8 @@ class App(LabBenchActions, EditActions):
         finally:
             self.panels.status = "ready"
             self.ready.set()
-            self.refresh()
+            if not self._stop.is_set():
+                self.refresh()
 
     def _on_connect(self, client: Any) -> None:
         """A new tab: side-by-side runs framed for its canvas (one run: the initial camera)."""
@@ -344,6 +346,7 @@ def run_serve(args: ServeArgs) -> int:
         check_writable(args.record)  # UserError naming the problem, before anything starts
     if args.watch is not None:
         checked_watch_folder(args.watch)  # UserError naming it, before anything starts
+    team_config(EnvConfig(), TeamSettings(args.agents, args.grid_size, args.comm_range, args.detection_range))
     session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case, n_agents=args.agents,
                       grid_size=args.grid_size, comm_range=args.comm_range, detection_range=args.detection_range)
     if args.compare is not None:

@@ -35,8 +35,8 @@ from explore_viz.app.policies import default_policy, make_policy
 from explore_viz.app.recording import SessionRecording
 from explore_viz.app.runs import Run, RunsControl, run_name
 from explore_viz.app.session_edit import LayoutEditing
-from explore_viz.app.session_team import TeamControl, TeamSettings
-from explore_viz.app.settings import checked_seed, checked_speed
+from explore_viz.app.session_team import TeamControl
+from explore_viz.app.settings import APP_BASE_STEPS, app_max_steps, checked_seed, checked_speed
 from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT, SimEnv, Snapshot, env_fields
 from explore_viz.app.worlds import parse_world_choice, world_choice
 from explore_viz.env import EnvConfig, ExplorationEnv
@@ -44,7 +44,7 @@ from explore_viz.env.config import check_study_case
 from explore_viz.env.grid import COMM, N_ACTIONS, STAY
 from explore_viz.errors import UserError
 
-APP_MAX_STEPS = 1000  # at the paper's configuration (settings.app_max_steps: more per agent area)
+APP_MAX_STEPS = APP_BASE_STEPS  # at the paper's configuration (settings.app_max_steps: more per agent area)
 
 
 class Session(LayoutEditing, RunsControl, TeamControl):
@@ -65,9 +65,12 @@ class Session(LayoutEditing, RunsControl, TeamControl):
         self.seed = checked_seed(seed)
         if study_case is not None:
             check_study_case(study_case)
-        self.config = EnvConfig(study_case=study_case or 4, max_steps=APP_MAX_STEPS)
-        # the Settings folder's checks (serve --agents, --grid-size, --comm-range, --detection-range)
-        self.config = self.checked_team(TeamSettings(n_agents, grid_size, comm_range, detection_range))
+        ranges = {k: v for k, v in (("comm_range", comm_range), ("detection_range", detection_range)) if v is not None}
+        try:  # any size EnvConfig takes (the Settings folder and serve's flags keep to settings' ranges)
+            self.config = EnvConfig(grid_size=grid_size, n_agents=n_agents, study_case=study_case or 4,
+                                    max_steps=app_max_steps(grid_size, n_agents), **ranges)
+        except ValueError as err:
+            raise UserError(str(err)) from err
         self.agents = list(self.config.agent_names)
         self.world, self.world_name = parse_world_choice(world)  # kind, and the shipped world chosen
         self.playing = False

@@ -30,25 +30,26 @@ class TeamSettings:
     detection_range: Any = None  # metres
 
 
+def team_config(cfg: Any, team: TeamSettings) -> Any:
+    """`cfg` (an EnvConfig) with `team`'s values, checked against the Settings' ranges, or
+    UserError saying why not."""
+    n_agents = cfg.n_agents if team.n_agents is None else checked_whole(team.n_agents, *AGENTS_RANGE, "agents")
+    grid = cfg.grid_size if team.grid_size is None else checked_whole(team.grid_size, *GRID_RANGE, "grid size")
+    comm = cfg.comm_range if team.comm_range is None else team.comm_range
+    det = cfg.detection_range if team.detection_range is None else team.detection_range
+    comm = checked_range_m(comm, cfg.cell_size, grid, "comm range (m)")
+    det = checked_range_m(det, cfg.cell_size, grid, "detection range (m)")
+    try:  # EnvConfig's own checks (e.g. the agents fit the arena)
+        return dataclasses.replace(cfg, n_agents=n_agents, grid_size=grid, comm_range=comm,
+                                   detection_range=det, max_steps=app_max_steps(grid, n_agents))
+    except ValueError as err:
+        raise UserError(str(err)) from err
+
+
 class TeamControl:
     """`set_team`. The host provides `lock`, `world`, `config`, `runs`, `seed`, `agents`,
     `manual_actions`, `selected`, `playing`, `recording`, `starts`, `make_env()`,
     `reset_env(env, options)` and `env_starts()`."""
-
-    def checked_team(self, team: TeamSettings) -> Any:
-        """The EnvConfig `team` asks for, or UserError saying why not (nothing changes)."""
-        cfg = self.config
-        n_agents = cfg.n_agents if team.n_agents is None else checked_whole(team.n_agents, *AGENTS_RANGE, "agents")
-        grid = cfg.grid_size if team.grid_size is None else checked_whole(team.grid_size, *GRID_RANGE, "grid size")
-        comm = cfg.comm_range if team.comm_range is None else team.comm_range
-        det = cfg.detection_range if team.detection_range is None else team.detection_range
-        comm = checked_range_m(comm, cfg.cell_size, grid, "comm range (m)")
-        det = checked_range_m(det, cfg.cell_size, grid, "detection range (m)")
-        try:  # EnvConfig's own checks (e.g. the agents fit the arena)
-            return dataclasses.replace(cfg, n_agents=n_agents, grid_size=grid, comm_range=comm,
-                                       detection_range=det, max_steps=app_max_steps(grid, n_agents))
-        except ValueError as err:
-            raise UserError(str(err)) from err
 
     def set_team(self, team: TeamSettings) -> bool:
         """Take `team`'s configuration and start a new episode on the seed's arena of that size.
@@ -56,7 +57,7 @@ class TeamControl:
         with self.lock:
             if self.world != WORLD_GRID:
                 raise UserError("agents, grid size and ranges apply to the grid world: switch World to grid")
-            config = self.checked_team(team)
+            config = team_config(self.config, team)
             if config == self.config:
                 return False
             policies = [make_policy(r.policy_spec, config, self.seed) for r in self.runs]  # says why not

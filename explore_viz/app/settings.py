@@ -79,5 +79,8 @@ def checked_range_m(value: Any, cell_size: float, grid_size: int, what: str) -> 
 def app_max_steps(grid_size: int, n_agents: int) -> int:
     """The app's episode length: 1000 steps at the paper's free area per agent (50x50, 4 agents),
     growing with the area per agent (a lone agent on 128x128 needs far more), never below 1000."""
-    per_agent = grid_size * grid_size / n_agents
+    try:
+        per_agent = float(grid_size) ** 2 / max(1.0, float(n_agents))
+    except (TypeError, ValueError):
+        return APP_BASE_STEPS  # EnvConfig then names the bad value
     return max(APP_BASE_STEPS, int(round(APP_BASE_STEPS * per_agent / PAPER_FREE_CELLS_PER_AGENT)))
