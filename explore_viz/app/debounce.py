@@ -7,7 +7,7 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-SLIDER_QUIET_S = 0.4  # seconds without a new value before the last one is applied
+SLIDER_QUIET_S = 0.7  # s without a new value before the last one is applied (a slow page sends ~0.4 s apart)
 
 
 class Debounced:

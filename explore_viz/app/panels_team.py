@@ -45,14 +45,16 @@ class SettingsFolder:
 
     def __init__(self, gui: viser.GuiApi, snap: Snapshot, actions: TeamActions) -> None:
         l = snap.cell_size
+        # No min / max on the inputs: the browser would clamp a bad value silently; the server
+        # checks it and says why (one notification).
         with gui.add_folder("Settings", expand_by_default=False) as self.folder:
-            self.agents = gui.add_number("Agents", initial_value=len(snap.agents), min=AGENTS_RANGE[0],
-                                         max=AGENTS_RANGE[1], step=1)
-            self.grid = gui.add_number("Grid size (cells)", initial_value=snap.n, min=GRID_RANGE[0],
-                                       max=GRID_RANGE[1], step=1)
-            self.comm = gui.add_number("Comm range (m)", initial_value=snap.comm_pad * l, min=l, step=l,
+            self.agents = gui.add_number("Agents", initial_value=len(snap.agents), step=1,
+                                         hint=f"{AGENTS_RANGE[0]}-{AGENTS_RANGE[1]}")
+            self.grid = gui.add_number("Grid size (cells)", initial_value=snap.n, step=1,
+                                       hint=f"{GRID_RANGE[0]}-{GRID_RANGE[1]} cells of {l:g} m a side")
+            self.comm = gui.add_number("Comm range (m)", initial_value=snap.comm_pad * l, step=l,
                                        hint=f"r_c: a whole number of {l:g} m cells")
-            self.detection = gui.add_number("Detection range (m)", initial_value=snap.detection_pad * l, min=l,
+            self.detection = gui.add_number("Detection range (m)", initial_value=snap.detection_pad * l,
                                             step=l, hint=f"r_d: a whole number of {l:g} m cells")
             self.apply = gui.add_button("Apply settings", icon=viser.Icon.CHECK,
                                         hint="a new episode on the seed's arena of that size")
