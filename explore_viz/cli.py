@@ -41,11 +41,25 @@ BENCHES: dict[str, tuple[str, str, str]] = {
 
 
 def _usage() -> str:
-    lines = ["usage: explore-viz COMMAND [options]   (explore-viz COMMAND --help for its options)", ""]
+    lines = ["usage: explore-viz COMMAND [options]   (explore-viz COMMAND --help for its options;"
+             " explore-viz --version)", ""]
     for name, (*_, text) in COMMANDS.items():
         lines.append(f"  {name:<10} {text}")
     lines.append(f"  {'bench':<10} benchmarks: explore-viz bench [{'|'.join(BENCHES)}]")
     return "\n".join(lines)
+
+
+def version() -> str:
+    """The installed package's version; explore_viz.__version__ when run from a source tree that
+    is not installed."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("explore-viz")
+    except metadata.PackageNotFoundError:
+        from explore_viz import __version__
+
+        return __version__
 
 
 def _fail(message: str, code: int = 2) -> int:
@@ -163,9 +177,7 @@ def main(argv: list[str] | None = None) -> int:
         print(_usage())
         return 0 if argv else 2
     if argv[0] in ("-V", "--version"):
-        from explore_viz import __version__
-
-        print(f"explore-viz {__version__}")
+        print(f"explore-viz {version()}")
         return 0
     command, rest = argv[0], argv[1:]
     try:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-# Map cell classes (DESIGN.md): 0 free, 1 occupied, 2 unknown.
+# Map cell classes (docs/design.md): 0 free, 1 occupied, 2 unknown.
 MAP_COLORS = np.array([[238, 240, 244], [52, 56, 68], [150, 156, 172]], dtype=np.uint8)
 # Transmission-map values: 0 outside own comm square, 1 inside, 2 linked agents, 3 own cell,
 # 4 agent in range whose link failed this step (grid.TM_FAILED_LINK, only with comm_loss > 0).

@@ -241,7 +241,7 @@ def test_whole_number_starts_still_load(tmp_path) -> None:
 def _tiny_train(out: Path, **changes):
     from explore_viz.learn.train import TrainArgs
 
-    args = TrainArgs(case=4, out=out, episodes=4, seed=0, num_envs=2, grid_size=12, agents=2, max_steps=10,
+    args = TrainArgs(case=4, out=out, episodes=4, seed=0, arch="compact", num_envs=2, grid_size=12, agents=2, max_steps=10,
                      checkpoint_every=1, eval_episodes=0, threads=1, progress=False)
     for k, v in changes.items():
         setattr(args, k, v)

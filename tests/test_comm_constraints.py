@@ -421,7 +421,7 @@ def test_train_under_a_constraint_records_it_and_evaluates_under_another(tmp_pat
     from explore_viz.learn.train import TrainArgs, run_train
 
     def args(out=tmp_path / "run", **kw):
-        return TrainArgs(case=4, out=out, episodes=2, seed=7, num_envs=2, grid_size=12, agents=2,
+        return TrainArgs(case=4, out=out, episodes=2, seed=7, arch="compact", num_envs=2, grid_size=12, agents=2,
                          max_steps=20, checkpoint_every=1, eval_episodes=0, threads=1, progress=False, **kw)
 
     assert run_train(args(env=["comm_loss=0.2", "comm_latency=2"])) == 0

@@ -1,4 +1,4 @@
-"""Independent review cases for the grid model (DESIGN.md "Grid model", "Rewards", "Python API";
+"""Independent review cases for the grid model (docs/design.md "Grid model", "Rewards", "Python API";
 paper §2–§3.5, §5.1, Table 3, Alg. 5).
 
 Complements tests/test_env_rules.py: relay and network structure with four agents, gains that
@@ -107,7 +107,7 @@ def test_network_id_is_the_smallest_member_index_when_members_interleave() -> No
 def test_links_are_taken_after_the_moves_of_the_same_step() -> None:
     # A (x=2) and B (x=22) communicate; C at x=13 is out of A's range (11) before the step and
     # moves left to x=12, where it links A (10) and B (10): the relay exists after the moves,
-    # so A and B exchange in this very step (DESIGN: moves, then detection, then merges).
+    # so A and B exchange in this very step (docs/design.md: moves, then detection, then merges).
     env = make([(2, 2), (2, 13), (2, 22)], n=25)
     assert not env.links[0, 1]
     _, _, _, _, infos = step(env, COMM, LEFT, COMM)
@@ -349,7 +349,7 @@ def test_termination_counts_free_cells_and_fires_exactly_at_the_target(target: f
     env = make([(2, 2), (7, 7)], arena=arena, coverage_target=target, max_steps=2)
     _, _, term, trunc, infos = step(env, COMM, COMM)
     # 45 free known of 95 = 0.4737 < 0.5 (the known share of all cells, 50/100 = 0.5, as in
-    # Alg. 5's rho, would already end it at target 0.5; DESIGN follows §5.1: free cells).
+    # Alg. 5's rho, would already end it at target 0.5; docs/design.md follows §5.1: free cells).
     assert infos["agent_0"]["coverage"] == pytest.approx(45 / 95)
     assert not any(term.values()) and not any(trunc.values())
     _, _, term, trunc, infos = step(env, UP, STAY)  # row 5 cols 0..4: 5 free -> 50/95 = 0.526

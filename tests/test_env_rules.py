@@ -1,4 +1,4 @@
-"""Hand-worked cases for every rule of the grid model (DESIGN.md "Grid model", "Rewards").
+"""Hand-worked cases for every rule of the grid model (docs/design.md "Grid model", "Rewards").
 
 Arenas are small and empty unless a test places obstacles; every expected number is derived
 in the comment next to it.

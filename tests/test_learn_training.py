@@ -35,7 +35,7 @@ def test_short_happo_training_beats_random() -> None:
 
 
 def _small_args(out: Path, episodes: int, resume: bool = False) -> TrainArgs:
-    return TrainArgs(case=4, out=out, episodes=episodes, seed=7, resume=resume, num_envs=2, grid_size=12, agents=2,
+    return TrainArgs(case=4, out=out, episodes=episodes, seed=7, resume=resume, arch="compact", num_envs=2, grid_size=12, agents=2,
                      max_steps=20, checkpoint_every=1, eval_episodes=0, threads=1, progress=False)
 
 
@@ -158,7 +158,7 @@ def test_ctrl_c_saves_and_exits_cleanly(tmp_path) -> None:
 
     out = tmp_path / "run"
     code = ("import sys; from pathlib import Path; from explore_viz.learn.train import TrainArgs, run_train; "
-            f"sys.exit(run_train(TrainArgs(out=Path({str(out)!r}), episodes=100000, num_envs=2, grid_size=12, agents=2, "
+            f"sys.exit(run_train(TrainArgs(out=Path({str(out)!r}), episodes=100000, arch='compact', num_envs=2, grid_size=12, agents=2, "
             "max_steps=20, checkpoint_every=1000, eval_episodes=0, progress=False)))")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
@@ -298,7 +298,7 @@ def replace(src, dst, *a, **kw):
         os._exit(9)
 os.replace = replace
 from explore_viz.learn.train import TrainArgs, run_train
-run_train(TrainArgs(case=4, out=Path({str(run)!r}), episodes=4, seed=7, resume=True, num_envs=2, grid_size=12,
+run_train(TrainArgs(case=4, out=Path({str(run)!r}), episodes=4, seed=7, resume=True, arch='compact', num_envs=2, grid_size=12,
                     agents=2, max_steps=20, checkpoint_every=1, eval_episodes=0, threads=1, progress=False))
 """
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
@@ -402,8 +402,10 @@ def test_every_happo_hyper_parameter_is_a_train_flag_with_its_default() -> None:
     from explore_viz.learn.train import command_line, happo_config_of
 
     defaults = TrainArgs()
+    assert defaults.arch == "assigned_small"  # train's default is the shipped policies' network
     for f in dataclasses.fields(HappoConfig):
-        assert getattr(defaults, f.name) == getattr(HappoConfig(), f.name), f.name
+        if f.name != "arch":
+            assert getattr(defaults, f.name) == getattr(HappoConfig(), f.name), f.name
     argv = ["--case", "2", "--ppo-epochs", "3", "--no-random-order", "--gamma", "0.9", "--actor-lr", "1e-4",
             "--num-envs", "16", "--actor-minibatches", "1"]
     args = tyro.cli(TrainArgs, args=argv)

@@ -24,7 +24,7 @@ def free_components(arena: np.ndarray) -> int:
 
 
 def check_layout(arena: np.ndarray, starts: list[tuple[int, int]], names: list[str]) -> None:
-    """Raise EditRefused when the arena/starts pair breaks DESIGN.md's rules."""
+    """Raise EditRefused when the arena/starts pair breaks docs/design.md's rules."""
     n = arena.shape[0]
     seen: dict[tuple[int, int], str] = {}
     for name, (y, x) in zip(names, starts):

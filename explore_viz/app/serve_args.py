@@ -5,6 +5,9 @@ from __future__ import annotations
 import dataclasses
 import errno
 import socket
+from typing import Annotated
+
+import tyro
 
 from explore_viz.errors import UserError
 
@@ -13,28 +16,28 @@ DEFAULT_SCENE_HZ = 10.0  # 3-D redraws per second while playing (readouts and ma
 
 @dataclasses.dataclass
 class ServeArgs:
-    """Serve the live browser app."""
+    """Serve the live browser app: watch, steer and edit exploration, compare and fork policies."""
 
-    host: str = "127.0.0.1"
-    """Interface to bind (loopback unless asked; 0.0.0.0 exposes the app to the network)."""
-    port: int = 8080
-    """TCP port (0 picks a free one; a busy port makes viser try the next)."""
-    policy: str | None = None
-    """Policy folder, 'frontier', 'random' or 'manual' (default: policies/case4 if it exists, else frontier)."""
-    record: str | None = None
-    """Stream the session to this .rrd file from the start."""
+    policy: Annotated[str | None, tyro.conf.arg(
+        metavar="POLICY", help_behavior_hint="(default: policies/case4 if it exists, else frontier)")] = None
+    """A policy folder (policies/case1 ... policies/case4, a train --out folder) or a built-in policy: frontier, coordinated, random or manual (you pick each agent's action)."""
+    compare: Annotated[str | None, tyro.conf.arg(metavar="A,B[,C,D]", help_behavior_hint="")] = None
+    """Run 2-4 policies side by side from the start on the same arena, e.g. policies/case4,frontier."""
+    watch: Annotated[str | None, tyro.conf.arg(metavar="RUN_DIR", help_behavior_hint="")] = None
+    """A training run's folder (train --out): show its train.csv live and load its newest policy at every checkpoint."""
+    study_case: Annotated[int | None, tyro.conf.arg(
+        aliases=("--case",), metavar="{1,2,3,4}", help_behavior_hint="(default: the policy's own, else 4)")] = None
+    """Reward study case (the rewards shown)."""
     seed: int = 0
     """Seed of the first random arena and of the policy."""
-    study_case: int | None = None
-    """Reward study case 1-4 (default: the policy's own, else 4)."""
+    record: Annotated[str | None, tyro.conf.arg(metavar="FILE.rrd", help_behavior_hint="")] = None
+    """Stream the session to this rerun recording from the start."""
+    host: str = "127.0.0.1"
+    """Interface to listen on; 0.0.0.0 exposes the app to the network."""
+    port: int = 8080
+    """TCP port; 0 picks a free one, a busy one makes the app try the next."""
     scene_hz: float = DEFAULT_SCENE_HZ
-    """3-D scene redraws per second while playing (1-60; readouts and maps update every step).
-    1-2 keeps a browser without a GPU (software WebGL) showing every step."""
-    compare: str | None = None
-    """Run 2-4 policies side by side from the start, comma-separated (e.g. 'policies/case4,frontier')."""
-    watch: str | None = None
-    """A training run's folder (train --out): show its train.csv live and reload its newest policy
-    at every checkpoint (the episode restarts on the same arena)."""
+    """3-D scene redraws per second while playing, 1-60 (maps and readouts update every step); 1-2 lets a browser without a GPU (software WebGL) show every step."""
 
 
 def check_listen(host: str, port: int) -> None:

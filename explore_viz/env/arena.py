@@ -1,6 +1,6 @@
 """Arenas: random generation (the paper's rectangles, or structured rooms), validation, JSON load/save.
 
-Arena JSON (DESIGN.md): ``{"name", "cell_size", "rows": [...], "starts": [[y, x], ...]}`` with
+Arena JSON (docs/design.md): ``{"name", "cell_size", "rows": [...], "starts": [[y, x], ...]}`` with
 ``#`` occupied, ``.`` free and the FIRST row string being the TOP row (largest y).
 """
 

@@ -46,7 +46,7 @@ class EnvConfig:
     # or "mix" (one of the two per episode, drawn from the env's seeded RNG).
     arena_generator: str = "rectangles"
     use_action_mask: bool = True  # False: every action_mask is all ones
-    # Communication that can fail (DESIGN.md "Extensions"); the defaults are the paper's model.
+    # Communication that can fail (docs/design.md "Extensions"); the defaults are the paper's model.
     comm_loss: float = 0.0  # probability that a direct link fails for one step, each link independently
     comm_latency: int = 0  # steps between an exchange and its maps landing in the receivers' maps
     comm_bandwidth: int = 0  # most cells a receiver gets per exchange, nearest first (0: unlimited)

@@ -15,7 +15,7 @@ FREE, OCCUPIED, UNKNOWN = 0, 1, 2
 # it appears only with EnvConfig.comm_loss > 0.
 TM_OUTSIDE, TM_INSIDE, TM_LINKED_AGENT, TM_SELF, TM_FAILED_LINK = 0, 1, 2, 3, 4
 
-# Action indices are part of the public API (DESIGN.md): eight moves, stay, comm. +y is up.
+# Action indices are part of the public API (docs/design.md): eight moves, stay, comm. +y is up.
 ACTION_NAMES: tuple[str, ...] = (
     "up", "up-right", "right", "down-right", "down", "down-left", "left", "up-left", "stay", "comm",
 )

@@ -1,6 +1,6 @@
 """The step rules of the grid model, compiled with numba: plain loops over envs and agents.
 
-Each function reads like the rule it implements (DESIGN.md "Grid model" and "Rewards"); the
+Each function reads like the rule it implements (docs/design.md "Grid model" and "Rewards"); the
 batched core (:mod:`explore_viz.env.core`) owns the arrays and calls :func:`step_envs` once per
 step. Compiled once and cached on disk (``cache=True``). The scalar reference rules in
 :mod:`explore_viz.env.grid` are held equal to these by the test suite.
@@ -216,7 +216,7 @@ def action_masks(maps, pos, use_mask, masks):
 def rewards_for(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions, pos, collided,
                 discovered, gain, n_unknown, comm, reach, exchange, prev_discovered, d_since,
                 rewards, terms):
-    """The four study cases (paper §3.5, DESIGN.md). A failed move earns r_col and nothing else."""
+    """The four study cases (paper §3.5, docs/design.md). A failed move earns r_col and nothing else."""
     rewards_received(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions, pos, collided,
                      discovered, gain, n_unknown, comm, comm, reach, exchange, prev_discovered,
                      d_since, rewards, terms)

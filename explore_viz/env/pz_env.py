@@ -18,7 +18,7 @@ AgentID = str
 
 
 class ExplorationEnv(ParallelEnv):
-    """Decentralized multi-agent exploration with communication as an action (DESIGN.md).
+    """Decentralized multi-agent exploration with communication as an action (docs/design.md).
 
     ``reset(seed, options={"arena": grid01, "starts": [(y, x), ...]})``; each observation is
     ``{"observation": uint8[3, n, n], "action_mask": int8[10]}`` with channels agent-specific,

@@ -12,7 +12,7 @@ from explore_viz.learn import ray_cluster
 from explore_viz.learn.sweep import SweepArgs, run_sweep
 from explore_viz.learn.train import TrainArgs, run_train
 
-TRIAL = {"grid_size": 20, "agents": 2, "num_envs": 2, "max_steps": 50, "episodes": 6}  # 3 updates each
+TRIAL = {"arch": "compact", "grid_size": 20, "agents": 2, "num_envs": 2, "max_steps": 50, "episodes": 6}  # 3 updates each
 SEEDS = (0, 1, 2, 3)
 RAY_CPUS = 2
 STUDY_RUNS = 12  # the README's study: 4 cases x 3 seeds

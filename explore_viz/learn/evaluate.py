@@ -12,9 +12,10 @@ import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Annotated, Any, Sequence
 
 import numpy as np
+import tyro
 
 from explore_viz.env import EnvConfig, metrics
 from explore_viz.errors import UserError
@@ -33,26 +34,33 @@ from explore_viz.learn.results import nan_to_none, save_results
 class EvaluateArgs:
     """explore-viz evaluate: compare policies on held-out test arenas."""
 
-    policy: list[str] = field(default_factory=lambda: ["frontier"])
-    """policy folder or baseline (frontier, coordinated, random, frontier:comm=N|never); repeatable"""
-    episodes: int = 100
-    seed: int = 0
-    out: Path | None = None  # folder for results.json, episodes.csv, steps.png, coverage.png
-    arenas: Path | None = None  # arena JSON file or folder of them instead of generated arenas
-    max_steps: int = 1000
+    policy: Annotated[list[str], tyro.conf.arg(metavar="POLICY [POLICY ...]")] = field(default_factory=lambda: ["frontier"])
+    """policy folders or baselines (frontier, coordinated, random, frontier:comm=N|never); repeatable"""
+    episodes: int = 100  # test arenas (episode j of seed S: the arena of seed 10^6 + 100000 S + j)
+    seed: int = 0  # 0: the test arenas; 1: the validation arenas
+    out: Annotated[Path | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="")] = None
+    """folder for results.json, episodes.csv, steps.png, coverage.png"""
+    arenas: Annotated[Path | None, tyro.conf.arg(metavar="DIR|FILE", help_behavior_hint="")] = None
+    """arena JSON file or folder of them instead of generated arenas"""
+    max_steps: int = 1000  # episode length (the paper's evaluation: 1000)
     workers: int = 1  # local processes the evaluation blocks are spread over; with --ray, embedded Ray's CPUs (results do not change)
     ray: bool = False  # one Ray task per evaluation block (embedded Ray, or the cluster at --address)
-    address: str | None = None  # with --ray: auto | HOST:PORT | ray://HOST:PORT (default: start Ray here)
-    deterministic: bool = False
+    address: Annotated[str | None, tyro.conf.arg(metavar="ADDRESS", help_behavior_hint="(default: start Ray here)")] = None
+    """with --ray: auto | HOST:PORT | ray://HOST:PORT"""
+    deterministic: bool = False  # network policies: argmax instead of sampling
     num_envs: int = 10  # accepted for old command lines; episodes run in blocks of EVAL_BLOCK, results do not change
-    case: int | None = None  # study case of the env (default: the first policy folder's, else 4)
-    grid_size: int | None = None  # only for baselines without a policy folder (default 50)
-    agents: int | None = None  # only for baselines without a policy folder (default 4)
+    case: Annotated[int | None, tyro.conf.arg(metavar="{1,2,3,4}", help_behavior_hint="(default: the first policy folder's, else 4)")] = None
+    """study case of the env"""
+    grid_size: Annotated[int | None, tyro.conf.arg(metavar="INT", help_behavior_hint="(default: 50)")] = None
+    """only for baselines without a policy folder"""
+    agents: Annotated[int | None, tyro.conf.arg(metavar="INT", help_behavior_hint="(default: 4)")] = None
+    """only for baselines without a policy folder"""
     pareto_baselines: bool = False
     """also evaluate frontier and coordinated at comm periods 1, 2, 5, 10, 20 and never (pareto.png)"""
     # EnvConfig fields, key=value or key=v1,v2,... (repeatable): one value sets the field, several
     # sweep it (each policy at each value; env_sweep.png / env_sweep.json in --out)
-    env: list[str] = field(default_factory=list)
+    env: Annotated[list[str], tyro.conf.arg(metavar="KEY=V1[,V2 ...]", help_behavior_hint="(default: none)")] = field(
+        default_factory=list)
 
 
 # ---------------------------------------------------------------------------------------------

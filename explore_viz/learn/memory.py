@@ -1,6 +1,6 @@
 """An actor's clock: the episode step's phase and how many steps ago it last communicated.
 
-Maps are exchanged only between linked agents that take comm *in the same step* (DESIGN.md,
+Maps are exchanged only between linked agents that take comm *in the same step* (docs/design.md,
 Alg. 5's M_sh), so communicating pays only when the agents agree on when. The env's observation
 (the paper's) has no clock: a memoryless actor can only communicate at random and mostly alone.
 The classical baselines communicate every 5th step of the episode, which every agent can count.

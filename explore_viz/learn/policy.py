@@ -10,7 +10,7 @@ Every policy acts on observations only, through two entry points:
 * ``act_batch(obs uint8[B, N, 3, n, n], masks int8[B, N, 10]) -> int64[B, N]`` (a batched env), with
   ``reset(envs=None)`` to start new episodes in some or all envs.
 
-A policy folder (DESIGN.md "Files"): ``agent_<k>.safetensors`` per agent (actor weights, float32
+A policy folder (docs/design.md "Files"): ``agent_<k>.safetensors`` per agent (actor weights, float32
 or float16 — loading restores float32) and ``policy.json``::
 
     {"format": "explore-viz-policy", "version": 1, "arch": "compact", "grid_size": 50,

@@ -50,18 +50,26 @@ NOT_SETTABLE = ("case", "seed", "out", "resume", "progress", "minutes", "eval_ep
 class SweepArgs:
     """explore-viz sweep: one Ray Tune trial of `train` per combination of cases, seeds and --set values."""
 
-    case: list[int] = field(default_factory=lambda: [4])
-    seed: list[int] = field(default_factory=lambda: [0])
-    out: Path = Path("runs/sweep")
-    set: Annotated[list[str], tyro.conf.UseAppendAction] = field(default_factory=list)  # KEY=V1,V2 (a train option; repeatable)
-    address: str | None = None  # auto | HOST:PORT | ray://HOST:PORT (default: start Ray inside this command)
-    cpus_per_trial: float = 1.0
-    gpus_per_trial: float = 0.0
-    minutes: float | None = None  # wall-clock budget of each trial's training
+    case: Annotated[list[int], tyro.conf.arg(metavar="K [K ...]")] = field(default_factory=lambda: [4])
+    """study cases to train"""
+    seed: Annotated[list[int], tyro.conf.arg(metavar="S [S ...]")] = field(default_factory=lambda: [0])
+    """training seeds"""
+    out: Annotated[Path, tyro.conf.arg(metavar="DIR")] = Path("runs/sweep")
+    """folder of the sweep: one policy folder per trial, sweep.md, sweep.json"""
+    set: Annotated[list[str], tyro.conf.UseAppendAction, tyro.conf.arg(metavar="KEY=V1,V2", help_behavior_hint="")] = field(
+        default_factory=list)
+    """a train option and its values to sweep; repeatable"""
+    address: Annotated[str | None, tyro.conf.arg(metavar="ADDRESS", help_behavior_hint="(default: start Ray inside this command)")] = None
+    """auto | HOST:PORT | ray://HOST:PORT"""
+    cpus_per_trial: float = 1.0  # CPUs Ray reserves for a trial (its torch threads unless --set threads=...)
+    gpus_per_trial: float = 0.0  # GPUs Ray reserves for a trial
+    minutes: Annotated[float | None, tyro.conf.arg(metavar="M", help_behavior_hint="(default: no limit)")] = None
+    """wall-clock budget of each trial's training"""
     resume: bool = False  # continue the interrupted sweep in --out
     val_episodes: int = 20  # validation evaluation at the end of each trial (seed 1 arenas)
-    val_max_steps: int = 1000
-    num_cpus: int | None = None  # embedded Ray only: CPUs it may use (default: all)
+    val_max_steps: int = 1000  # episode length of the validation
+    num_cpus: Annotated[int | None, tyro.conf.arg(metavar="N", help_behavior_hint="(default: all)")] = None
+    """embedded Ray only: CPUs it may use"""
 
 
 # ---------------------------------------------------------------------------------------------

@@ -30,10 +30,11 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Annotated, Any, Callable
 
 import numpy as np
 import torch
+import tyro
 from tqdm import tqdm
 
 from explore_viz.env import EnvConfig
@@ -62,39 +63,59 @@ RUN_IDENTITY = ("case", "seed", "grid_size", "agents", "max_steps", *(k for k in
 
 
 @dataclass
-class TrainArgs(HappoConfig):
-    """explore-viz train: HAPPO for one study case.
+class TrainRunArgs:
+    """The options of a training run other than the network and HAPPO's hyper-parameters (--help
+    shows them first)."""
 
-    Every HAPPO hyper-parameter (--num-envs, --actor-lr, --ppo-epochs, ...) and its default comes
-    from HappoConfig (explore_viz/learn/happo.py), the single source; the fields below are the run's."""
-
-    case: int = 4
-    out: Path = Path("runs/case4")
-    episodes: int = 10_000  # budget in episodes of max_steps steps (paper: 10,000)
+    case: Annotated[int, tyro.conf.arg(metavar="{1,2,3,4}")] = 4
+    """Reward study case to train under."""
+    out: Annotated[Path | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="(default: runs/caseK, K = --case)")] = None
+    """Folder of the run; it is a policy folder (--policy DIR) from the start."""
+    episodes: int = 10_000
+    """Budget in episodes of --max-steps steps (the paper: 10000)."""
+    minutes: Annotated[float | None, tyro.conf.arg(metavar="M", help_behavior_hint="(default: no limit)")] = None
+    """Wall-clock budget of the HAPPO phase: stops (and saves) when spent."""
     seed: int = 0
+    """Seed of the training arenas, the networks and the sampling."""
     resume: bool = False
-    overwrite: bool = False  # start a fresh run in an --out folder that holds a policy or another run
-    minutes: float | None = None  # wall-clock budget of the HAPPO phase; stops (and saves) when spent
-    grid_size: int = 50
-    agents: int = 4
-    max_steps: int = 200  # training episode length (paper: 200)
-    init_from: Path | None = None  # warm start: actors from this policy folder
+    """Continue the run in --out from its last checkpoint."""
+    overwrite: bool = False
+    """Start a fresh run in an --out folder that holds a policy or another run."""
+    grid_size: int = 50  # arena side in cells
+    agents: int = 4  # number of agents
+    max_steps: int = 200  # training episode length (the paper: 200)
+    init_from: Annotated[Path | None, tyro.conf.arg(metavar="DIR", help_behavior_hint="")] = None
+    """Warm start: the actors of this policy folder."""
     imitate_frontier: int = 0  # warm start: behaviour-clone the frontier baseline on N samples first
     # warm start: behaviour-clone the coordinated baseline on N samples first (its action
     # distribution as soft labels); not with --imitate-frontier
     imitate_coordinated: int = 0
     critic_warmup: int = 0  # updates that train only the critic after a warm start
-    checkpoint_every: int = 5  # updates
+    checkpoint_every: int = 5  # updates between checkpoints
     snapshot_every: int = 0  # also keep the policy of every N-th update in OUT/snapshots/update_NNNN (0: none)
     eval_episodes: int = 20  # final evaluation on validation arenas (seed 1, max_steps 1000) stored in policy.json; 0 skips
-    threads: int = 1  # torch threads: 1 is ~10x faster than 2 when other processes share the 2 cores
-    device: str = "cpu"  # auto (CUDA when present) | cpu | cuda: where the networks train and act
-    progress: bool = True
+    threads: int = 1  # torch threads; 1 is fastest when other processes share the CPU cores
+    device: str = "cpu"  # where the networks train and act: cpu, cuda, or auto (CUDA when present)
+    progress: bool = True  # show progress bars
     # EnvConfig fields to train under, key=value (repeatable), e.g. comm_loss=0.2; kept in policy.json
-    env: list[str] = field(default_factory=list)
+    env: Annotated[list[str], tyro.conf.arg(metavar="KEY=VALUE", help_behavior_hint="(default: none)")] = field(
+        default_factory=list)
+
+
+@dataclass
+class TrainArgs(HappoConfig, TrainRunArgs):
+    """Train HAPPO policies (one actor per agent, a centralized critic) for one study case.
+
+    The network and the HAPPO hyper-parameters (--arch ... --chunk, listed last) are HappoConfig's
+    fields (explore_viz/learn/happo.py), which holds their defaults; --arch defaults to the shipped
+    policies' network."""
+
+    arch: str = "assigned_small"  # network: assigned_small, geodesic_small, geodesic, compact or paper
 
     def __post_init__(self) -> None:
-        pass  # HappoConfig's checks run in happo_config_of, as one-line errors naming the flag
+        # HappoConfig's checks run in happo_config_of, as one-line errors naming the flag
+        if self.out is None:  # the default folder follows the case
+            self.out = Path(f"runs/case{self.case}")
 
 
 # EnvConfig's messages name its fields; the user typed these flags.
@@ -146,7 +167,7 @@ def command_line(args: TrainArgs) -> str:
     defaults = TrainArgs()
     for name in COMMAND_FLAGS:
         v = getattr(args, name)
-        if v != getattr(defaults, name):
+        if v != getattr(defaults, name) or name == "arch":  # the arch always: its default changed once
             parts += _flag(name, v)
     if args.env:
         parts += ["--env", *args.env]

@@ -5,9 +5,10 @@ from __future__ import annotations
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
+import tyro
 
 from explore_viz.errors import UserError
 
@@ -16,17 +17,17 @@ from explore_viz.errors import UserError
 class RecordArgs:
     """Run one episode headless and stream it to a rerun recording."""
 
-    policy: str
+    policy: Annotated[str, tyro.conf.arg(metavar="POLICY")]
     """Policy folder or baseline ("frontier", "coordinated", "random", "frontier:comm=2", ...)."""
-    out: Path
+    out: Annotated[Path, tyro.conf.arg(metavar="FILE.rrd")]
     """Recording to write (.rrd); streamed as the run goes, finalized at the end."""
     seed: int = 0
     """Seed of the arena, the start positions and the policy."""
-    steps: int | None = None
-    """Episode length cap (EnvConfig.max_steps; default 200, the paper's evaluation uses 1000)."""
-    case: int | None = None
-    """Study case 1-4 (reward / communication variant; default: the policy's own, else 4)."""
-    arena: Path | None = None
+    steps: Annotated[int | None, tyro.conf.arg(metavar="N", help_behavior_hint="(default: 200)")] = None
+    """Episode length cap (EnvConfig.max_steps; the paper's evaluation uses 1000)."""
+    case: Annotated[int | None, tyro.conf.arg(metavar="{1,2,3,4}", help_behavior_hint="(default: the policy's own, else 4)")] = None
+    """Study case (reward / communication variant)."""
+    arena: Annotated[Path | None, tyro.conf.arg(metavar="FILE", help_behavior_hint="")] = None
     """Arena JSON file to explore instead of a generated one."""
     progress: bool = True
     """Show a progress bar."""

@@ -10,7 +10,7 @@ import numpy as np
 from explore_viz.palette import (AGENT_COLORS, FAILED_LINK_COLOR, MAP_COLORS, MERGE_COLOR,  # noqa: F401 (style.*_COLOR)
                                  TX_COLORS)
 
-# Map cell classes (DESIGN.md): 0 free, 1 occupied, 2 unknown.
+# Map cell classes (docs/design.md): 0 free, 1 occupied, 2 unknown.
 MAP_CLASSES: tuple[tuple[int, str, tuple[int, int, int]], ...] = (
     (0, "free", tuple(MAP_COLORS[0].tolist())),
     (1, "occupied", tuple(MAP_COLORS[1].tolist())),

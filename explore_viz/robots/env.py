@@ -207,7 +207,7 @@ class _TurtleBotCore(BatchedExplorationEnv):
         comm = act == COMM
         exchange = np.zeros((N, N), dtype=bool)
         gain = np.zeros(N, dtype=np.int64)
-        # Union with the DESIGN rule (occupied wins): sensed maps can disagree.
+        # Union with docs/design.md's rule (occupied wins): sensed maps can disagree.
         kernels.merge(self.maps[0], comm, reach, exchange, self.known[0], self.known_free[0], gain)
         self._count_known()  # coverage counts true free cells known, whatever value they got
         self.d_shared[0] += int(gain.sum())

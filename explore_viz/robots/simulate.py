@@ -17,9 +17,10 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Annotated, Any, Callable
 
 import numpy as np
+import tyro
 
 from explore_viz.fileio import atomic_write_text, check_writable_output
 from explore_viz.env.config import EnvConfig
@@ -36,14 +37,19 @@ class SimulateArgs:
     """Run the TurtleBot3 world (paper §5.3): one policy on one setup of starting positions, or
     every policy x setup as the paper's Table 6 (several --setup / --policy, or --episodes)."""
 
-    setup: tuple[int, ...] = (1,)  # starting positions, Table 4 (1..4); several make a table
-    policy: tuple[str, ...] = ("frontier",)  # policy folders, "frontier", "coordinated" or "random"; several make a table
-    out: Path | None = None  # one run: metrics FILE.json (the Fig. 11 PNG next to it); a table: a DIR
-    record: Path | None = None  # rerun .rrd recording
+    setup: Annotated[tuple[int, ...], tyro.conf.arg(metavar="K [K ...]")] = (1,)
+    """starting positions, Table 4 (1..4); several make a table"""
+    policy: Annotated[tuple[str, ...], tyro.conf.arg(metavar="POLICY [POLICY ...]")] = ("frontier",)
+    """policy folders, "frontier", "coordinated" or "random"; several make a table"""
+    out: Annotated[Path | None, tyro.conf.arg(metavar="FILE.json|DIR", help_behavior_hint="")] = None
+    """one run: metrics FILE.json (the Fig. 11 PNG next to it); a table: a DIR"""
+    record: Annotated[Path | None, tyro.conf.arg(metavar="FILE.rrd", help_behavior_hint="")] = None
+    """rerun .rrd recording of the run"""
     max_steps: int = 1000  # RL steps
     world: str = "paper"  # world file, or a name in static/worlds: paper, rooms, warehouse, paper-noisy
-    seed: int = 0
-    png: Path | None = None  # Fig. 11 image (default: next to --out, else simulate_setup<k>.png)
+    seed: int = 0  # laser noise and policy sampling
+    png: Annotated[Path | None, tyro.conf.arg(metavar="FILE.png", help_behavior_hint="(default: next to --out, else simulate_setup<k>.png)")] = None
+    """Fig. 11 image of one run"""
     noise: float = 0.01  # laser range noise, standard deviation (m)
     deterministic: bool = False  # network policies: argmax instead of sampling
     episodes: int = 1  # runs per policy x setup (seeds seed, seed+1, ...: laser noise, sampling)
