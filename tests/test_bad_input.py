@@ -1,4 +1,4 @@
-"""Bad input loses nothing and ends with one line naming the flag or file (README "Bad input").
+"""Bad input loses nothing and ends with one line naming the flag or file (docs/bad-input.md).
 
 Each case runs the real command through ``explore_viz.cli.main`` where it can; work that must
 not start (an evaluation, a simulation) is replaced by a function that fails the test if called.

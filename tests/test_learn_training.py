@@ -351,7 +351,7 @@ def _synthetic_results(policies: int, episodes: int, steps: int) -> dict:
 
 
 def test_results_files_stay_small_and_exact(tmp_path) -> None:
-    # 6 policies x 100 episodes x 1000 steps (the README's evaluation, no episode ending early):
+    # 6 policies x 100 episodes x 1000 steps (the evaluation of docs/results.md, no episode ending early):
     # results.json and curves.npz each stay under 500 kB, and everything reads back exactly.
     from explore_viz.env import metrics
     from explore_viz.learn.evaluate import plot_results, quick_summary
@@ -384,7 +384,7 @@ def test_committed_results_are_small_and_match_their_summaries(folder) -> None:
     assert list(results) == args["policy"] and config.max_steps == 1000
     for name, rs in results.items():
         assert len(rs) == args["episodes"]
-        # the figures the README table shows (files written before the comm counter lack its mean)
+        # the figures the results table (docs/results.md) shows (files written before the comm counter lack its mean)
         summary = quick_summary(rs)
         assert {k: summary[k] for k in summaries[name]} == summaries[name], name
         assert all(len(r.coverage_curve) == r.steps_run for r in rs)

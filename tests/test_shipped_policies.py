@@ -1,5 +1,6 @@
 """The trained policies shipped in policies/: what their folders say, that it agrees with the
-README's results table, and that they load and act within the action mask."""
+results tables (docs/results.md, policies/results/results.md, the README's short one), and that
+they load and act within the action mask."""
 
 from __future__ import annotations
 
@@ -37,16 +38,21 @@ def test_folder_states_its_case_training_and_paper_parameters(case: int) -> None
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_shipped_evaluation_is_the_readme_table(case: int) -> None:
-    """policy.json's evaluation, the README table and policies/results/results.md: one run."""
+def test_shipped_evaluation_is_the_docs_table(case: int) -> None:
+    """policy.json's evaluation, the results tables of docs/results.md, policies/results/results.md
+    and the README: one run."""
     summary = read_policy_meta(ROOT / "policies" / f"case{case}")["evaluation"]["summary"]
     assert summary["episodes"] == 100
     name = f"policies/case{case}"
-    for doc in ((ROOT / "README.md").read_text(), (ROOT / "policies" / "results" / "results.md").read_text()):
+    for doc in ((ROOT / "docs" / "results.md").read_text(), (ROOT / "policies" / "results" / "results.md").read_text()):
         row = _table_row(doc, name)
         assert float(row[1]) == pytest.approx(summary["n_steps_mean"], abs=0.006)
         assert float(row[3]) == pytest.approx(summary["jaccard_mean"], abs=0.0006)
         assert float(row[7]) == pytest.approx(summary["robustness"], abs=0.006)
+    row = _table_row((ROOT / "README.md").read_text(), name)  # policy | steps to 90 % | J | robustness
+    assert float(row[1]) == pytest.approx(summary["n_steps_mean"], abs=0.051)
+    assert float(row[2]) == pytest.approx(summary["jaccard_mean"], abs=0.0006)
+    assert float(row[3]) == pytest.approx(summary["robustness"], abs=0.006)
 
 
 @pytest.mark.parametrize("case", CASES)

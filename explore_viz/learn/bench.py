@@ -97,7 +97,7 @@ NEXT_TRAINING: dict[str, Any] = {"arch": "assigned_small", "num_envs": 16, "max_
 
 # The rest of a shipped policy's run (no effect on throughput): behaviour cloning of the
 # coordinated baseline, the structured + rectangle arena mix, snapshots to pick on validation
-# arenas (--seed 1); the budgets each shipped run had (README "Training the shipped policies").
+# arenas (--seed 1); the budgets each shipped run had (docs/results.md "How they were trained").
 NEXT_RUN_FLAGS = ("--imitate-coordinated 400000 --critic-warmup 5 --actor-lr 1e-4 --env arena_generator=mix "
                   "--episodes 100000 --seed 0")
 RUN_BUDGET = {1: "--minutes 22 --snapshot-every 10", 2: "--minutes 15 --snapshot-every 5",

@@ -15,8 +15,8 @@ from explore_viz.learn.train import TrainArgs, run_train
 TRIAL = {"arch": "compact", "grid_size": 20, "agents": 2, "num_envs": 2, "max_steps": 50, "episodes": 6}  # 3 updates each
 SEEDS = (0, 1, 2, 3)
 RAY_CPUS = 2
-STUDY_RUNS = 12  # the README's study: 4 cases x 3 seeds
-STUDY_RUN_MIN = 30.0  # minutes of one of its training runs on this machine (README: 18-42 min each)
+STUDY_RUNS = 12  # the study of docs/sweeps.md: 4 cases x 3 seeds
+STUDY_RUN_MIN = 30.0  # minutes of one of its training runs on this machine (docs/sweeps.md: 18-42 min each)
 CLUSTER_NODES, CLUSTER_CORES = 4, 16
 
 
