@@ -48,6 +48,9 @@ def test_help_says_each_default_once_without_type_noise(command: str) -> None:
     for flag, entry in entries.items():
         assert entry.count("default") <= 1, entry
         assert entry.count("(repeatable)") <= 1, entry
+        described = re.sub(r"\(default: [^)]*\)|\(required\)", "", entry).split()
+        words = [w for w in described if not w.startswith("-") and not re.fullmatch(r"[A-Z0-9_.,\[\]{}|=]+", w)]
+        assert words, f"{flag} has no description: {entry}"
 
 
 def test_serve_help_names_every_built_in_policy_and_calls_the_case_case() -> None:
