@@ -214,7 +214,7 @@ def test_serve_args_refused() -> None:
         run_serve(ServeArgs(port=0, record="/no/such/dir/out.rrd"))
     with pytest.raises(UserError, match=".rrd"):
         run_serve(ServeArgs(port=0, record="out.txt"))
-    with pytest.raises(UserError, match="--study-case"):
+    with pytest.raises(UserError, match="--case"):
         run_serve(ServeArgs(port=0, study_case=7))
     assert args.scene_hz == 10.0
     for bad in (0.0, 61.0):

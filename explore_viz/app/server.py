@@ -341,7 +341,7 @@ def run_serve(args: ServeArgs) -> int:
     if not 0 <= args.port <= 65535:
         raise UserError(f"port {args.port} is not in 0..65535")
     if args.study_case is not None:
-        check_study_case(args.study_case, "--study-case")
+        check_study_case(args.study_case, "--case")
     checked_scene_hz(args.scene_hz)
     check_listen(args.host, args.port)  # before loading anything: viser would hang on a bad one
     if args.record is not None:
