@@ -19,9 +19,10 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Annotated, Any, Callable
 
 import numpy as np
+import tyro
 
 from explore_viz.fileio import atomic_write_text, check_writable_output
 from explore_viz.env.config import EnvConfig, parse_env_overrides
@@ -39,18 +40,20 @@ class SimulateArgs:
     """Run the TurtleBot3 world (paper §5.3): one policy on one setup of starting positions, or
     every policy x setup as the paper's Table 6 (several --setup / --policy, or --episodes)."""
 
-    setup: tuple[int, ...] = (1,)  # starting positions, Table 4 (1..4); several make a table
-    policy: tuple[str, ...] = ("frontier",)
-    """policy folders, "frontier", "coordinated", "random", or your code FILE.py:NAME / package.module:NAME
-    (it runs that code: give it only here, on the command line); several make a table"""
-    out: Path | None = None  # one run: metrics FILE.json (the Fig. 11 PNG next to it); a table: a DIR
-    record: Path | None = None  # rerun .rrd recording
+    setup: Annotated[tuple[int, ...], tyro.conf.arg(metavar="K [K ...]")] = (1,)
+    """starting positions, Table 4 (1..4); several make a table"""
+    policy: Annotated[tuple[str, ...], tyro.conf.arg(metavar="POLICY [POLICY ...]")] = ("frontier",)
+    """policy folders, "frontier", "coordinated", "random", or your code FILE.py:NAME / package.module:NAME (it runs that code: give it only here, on the command line); several make a table"""
+    out: Annotated[Path | None, tyro.conf.arg(metavar="FILE.json|DIR", help_behavior_hint="")] = None
+    """one run: metrics FILE.json (the Fig. 11 PNG next to it); a table: a DIR"""
+    record: Annotated[Path | None, tyro.conf.arg(metavar="FILE.rrd", help_behavior_hint="")] = None
+    """rerun .rrd recording of the run"""
     max_steps: int = 1000  # RL steps
     world: str = "paper"
-    """world file, a name in static/worlds (paper, rooms, warehouse, paper-noisy), or a ROS map .yaml (walls from
-    its occupied cells; setup 1 its starts, else drawn from --seed; the env takes its size)"""
-    seed: int = 0
-    png: Path | None = None  # Fig. 11 image (default: next to --out, else simulate_setup<k>.png)
+    """world file, a name in static/worlds (paper, paper-noisy, paper-slam, rooms, warehouse), or a ROS map .yaml (walls from its occupied cells; setup 1 its starts, else drawn from --seed; the env takes its size)"""
+    seed: int = 0  # laser noise and policy sampling
+    png: Annotated[Path | None, tyro.conf.arg(metavar="FILE.png", help_behavior_hint="(default: next to --out, else simulate_setup<k>.png)")] = None
+    """Fig. 11 image of one run"""
     noise: float = 0.01  # laser range noise, standard deviation (m)
     deterministic: bool = False  # network policies: argmax instead of sampling
     episodes: int = 1  # runs per policy x setup (seeds seed, seed+1, ...: laser noise, sampling)
