@@ -128,7 +128,7 @@ def test_a_bad_knob_from_a_tab_is_told(app, monkeypatch) -> None:
     said: list[tuple[str, str]] = []
     monkeypatch.setattr(app, "notify", lambda client, title, body, color="red": said.append((title, body)))
     app.set_comm(None, loss=1.5)
-    assert said and said[-1][0] == "Not possible" and "comm_loss" in said[-1][1]
+    assert said == [("Not possible", "comm loss must be a number 0..1, got 1.5")]
     assert app.session.config.comm_loss == 0.0
 
 

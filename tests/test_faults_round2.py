@@ -26,8 +26,10 @@ OPEN_12 = ["." * 12] * 12
 
 
 def _one_line_error(capsys, code: int) -> str:
+    """The command's one error line (progress bars of work that ran before a late failure, such
+    as a full disk at the end, are not errors and are left out)."""
     assert code == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "ep/s]" not in line and line.strip()]
     assert len(err) == 1 and err[0].startswith("explore-viz: error: "), err
     return err[0]
 

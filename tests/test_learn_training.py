@@ -139,7 +139,9 @@ def test_evaluate_writes_table_files(tmp_path, capsys) -> None:
     assert len(rows) == 8
     assert (tmp_path / "ev" / "steps.png").is_file() and (tmp_path / "ev" / "coverage.png").is_file()
     md = (tmp_path / "ev" / "results.md").read_text().splitlines()
-    assert md[2].startswith("| frontier |") and md[2].endswith("| 1.00 |")
+    assert md[0].startswith("environment (every policy): 12x12 grid, 2 agents")  # the comparison's header
+    table = md[md.index("") + 1:]
+    assert table[2].startswith("| frontier |") and table[2].endswith("| 1.00 |")
     assert any(line.startswith("| paper case 4 | 454.33 |") for line in md)
     # Same seed -> the same arenas and the same numbers.
     assert run_evaluate(EvaluateArgs(policy=["frontier"], episodes=4, max_steps=120, grid_size=12, agents=2,
@@ -290,7 +292,7 @@ def test_a_process_killed_right_after_the_weights_are_written_resumes(tmp_path, 
 import os, sys
 from pathlib import Path
 import matplotlib.figure
-matplotlib.figure.Figure.savefig = lambda self, path, **kw: open(path, "wb").write(b"png")  # fast
+matplotlib.figure.Figure.savefig = lambda self, path, **kw: (path.write(b"png") if hasattr(path, "write") else open(path, "wb").write(b"png"))  # fast
 real = os.replace
 def replace(src, dst, *a, **kw):
     real(src, dst, *a, **kw)

@@ -216,7 +216,10 @@ def test_streams_while_running(tmp_path):
             steps = []
             if path.exists():  # the writer process creates it when it gets to the first episode
                 shutil.copyfile(path, snapshot)
-                data = read_recording(snapshot)
+                try:
+                    data = read_recording(snapshot)
+                except RuntimeError:  # copied in the middle of a message: read it again
+                    data = {}
                 if "/metrics/team_coverage" in data:
                     steps = [s for s, _ in data["/metrics/team_coverage"].rows_with(SCALARS)]
             if len(steps) >= 16 or time.monotonic() > deadline:
@@ -608,22 +611,9 @@ def test_writer_process_death_is_a_clear_error(tmp_path):
             obs, r, te, tr, infos = env.step({a: 9 for a in env.agents})
             rec.log_step(env, None, r, infos, terminations=te, truncations=tr)
         rec.flush()
-    with pytest.raises(RuntimeError, match="recording failed"):
+    with pytest.raises(UserError, match="recording failed"):  # close: one line, nothing passes for finished
         rec.close()
     rec.close()  # idempotent after the error
-
-
-class _WithoutCore:
-    """The env seen through its documented views only (no batched core): the recorder's generic
-    capture path, as used for envs other than ExplorationEnv."""
-
-    def __init__(self, env: ExplorationEnv) -> None:
-        self._env = env
-
-    def __getattr__(self, name: str):
-        if name == "core":
-            raise AttributeError(name)
-        return getattr(self._env, name)
 
 
 def test_fast_capture_equals_the_generic_capture(tmp_path):
@@ -633,18 +623,17 @@ def test_fast_capture_equals_the_generic_capture(tmp_path):
     for fast in (True, False):
         path = tmp_path / f"{'fast' if fast else 'generic'}.rrd"
         env = ExplorationEnv(EnvConfig(max_steps=25))
-        view = env if fast else _WithoutCore(env)
         rng = np.random.default_rng(5)
-        with Recorder(path, flush_steps=7, background=False) as rec:
+        with Recorder(path, flush_steps=7, background=False, fast_capture=fast) as rec:
             obs, infos = env.reset(seed=5, options={"starts": STARTS})
-            rec.log_reset(view, infos)
+            rec.log_reset(env, infos)
             assert rec._fast is fast
             t = 0
             while env.agents:
                 t += 1
                 actions = _forced_actions(obs, t, rng)
                 obs, rewards, terms, truncs, infos = env.step(actions)
-                rec.log_step(view, actions, rewards, infos, terminations=terms, truncations=truncs)
+                rec.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs)
         files[fast] = _rows_by_entity(read_recording(path))
     assert any("merge" in r[2] for r in files[True]["/events"])  # the forced comm steps merged
     for path in files[True]:
@@ -739,8 +728,9 @@ def _comm_run(tmp_path: Path, steps: int, comm_steps: set[int], mode: str = "pro
     env = ExplorationEnv(EnvConfig(grid_size=20, n_agents=2, max_steps=steps, obstacle_density=(0.0, 0.0), **knobs))
     path = tmp_path / "comm.rrd"
     # several blocks: facts kept across hand-offs
-    rec = Recorder(path, flush_steps=2, background=None if mode == "process" else False)
-    logged = _WithoutCore(env) if mode == "generic" else env
+    rec = Recorder(path, flush_steps=2, background=None if mode == "process" else False,
+                   fast_capture=mode != "generic")
+    logged = env
     obs, infos = env.reset(seed=1, options={"starts": [(5, 5), (5, 8)]})
     rec.log_reset(logged, infos)
     facts = [{"failed": env.failed_links.copy(), "in_flight": env.messages_in_flight, "gain": None,

@@ -3,39 +3,34 @@ merges, the coverage history (plots) and the robot pose trails (TurtleBot3 world
 
 from __future__ import annotations
 
-from typing import Any
 
 import numpy as np
 
 from explore_viz.env.grid import ACTION_NAMES, COMM, UNKNOWN
+from explore_viz.env.interface import ExplorationWorld
 
 
-def collaborative_coverage(env: Any, agent: str) -> float:
+def collaborative_coverage(env: ExplorationWorld, agent: str) -> float:
     """Share of the free cells that `agent`'s collaborative map knows."""
     free = env.arena == 0
     known = env.collaborative_map(agent) != UNKNOWN
     return float((known & free).sum() / max(1, free.sum()))
 
 
-def robot_poses(env: Any, agents: list[str]) -> dict[str, tuple[float, float, float]] | None:
-    poses = getattr(env, "robot_poses", None)
+def robot_poses(env: ExplorationWorld, agents: list[str]) -> dict[str, tuple[float, float, float]] | None:
+    poses = env.robot_poses
     return None if poses is None else {a: tuple(map(float, poses[a])) for a in agents}
 
 
-def messages_sent_now(env: Any) -> int:
-    """Messages the step just taken sent with latency L: they fill ring slot step_count mod L
-    (env.core.inflight, see BatchedExplorationEnv)."""
-    latency = int(getattr(env.config, "comm_latency", 0))
-    valid = getattr(getattr(env, "core", None), "inflight_valid", None)
-    if latency == 0 or valid is None:
-        return 0
-    return int(np.count_nonzero(valid[0, int(env.step_count) % latency]))
+def messages_sent_now(env: ExplorationWorld) -> int:
+    """Messages the step just taken sent with latency (see ExplorationWorld.messages_sent_now)."""
+    return env.messages_sent_now()
 
 
 class Episode:
     """Readouts of one episode, from its reset on; `record` adds one step."""
 
-    def __init__(self, env: Any, agents: list[str]) -> None:
+    def __init__(self, env: ExplorationWorld, agents: list[str]) -> None:
         self.agents = list(agents)
         n = len(agents)
         self.done = False
@@ -54,7 +49,7 @@ class Episode:
         poses = robot_poses(env, agents)
         self.pose_trails = None if poses is None else {a: [p] for a, p in poses.items()}
 
-    def record(self, env: Any, actions: dict[str, int], rewards: dict, terms: dict, truncs: dict,
+    def record(self, env: ExplorationWorld, actions: dict[str, int], rewards: dict, terms: dict, truncs: dict,
                infos: dict) -> None:
         """The step just taken in `env` with `actions` and what env.step returned."""
         agents = self.agents
@@ -81,8 +76,6 @@ class Episode:
             for a, p in poses.items():
                 self.pose_trails[a].append(p)
 
-    def _count_comm(self, env: Any) -> None:
-        failed = getattr(env, "failed_links", None)
-        if failed is not None:
-            self.lost_links += int(np.count_nonzero(np.triu(np.asarray(failed), 1)))
-        self.late_sent += messages_sent_now(env)
+    def _count_comm(self, env: ExplorationWorld) -> None:
+        self.lost_links += int(np.count_nonzero(np.triu(np.asarray(env.failed_links), 1)))
+        self.late_sent += env.messages_sent_now()

@@ -129,13 +129,14 @@ class RunLayer:
                                            thickness=LINE_PX["merge"], thickness_units="screen")
         self.failed: Any = None  # dashed failed links, made on first need (knobs at 0: no node)
         self.flight: Any = None  # markers of the messages in flight, likewise
+        self.estimates: Any = None  # robots that localize: a ghost heading at the estimate, a line to it
 
     def remove(self) -> None:
         """Drop every node of this run (a run that is closed, or a team / arena of another size)."""
         if self.root is not None:
             self.root.remove()  # children go with it
             return
-        nodes = [self.label, self.overlay, self.blocks, self.edges, self.merges, self.failed, self.flight,
+        nodes = [self.label, self.overlay, self.blocks, self.edges, self.merges, self.failed, self.flight, self.estimates,
                  *self.agent_frames, *self.robot_frames, *self.scan_clouds, *self.trajs]
         for node in nodes:  # run 0 has no root frame: its nodes keep their plain names
             if node is not None:
@@ -273,6 +274,24 @@ class RunLayer:
         self.edges.points, self.edges.colors = lp, lc
         self.merges.points, self.merges.colors = mp, mc
         self._draw_comm(snap, centres)
+        self._draw_estimates(snap)
+
+    def _draw_estimates(self, snap: Snapshot) -> None:
+        """Where each robot believes it is (scan matching, odometry): a line from its true pose to
+        the estimate and a ghost heading there; nothing where robots go by the true pose."""
+        if snap.estimated_poses is None or snap.robot_poses is None:
+            if self.estimates is not None:
+                self.estimates.visible = False
+            return
+        segments = estimate_segments(snap)
+        if self.estimates is None:
+            self.estimates = self.scene.add_line_segments(
+                f"{self.prefix}/robots/estimates", segments, np.zeros_like(segments, np.uint8),
+                thickness=LINE_PX["link"], thickness_units="screen")
+        colors = np.repeat(np.array([agent_color(i) for i in range(len(snap.agents))], np.uint8), 2, axis=0)
+        self.estimates.points = segments
+        self.estimates.colors = np.repeat(colors[:, None, :], 2, axis=1)
+        self.estimates.visible = True
 
     def _draw_comm(self, snap: Snapshot, centres: np.ndarray) -> None:
         """Failed links dashed (comm_loss > 0) and the messages in flight (comm_latency > 0)."""
@@ -295,3 +314,14 @@ class RunLayer:
             self.flight.visible = len(markers) > 0
             if len(markers):
                 self.flight.points = markers  # one colour for all: any count of points
+
+
+def estimate_segments(snap: Snapshot) -> np.ndarray:
+    """float32 [2 N, 2, 3]: per robot, true position -> estimated position, then the estimate's
+    heading (0.3 m long), just above the floor."""
+    out = np.zeros((2 * len(snap.agents), 2, 3), np.float32)
+    for i, name in enumerate(snap.agents):
+        (tx, ty, _), (ex, ey, eyaw) = snap.robot_poses[name], snap.estimated_poses[name]
+        out[2 * i] = [(tx, ty, 0.3), (ex, ey, 0.3)]
+        out[2 * i + 1] = [(ex, ey, 0.3), (ex + 0.3 * np.cos(eyaw), ey + 0.3 * np.sin(eyaw), 0.3)]
+    return out

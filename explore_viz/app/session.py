@@ -37,11 +37,12 @@ from explore_viz.app.runs import Run, RunsControl, run_name
 from explore_viz.app.session_edit import LayoutEditing
 from explore_viz.app.session_team import TeamControl
 from explore_viz.app.settings import APP_BASE_STEPS, app_max_steps, checked_seed, checked_speed
-from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT, SimEnv, Snapshot, env_fields
+from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT, Snapshot, env_fields
 from explore_viz.app.worlds import parse_world_choice, world_choice
 from explore_viz.env import EnvConfig, ExplorationEnv
 from explore_viz.env.config import check_study_case
 from explore_viz.env.grid import COMM, N_ACTIONS, STAY
+from explore_viz.env.interface import ExplorationWorld
 from explore_viz.errors import UserError
 from explore_viz.learn.env_resolution import running_note
 
@@ -99,7 +100,7 @@ class Session(LayoutEditing, RunsControl, TeamControl):
 
     # ----- run 0, the single run of a plain session -----
     @property
-    def env(self) -> SimEnv:
+    def env(self) -> ExplorationWorld:
         return self.runs[0].env
 
     @property
@@ -133,10 +134,10 @@ class Session(LayoutEditing, RunsControl, TeamControl):
         return self.recording.recorder
 
     # ----- internals (caller holds the lock) -----
-    def make_env(self) -> SimEnv:
+    def make_env(self) -> ExplorationWorld:
         return self.env_for(self.world_data)
 
-    def env_for(self, world_data: Any) -> SimEnv:
+    def env_for(self, world_data: Any) -> ExplorationWorld:
         if self.world == WORLD_TURTLEBOT:
             from explore_viz.robots import TurtleBotEnv
 
@@ -146,7 +147,7 @@ class Session(LayoutEditing, RunsControl, TeamControl):
     def env_starts(self) -> list[tuple[int, int]]:
         return [tuple(map(int, self.env.positions[a])) for a in self.agents]
 
-    def reset_env(self, env: SimEnv, options: dict, world_data: Any = None, fresh_policies: bool = False) -> None:
+    def reset_env(self, env: ExplorationWorld, options: dict, world_data: Any = None, fresh_policies: bool = False) -> None:
         """Run 0 restarts on `env`; every other run on a new env of `world_data` with the same
         options (arena, starts) and seed. Nothing is assigned unless every reset succeeds."""
         obs, infos = env.reset(seed=self.seed, options=options)

@@ -33,8 +33,8 @@ class TeamSettings:
 def team_config(cfg: Any, team: TeamSettings) -> Any:
     """`cfg` (an EnvConfig) with `team`'s values, checked against the Settings' ranges, or
     UserError saying why not."""
-    n_agents = cfg.n_agents if team.n_agents is None else checked_whole(team.n_agents, *AGENTS_RANGE, "agents")
-    grid = cfg.grid_size if team.grid_size is None else checked_whole(team.grid_size, *GRID_RANGE, "grid size")
+    n_agents = cfg.n_agents if team.n_agents is None else checked_whole(team.n_agents, "agents", *AGENTS_RANGE)
+    grid = cfg.grid_size if team.grid_size is None else checked_whole(team.grid_size, "grid size", *GRID_RANGE)
     comm = cfg.comm_range if team.comm_range is None else team.comm_range
     det = cfg.detection_range if team.detection_range is None else team.detection_range
     comm = checked_range_m(comm, cfg.cell_size, grid, "comm range (m)")

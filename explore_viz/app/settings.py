@@ -89,14 +89,6 @@ PAPER_FREE_CELLS_PER_AGENT = 50 * 50 / 4  # the paper's configuration, where the
 APP_BASE_STEPS = 1000
 
 
-def checked_whole(value: Any, lo: int, hi: int, what: str) -> int:
-    """`value` as an int when it is a whole number in lo..hi, else UserError naming `what`."""
-    v = _in_range(value, lo, hi)
-    if v is None or not v.is_integer():
-        raise UserError(f"{what} must be a whole number {lo}..{hi}, got {value!r}")
-    return int(v)
-
-
 def checked_range_m(value: Any, cell_size: float, grid_size: int, what: str) -> float:
     """A range in metres that is a whole number of cells (1 .. the arena's side), else UserError."""
     side = grid_size * cell_size

@@ -6,35 +6,19 @@ No viser here: the scene and panels take a Snapshot and never touch the env.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 
 from explore_viz.env import metrics
 from explore_viz.env.grid import network_ids
+from explore_viz.env.interface import ExplorationWorld
 
 WORLD_GRID = "grid"
 WORLD_TURTLEBOT = "turtlebot"
 
 
-class SimEnv(Protocol):
-    """What the app needs from an env: ExplorationEnv and TurtleBotEnv both provide it."""
-
-    config: Any
-    arena: np.ndarray
-    positions: dict[str, tuple[int, int]]
-    step_count: int
-    links: np.ndarray
-    trajectories: dict[str, list[tuple[int, int]]]
-    d_shared: int
-    team_coverage: float
-    possible_agents: list[str]
-
-    def reset(self, seed: int | None = ..., options: dict | None = ...) -> tuple[dict, dict]: ...
-    def step(self, actions: dict[str, int]) -> tuple[dict, dict, dict, dict, dict]: ...
-    def agent_specific_map(self, agent: str) -> np.ndarray: ...
-    def collaborative_map(self, agent: str) -> np.ndarray: ...
-    def transmission_map(self, agent: str) -> np.ndarray: ...
+SimEnv = ExplorationWorld  # the old name: what the app needs from an env (explore_viz.env.interface)
 
 
 @dataclasses.dataclass
@@ -84,6 +68,7 @@ class Snapshot:
     record_path: str | None  # where the current or last recording goes (None: in memory)
     recorded: bool  # a current or finished recording can be exported
     run_name: str = "run"  # this run's label (compare / fork)
+    estimated_poses: dict[str, tuple[float, float, float]] | None = None  # what robots that localize believe
     comm_actions: int = 0  # comm actions taken so far, all agents
     done_step: int | None = None  # the step this run finished at
     # compare: where its policy runs outside its training ("trained with comm_loss 0.2, running at 0")
@@ -99,7 +84,7 @@ class Snapshot:
     others: list[Snapshot] = dataclasses.field(default_factory=list)  # runs 1.. (compare / fork)
     selected: int = 0  # the run whose agents the per-agent panels show
     world_choice: str = WORLD_GRID  # the World dropdown entry ("turtlebot:rooms"; see worlds)
-    comm_knobs: bool = True  # the env honours comm_loss / latency / bandwidth (see comm_knobs_work)
+    comm_knobs: bool = True  # the env honours comm_loss / latency / bandwidth (ExplorationWorld.honours_comm_knobs)
 
     @property
     def runs(self) -> list[Snapshot]:
@@ -107,13 +92,13 @@ class Snapshot:
         return [self, *self.others]
 
 
-def env_fields(env: SimEnv, agents: list[str]) -> dict[str, Any]:
+def env_fields(env: ExplorationWorld, agents: list[str]) -> dict[str, Any]:
     """The Snapshot fields read from the env (copies), by name."""
     maps = np.stack([np.stack([env.agent_specific_map(a), env.collaborative_map(a),
                                env.transmission_map(a)]) for a in agents]).astype(np.uint8)
     links = np.asarray(env.links, dtype=bool)
-    poses = getattr(env, "robot_poses", None)
-    scans = getattr(env, "scans", None)
+    poses = env.robot_poses
+    scans = env.scans
     return {
         "step": int(env.step_count),
         "arena": np.asarray(env.arena, dtype=np.uint8).copy(),
@@ -123,29 +108,19 @@ def env_fields(env: SimEnv, agents: list[str]) -> dict[str, Any]:
         "team_coverage": float(env.team_coverage),
         "jaccard": float(metrics.mean_jaccard(maps[:, 0])), "d_shared": int(env.d_shared),
         "robot_poses": dict(poses) if poses is not None else None,
+        "estimated_poses": None if env.estimated_poses is None else dict(env.estimated_poses),
         "scans": None if scans is None else np.stack([np.asarray(scans[a], dtype=np.float32) for a in agents]),
         "failed_links": failed_links_of(env), "in_flight": in_flight_of(env),
         "comm_loss": float(env.config.comm_loss), "comm_latency": int(env.config.comm_latency),
-        "comm_bandwidth": int(env.config.comm_bandwidth), "comm_knobs": comm_knobs_work(env),
+        "comm_bandwidth": int(env.config.comm_bandwidth), "comm_knobs": bool(env.honours_comm_knobs),
     }
 
 
-def comm_knobs_work(env: Any) -> bool:
-    """Whether `env` honours the comm knobs: the grid world does; the TurtleBot3 world does not
-    yet (an env that does says so with a class attribute HONOURS_COMM_KNOBS = True)."""
-    return bool(getattr(env, "HONOURS_COMM_KNOBS", getattr(env, "robot_poses", None) is None))
+def failed_links_of(env: ExplorationWorld) -> np.ndarray:
+    """bool [N, N] copy of the links that failed this step (all False without comm_loss)."""
+    return np.asarray(env.failed_links, dtype=bool).copy()
 
 
-def failed_links_of(env: Any) -> np.ndarray | None:
-    """bool [N, N] copy of the links that failed this step, or None for an env without them."""
-    failed = getattr(env, "failed_links", None)
-    return None if failed is None else np.asarray(failed, dtype=bool).copy()
-
-
-def in_flight_of(env: Any) -> np.ndarray | None:
-    """int [N]: messages in flight to each receiver (the env keeps one per receiver and send
-    step, the union of its group's maps: no single sender), or None without latency."""
-    valid = getattr(getattr(env, "core", None), "inflight_valid", None)
-    if valid is None or int(getattr(env.config, "comm_latency", 0)) == 0:
-        return None
-    return np.asarray(valid[0]).sum(axis=0).astype(int)
+def in_flight_of(env: ExplorationWorld) -> np.ndarray | None:
+    """int [N]: messages in flight to each receiver, or None without latency."""
+    return env.in_flight_per_receiver()

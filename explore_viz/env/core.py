@@ -187,13 +187,7 @@ class BatchedExplorationEnv:
         exchange = np.zeros((B, N, N), dtype=bool)
         rewards = np.zeros((B, N), dtype=np.float32)
         terms = np.zeros((len(REWARD_TERMS), B, N), dtype=np.float64)
-        lossy = c.comm_loss > 0
-        if lossy:  # the env's link-failure stream is drawn only when links can fail
-            iu, ju = self._pair_index
-            for b in range(B):
-                fails = self._comm_rngs[b].random(len(iu)) < c.comm_loss
-                self._link_fails[b, iu, ju] = fails
-                self._link_fails[b, ju, iu] = fails
+        lossy = self.draw_link_failures()
         kernels.step_envs(
             self.arena, self.maps, self.positions, actions, self.known, self.known_free,
             self.prev_discovered, self.d_since, self.d_shared, self.links, self.reach,
@@ -204,6 +198,34 @@ class BatchedExplorationEnv:
             self.inflight, self.inflight_valid, self.step_count)
         return self.finish_step(actions, rewards, collided, discovered, discovered_free, comm_gain,
                                 exchange, terms)
+
+    def draw_link_failures(self) -> bool:
+        """This step's link failures of every env (``comm_loss``; each env's own stream, drawn only
+        when links can fail): whether links can fail."""
+        c = self.config
+        if c.comm_loss <= 0:
+            return False
+        iu, ju = self._pair_index
+        for b in range(self.num_envs):
+            fails = self._comm_rngs[b].random(len(iu)) < c.comm_loss
+            self._link_fails[b, iu, ju] = fails
+            self._link_fails[b, ju, iu] = fails
+        return True
+
+    def communicate(self, b: int, old_positions: np.ndarray, actions: np.ndarray, collided: np.ndarray,
+                    discovered: np.ndarray, comm_gain: np.ndarray, n_unknown: np.ndarray, exchange: np.ndarray,
+                    rewards: np.ndarray, terms: np.ndarray, lossy: bool, full: bool = False) -> None:
+        """The phase of a step every world shares (:func:`kernels.communicate`) for env ``b``,
+        after its own moves and detection: a world with other physics (the TurtleBot3 world) calls
+        this, so the comm knobs and the rewards are the grid world's, not a copy of them."""
+        c = self.config
+        kernels.communicate(
+            b, self.maps, self.positions, old_positions, actions, self.known, self.known_free,
+            self.prev_discovered, self.d_since, self.d_shared, self.links, self.reach, self.action_masks,
+            c.comm_pad, c.study_case, float(c.e_max), c.r_rep, c.r_bou, c.r_col, c.r_ndi, c.r_exp,
+            c.use_action_mask, collided, discovered, comm_gain, n_unknown, exchange, rewards, terms,
+            lossy, self._link_fails, self.failed_links, c.comm_latency, c.comm_bandwidth,
+            self.inflight, self.inflight_valid, self.step_count, full)
 
     def finish_step(self, actions: np.ndarray, rewards: np.ndarray, collided: np.ndarray,
                     discovered: np.ndarray, discovered_free: np.ndarray, comm_gain: np.ndarray,

@@ -158,6 +158,29 @@ class ExplorationEnv(ParallelEnv):
         """Messages sent and not landed yet (EnvConfig.comm_latency), one per receiver and send step."""
         return int(np.count_nonzero(self.core.inflight_valid[0]))
 
+    def in_flight_per_receiver(self) -> np.ndarray | None:
+        """``int[N]``: messages in flight to each receiver (the env keeps one per receiver and send
+        step, the union of its group's maps: no single sender), or None without latency."""
+        if self.config.comm_latency == 0:
+            return None
+        return self.core.inflight_valid[0].sum(axis=0).astype(int)
+
+    def messages_sent_now(self) -> int:
+        """Messages the step just taken sent with latency L: they fill ring slot step_count mod L."""
+        latency = self.config.comm_latency
+        if latency == 0:
+            return 0
+        return int(np.count_nonzero(self.core.inflight_valid[0, self.step_count % latency]))
+
+    honours_comm_knobs = True  # comm loss, latency and bandwidth act here (kernels.communicate)
+
+    # What only a world with robots has (ExplorationWorld): None in the grid world.
+    robot_poses = None
+    estimated_poses = None
+    scans = None
+    sim_time = None
+    collided_robot = None
+
     @property
     def networks(self) -> dict[AgentID, int]:
         ids = network_of(self.core.reach[0]).tolist()

@@ -176,16 +176,32 @@ def evaluate_pareto_baselines(config: EnvConfig, tasks: Sequence[Task],
             for specs in pareto_baseline_specs().values() for spec in specs}
 
 
-def resolve_comparison(args: EvaluateArgs) -> Comparison:
+def resolve_comparison(args: EvaluateArgs, arena_size: int | None = None) -> Comparison:
     """The one environment every policy runs in (:mod:`explore_viz.learn.env_resolution`): the
     folders' agreed condition, ``--env`` (a single value settles a disagreement; a swept field is
     set value by value), evaluation ``max_steps`` and arenas, ``--case`` for every policy if given."""
     fixed, swept = split_env_items(args.env) if args.env else ({}, {})
+    if arena_size is not None:  # --arenas files of one size, no size asked for: the env takes theirs
+        fixed = {**fixed, "grid_size": arena_size}
     command: dict[str, Any] = {"max_steps": args.max_steps}
     if args.case is not None:
         command["study_case"] = args.case
-    baseline = {"grid_size": args.grid_size or 50, "n_agents": args.agents or 4}
-    comparison = resolve(args.policy, settled=fixed, swept=swept, command=command, baseline=baseline)
+    # `is None`, not `or`: --agents 0 must be refused, not turned into the default
+    baseline = {"grid_size": 50 if args.grid_size is None else args.grid_size,
+                "n_agents": 4 if args.agents is None else args.agents}
+    from explore_viz.learn.env_resolution import trained_under
+    from explore_viz.learn.policy import is_baseline, is_user_policy
+
+    trained = {s: trained_under(s) for s in dict.fromkeys(args.policy) if not is_baseline(s) and not is_user_policy(s)}
+    for name, value in (("grid_size", args.grid_size), ("n_agents", args.agents)):
+        # a general policy (trained over a span of the field) runs at the flag's value, noted when outside
+        if value is not None and name not in fixed and trained and all(name in t.spans for t in trained.values()):
+            fixed = {**fixed, name: value}
+    try:
+        comparison = resolve(args.policy, settled=fixed, swept=swept, command=command, baseline=baseline,
+                             trained=trained)
+    except UserError as e:
+        raise UserError(_flag_message(str(e))) from None
     if comparison.trained:
         first = next(iter(comparison.trained))
         for flag, value, name in (("--grid-size", args.grid_size, "grid_size"), ("--agents", args.agents, "n_agents")):
@@ -236,7 +252,10 @@ def run_evaluate(args: EvaluateArgs) -> int:
     tasks = make_tasks(args.episodes, args.seed, args.arenas, cell_size=config.cell_size)
     fixed_size = args.grid_size is not None or any(str(e).split("=")[0].strip().replace("-", "_") == "grid_size"
                                                    for e in args.env)
-    config = config_for_arenas(config, tasks, fixed_size)
+    sized = config_for_arenas(config, tasks, fixed_size)
+    if sized.grid_size != config.grid_size:
+        comparison = resolve_comparison(args, arena_size=sized.grid_size)
+        config = comparison.config
     check_tasks(tasks, config)
     if args.out is not None:  # before the first episode: a bad --out must not cost the run
         check_writable_output(args.out, "--out")
@@ -322,10 +341,10 @@ def _warn_outside_training(policies: Sequence[str], config: EnvConfig) -> None:
     import sys
 
     from explore_viz.learn.networks import SHARED_ARCHS
-    from explore_viz.learn.policy import is_baseline, outside_training, read_policy_meta
+    from explore_viz.learn.policy import is_baseline, is_user_policy, outside_training, read_policy_meta
 
     for spec in policies:
-        if is_baseline(spec):
+        if is_baseline(spec) or is_user_policy(spec):
             continue
         meta = read_policy_meta(spec)
         if meta["arch"] in SHARED_ARCHS:

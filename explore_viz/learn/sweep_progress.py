@@ -82,7 +82,7 @@ def best_per_case(rows: list[dict[str, Any]]) -> dict[str, str]:
     for case in sorted({r["case"] for r in rows}):
         done = [r for r in rows if r["case"] == case and r["val_robustness"] is not None]
         if done:
-            b = max(done, key=lambda r: (r["val_robustness"], -_or_inf(r["val_n_steps"])))
+            b = max(done, key=lambda r: (r["val_robustness"], -or_inf(r["val_n_steps"])))
             best[str(case)] = b["trial"]
     return best
 

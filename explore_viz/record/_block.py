@@ -37,6 +37,7 @@ def block_layout(cap: int, n_agents: int, n: int, beams: int) -> list[tuple[str,
         ("maps", (cap, N * 3, n * n), np.uint8),
         ("scans", (cap, N, max(beams, 1)), np.float32),
         ("raw", (cap, N, 3), np.float32),  # (y, x, 0) cells or (x, y, yaw) metres
+        ("est", (cap, N, 3), np.float32),  # the robots' own pose estimates (x, y, yaw) metres, where they localize
         ("links", (cap, N, N), np.bool_),
         ("merged", (cap, N, N), np.bool_),  # [k, j]: k received j's map this step
         ("failed", (cap, N, N), np.bool_),  # links in range that failed this step (EnvConfig.comm_loss)

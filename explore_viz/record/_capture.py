@@ -14,6 +14,7 @@ import numpy as np
 
 from explore_viz.env.core import network_of, team_coverage_of
 from explore_viz.env.grid import direct_links, network_ids
+from explore_viz.env.interface import ExplorationWorld
 from explore_viz.env.metrics import reaches_target
 from explore_viz.record._block import Block
 
@@ -99,7 +100,7 @@ def settle(blk: Block, comm_pad: int | None = None, in_flight: bool = False) -> 
     pending.clear()
 
 
-def generic_row(blk: Block, i: int, t: int, env_step: int, env: Any, agents: Sequence[str],
+def generic_row(blk: Block, i: int, t: int, env_step: int, env: ExplorationWorld, agents: Sequence[str],
                 actions: Mapping[str, int] | None, rewards: Mapping[str, float] | None,
                 infos: Mapping[str, Mapping[str, Any]] | None,
                 observations: Mapping[str, Mapping[str, np.ndarray]] | None,
@@ -118,6 +119,8 @@ def generic_row(blk: Block, i: int, t: int, env_step: int, env: Any, agents: Seq
     if poses:
         robot_poses = env.robot_poses
         blk.raw[i] = [tuple(robot_poses[a][:3]) for a in agents]
+        estimated = env.estimated_poses
+        blk.est[i] = np.nan if estimated is None else [tuple(estimated[a][:3]) for a in agents]
     else:
         p = env.positions
         blk.raw[i] = [(*p[a], 0.0) for a in agents]
@@ -126,9 +129,8 @@ def generic_row(blk: Block, i: int, t: int, env_step: int, env: Any, agents: Seq
         for k, a in enumerate(agents):
             blk.scans[i, k] = laser[a]
     blk.links[i] = env.links
-    failed = getattr(env, "failed_links", None)  # envs without comm_loss have none
-    blk.failed[i] = False if failed is None else failed
-    blk.in_flight[i] = int(getattr(env, "messages_in_flight", 0))
+    blk.failed[i] = env.failed_links
+    blk.in_flight[i] = int(env.messages_in_flight)
     blk.merged[i] = False
     if infos is not None:
         index = {a: k for k, a in enumerate(agents)}
@@ -154,12 +156,12 @@ def generic_row(blk: Block, i: int, t: int, env_step: int, env: Any, agents: Seq
     blk.step[i] = t
     blk.env_step[i] = env_step
     blk.sim[i] = float(env.sim_time) if sim_time else 0.0
-    robot = getattr(env, "collided_robot", None)
+    robot = env.collided_robot
     if robot is not None:
         blk.notes[i].append((f"step {env_step}: {robot} in contact (robot collision)", "WARN"))
 
 
-def episode_over(env: Any, terminations: Mapping[str, bool] | None,
+def episode_over(env: ExplorationWorld, terminations: Mapping[str, bool] | None,
                  truncations: Mapping[str, bool] | None) -> str | None:
     """"terminated", "truncated" or None; inferred from coverage and max_steps when the caller
     gave neither."""
@@ -184,14 +186,10 @@ def dedupe(points: np.ndarray) -> np.ndarray:
     return points[keep]
 
 
-def agent_names(env: Any) -> list[str]:
-    names = getattr(env, "possible_agents", None)
-    return list(names) if names else list(env.config.agent_names)
+def agent_names(env: ExplorationWorld) -> list[str]:
+    return list(env.possible_agents)
 
 
-def coverages(env: Any, agents: Sequence[str]) -> list[float]:
-    cov = getattr(env, "coverage", None)
-    if isinstance(cov, Mapping):
-        return [float(cov[a]) for a in agents]
-    free = max(int((np.asarray(env.arena) == 0).sum()), 1)
-    return [float((np.asarray(env.collaborative_map(a)) == 0).sum()) / free for a in agents]
+def coverages(env: ExplorationWorld, agents: Sequence[str]) -> list[float]:
+    cov = env.coverage
+    return [float(cov[a]) for a in agents]

@@ -31,6 +31,7 @@ class EpisodeMeta:
     seed_trail: list[np.ndarray] | None  # path before the recording started (scene points)
     lossy: bool = False  # EnvConfig.comm_loss > 0: failed links are logged
     latency: int = 0  # EnvConfig.comm_latency: messages in flight and their landings are logged
+    has_estimate: bool = False  # robots that localize themselves: their estimates and pose errors are logged
 
 
 @dataclass
@@ -69,7 +70,7 @@ def transmission_context() -> rr.AnnotationContext:
 
 @functools.lru_cache(maxsize=8)
 def episode_constants(agents: tuple[str, ...], n: int, dpad: int, cpad: int, scans: bool, poses: bool,
-                      lossy: bool = False, latency: int = 0) -> list[tuple[str, Any]]:
+                      lossy: bool = False, latency: int = 0, estimate: bool = False) -> list[tuple[str, Any]]:
     """(path, archetype) pairs logged at every episode start; built once per episode shape."""
     n_agents = len(agents)
     colors = style.agent_colors(n_agents)
@@ -111,4 +112,10 @@ def episode_constants(agents: tuple[str, ...], n: int, dpad: int, cpad: int, sca
                 for k, a in enumerate(agents)]
     if poses:
         out.append(("/arena/robots", rr.Arrows2D.from_fields(colors=colors, radii=0.12, draw_order=style.DRAW_AGENTS)))
+    if estimate:  # where each robot believes it is (a ghost arrow) and the line to where it is
+        out += [("/arena/robots_estimated", rr.Arrows2D.from_fields(colors=style.agent_colors(n_agents, 110), radii=0.1,
+                                                                    draw_order=style.DRAW_AGENTS)),
+                ("/arena/pose_error", rr.LineStrips2D.from_fields(radii=0.06, colors=[(40, 40, 40)],
+                                                                  draw_order=style.DRAW_AGENTS)),
+                ("/metrics/pose_error", rr.SeriesLines(names=[f"{a} (m)" for a in agents], colors=colors))]
     return out

@@ -184,3 +184,25 @@ def robot_rows(ep: Episode, blk: Block, c: int, pos: np.ndarray, yaw: np.ndarray
     send("/arena/robots", all_rows, [
         column("Arrows2D:origins", vec2("Arrows2D:origins", pos.reshape(-1, 2)), lengths, c),
         column("Arrows2D:vectors", vec2("Arrows2D:vectors", vec.reshape(-1, 2)), lengths, c)])
+    if m.has_estimate:
+        estimate_rows(ep, blk, c, pos, send)
+
+
+def estimate_rows(ep: Episode, blk: Block, c: int, pos: np.ndarray, send: Send) -> None:
+    """Robots that localize themselves: the pose each believes (a ghost arrow), the line from the
+    true pose to it, and each robot's position error in metres."""
+    m = ep.meta
+    n_agents = len(m.agents)
+    all_rows = np.arange(c)
+    est = blk.est[:c]
+    est_pos = style.metres_to_scene(est[:, :, :2], m.n, m.cell_size)
+    vec = np.stack([np.cos(est[:, :, 2]), -np.sin(est[:, :, 2])], axis=2) * 1.5
+    lengths = np.full(c, n_agents)
+    send("/arena/robots_estimated", all_rows, [
+        column("Arrows2D:origins", vec2("Arrows2D:origins", est_pos.reshape(-1, 2)), lengths, c),
+        column("Arrows2D:vectors", vec2("Arrows2D:vectors", vec.reshape(-1, 2)), lengths, c)])
+    segments = np.stack([pos, est_pos], axis=2).reshape(-1, 2)  # per row and robot: true -> estimate
+    send("/arena/pose_error", all_rows, [column("LineStrips2D:strips", _segments("LineStrips2D:strips", segments),
+                                                lengths, c)])
+    error = np.hypot(*(est[:, :, :2] - blk.raw[:c, :, :2]).transpose(2, 0, 1)).astype(np.float64)
+    send("/metrics/pose_error", all_rows, [column("Scalars:scalars", pa.array(error.reshape(-1)), lengths, c)])

@@ -11,12 +11,16 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
 from explore_viz.record._block import Block
 from explore_viz.record._episode import EpisodeMeta
-from explore_viz.record._writer import Writer
+from explore_viz.record._writer import DISK_FULL_BYTES, Writer
+
+POLL_S = 0.5  # a wait for the writer looks at its health this often
+STUCK_S = 5.0  # silent this long with the output's disk full: the writer is stuck, not slow
 
 
 class InlineSink:
@@ -89,6 +93,7 @@ class ProcessSink:
         self._unattached: set[str] = set()  # blocks the writer has not mapped yet
         self._error: str | None = None
         self._closed = False
+        self._path = path
         self._send(("open", path, app_id, name, recording_id, entity_prefix))
 
     @property
@@ -108,8 +113,32 @@ class ProcessSink:
         except OSError:
             raise self._fail("sending") from None
 
+    def _stuck_on_full_disk(self, since: float) -> bool:
+        """Whether the writer has been silent for STUCK_S with the output's disk full: rerun's file
+        sink can then wait for room that never comes (seen in its save() and flush). The writer is
+        stopped; what it wrote stays, unfinished (Recorder.close says so)."""
+        if time.monotonic() - since < STUCK_S:
+            return False
+        try:
+            st = os.statvfs(os.path.dirname(os.path.abspath(self._path)) or ".")
+        except OSError:
+            return False
+        if st.f_bavail * st.f_frsize >= DISK_FULL_BYTES:
+            return False
+        self._error = self._error or "the disk is full"
+        self.proc.kill()
+        return True
+
+    def _wait_reply(self, what: str) -> None:
+        """Until a reply is there; a writer that exited or is stuck on a full disk is an error."""
+        since = time.monotonic()
+        while not self._conn.poll(POLL_S):
+            if self.proc.poll() is not None or self._stuck_on_full_disk(since):
+                raise self._fail(what)
+
     def _receive(self) -> None:
         """Handle one reply (blocks until there is one)."""
+        self._wait_reply("waiting for the writer")
         try:
             reply = self._conn.recv()
         except (EOFError, OSError):
@@ -156,13 +185,14 @@ class ProcessSink:
         reply to read per block -- a system call costs ~50-100 µs between steps on a 2-core VM.
         Waiting, the writer is asked to say so as well; the flags carry no ordering, so the wait
         also looks again every millisecond."""
+        since = time.monotonic()
         while blk.busy[0]:
             blk.waiting[0] = 1
             if not blk.busy[0]:
                 break
             if self._conn.poll(0.001):
                 self._receive()  # "free", or an error
-            elif self.proc.poll() is not None:
+            elif self.proc.poll() is not None or self._stuck_on_full_disk(since):
                 raise self._fail("waiting for the writer")
         blk.waiting[0] = 0
 
@@ -178,7 +208,16 @@ class ProcessSink:
         self._closed = True
         try:
             self._send(("close",))
+            since = time.monotonic()
             while True:
+                if not self._conn.poll(POLL_S):
+                    if self.proc.poll() is not None or self._stuck_on_full_disk(since):
+                        break
+                    if time.monotonic() - since > timeout:
+                        self._error = self._error or f"the writer did not finish in {timeout:.0f} s"
+                        self.proc.kill()
+                        break
+                    continue
                 try:
                     reply = self._conn.recv()
                 except (EOFError, OSError):

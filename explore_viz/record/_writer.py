@@ -8,6 +8,8 @@ call per block: all its changed rows at once (see :mod:`explore_viz.record._arro
 
 from __future__ import annotations
 
+import os
+import time
 from typing import Any
 
 import numpy as np
@@ -24,6 +26,8 @@ from explore_viz.record._state_rows import event_rows, jaccard_of_rows, map_rows
 from explore_viz.record import style
 
 FLUSH_TIMEOUT_S = 300.0  # far above any flush of a working sink (one block, or the footer)
+FLUSH_SLICE_S = 2.0  # a flush waits in slices: between two, a full disk is noticed (rerun's sink may just wait)
+DISK_FULL_BYTES = 1 << 20  # free space under which a stalled flush is a full disk
 
 
 class Writer:
@@ -76,7 +80,18 @@ class Writer:
         """Wait until rerun has written everything sent so far to its sink. A sink that failed
         (a full disk) raises RuntimeError here; the bound keeps a stuck one from hanging."""
         if self._attached:
-            self._rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+            deadline = time.monotonic() + FLUSH_TIMEOUT_S
+            while True:
+                started = time.monotonic()
+                try:
+                    self._rec.flush(timeout_sec=FLUSH_SLICE_S)
+                    break
+                except Exception as e:  # rerun raises a plain exception for a timeout and a failed sink alike
+                    if self.path is not None and _free_bytes(self.path) < DISK_FULL_BYTES:
+                        raise RuntimeError(f"the disk is full ({str(e).splitlines()[0] if str(e) else e!r})") from None
+                    timed_out = time.monotonic() - started >= 0.9 * FLUSH_SLICE_S
+                    if not timed_out or time.monotonic() >= deadline:
+                        raise
         self._sent.clear()
 
     def close(self) -> None:
@@ -115,7 +130,7 @@ class Writer:
         rec.log(self.prefix + "/arena/ground_truth", rr.SegmentationImage(np.ascontiguousarray(meta.arena[::-1]),
                                                             draw_order=style.DRAW_GROUND_TRUTH))
         key = (tuple(meta.agents), meta.n, meta.detection_pad, meta.comm_pad, meta.has_scans, meta.has_poses,
-               meta.lossy, meta.latency)
+               meta.lossy, meta.latency, meta.has_estimate)
         if key != self._constants_key:  # unchanged since the last episode: still in effect (latest-at)
             for path, arch in episode_constants(*key):
                 rec.log(self.prefix + path, arch)
@@ -157,3 +172,12 @@ class Writer:
         scalar_rows(blk, c, jac, send)
         comm_rows(ep, blk, c, pos, moved, send)  # before event_rows: it counts the links lost
         event_rows(ep, blk, c, jac, send)
+
+
+def _free_bytes(path: str) -> int:
+    """Free bytes on the file system of ``path`` (its folder); a large number when unknown."""
+    try:
+        st = os.statvfs(os.path.dirname(os.path.abspath(path)) or ".")
+    except OSError:
+        return 1 << 62
+    return st.f_bavail * st.f_frsize

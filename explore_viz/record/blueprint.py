@@ -44,6 +44,8 @@ def build_blueprint(agents: Sequence[str], grid_size: int, *, scans: bool = Fals
             *([rrb.TimeSeriesView(name="Messages", origin=prefix + "/metrics",
                                   contents=["+ " + prefix + "/metrics/messages_lost", "+ " + prefix + "/metrics/messages_in_flight"])]
               if comm else []),
+            *([rrb.TimeSeriesView(name="Pose error", origin=prefix + "/metrics",
+                                  contents=["+ " + prefix + "/metrics/pose_error"])] if scans else []),
         ),
         name="Time series",
     )

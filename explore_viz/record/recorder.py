@@ -39,6 +39,7 @@ from explore_viz.record._block import SHM_ROOM_NEEDED, Block, release_blocks, sh
 from explore_viz.record._capture import (agent_names, dedupe, episode_over, fast_reset_row, fast_row, generic_row,
                                          settle, step_info)
 from explore_viz.record._episode import EpisodeMeta
+from explore_viz.env.interface import ExplorationWorld
 from explore_viz.errors import UserError
 from explore_viz.record._files import check_writable, unfinished_message
 from explore_viz.record._transport import InlineSink, ProcessSink
@@ -74,19 +75,21 @@ class Recorder:
     exit and on SIGTERM/SIGHUP) writes the footer. ``entity_prefix`` (e.g. ``"/runs/a"``) puts
     every entity path (and the blueprint's views) under it; Recorders of one ``recording_id``
     with a prefix each can be merged (``merge_rrd``) into one recording of several runs. Thread-safe (one lock); every row carries
-    explicit times, so any thread may call it.
+    explicit times, so any thread may call it. The env is an ``explore_viz.env.ExplorationWorld``;
+    the grid world's batched core is read directly (``fast_capture=False``: through its views only).
     """
 
     def __init__(self, path: str | os.PathLike[str] | None, app_id: str = APP_ID, *,
                  name: str | None = None, flush_steps: int = 256, flush_seconds: float = 1.0,
                  background: bool | None = None, entity_prefix: str = "",
-                 recording_id: str | None = None) -> None:
+                 recording_id: str | None = None, fast_capture: bool = True) -> None:
         if entity_prefix and (not entity_prefix.startswith("/") or entity_prefix.endswith("/")):
             raise ValueError(f"entity_prefix must start with '/' and not end with one, got {entity_prefix!r}")
         self.path: Path | None = None if path is None else check_writable(path)
         if flush_steps < 1:
             raise ValueError(f"flush_steps must be >= 1, got {flush_steps}")
         self.app_id = app_id
+        self.fast_capture = bool(fast_capture)  # False: always the capture through the world's views
         self.name = name
         self.flush_steps = int(flush_steps)
         self.flush_seconds = float(flush_seconds)
@@ -127,7 +130,7 @@ class Recorder:
 
     # ------------------------------------------------------------------------------ public API
 
-    def log_reset(self, env: Any, infos: Mapping[str, Mapping[str, Any]] | None = None) -> None:
+    def log_reset(self, env: ExplorationWorld, infos: Mapping[str, Mapping[str, Any]] | None = None) -> None:
         """Start an episode: per-episode constants, the ground-truth arena and the first maps."""
         with self._lock:
             self._check_open()
@@ -135,29 +138,28 @@ class Recorder:
             agents = agent_names(env)
             cfg = env.config
             n = int(cfg.grid_size)
-            scans = getattr(env, "scans", None)
+            scans = env.scans
             beams = len(next(iter(scans.values()))) if scans else 0
             self._agents = agents
-            self._has_poses = getattr(env, "robot_poses", None) is not None
+            self._has_poses = env.robot_poses is not None
+            has_estimate = self._has_poses and env.estimated_poses is not None
             self._has_scans = scans is not None
-            self._has_sim_time = getattr(env, "sim_time", None) is not None
-            core = getattr(env, "core", None)
-            self._fast = (not self._has_poses and not self._has_scans and getattr(core, "num_envs", 0) == 1
-                          and hasattr(core, "last_info") and hasattr(core, "failed_links")
-                          and getattr(core, "maps", None) is not None
+            self._has_sim_time = env.sim_time is not None
+            core = env.core
+            self._fast = (self.fast_capture and not self._has_poses and not self._has_scans and core.num_envs == 1
                           and core.maps.shape[1:] == (len(agents), 3, n, n))
             # the core updates these arrays in place (never rebinds them): views made once per episode;
             # without link failures the links follow from the positions (settle), so only maps and
             # positions are copied per step
             self._fast_core = core if self._fast else None
-            lossy = float(getattr(cfg, "comm_loss", 0.0)) > 0
+            lossy = float(cfg.comm_loss) > 0
             self._fast_views = None
             if self._fast:
                 self._fast_views = (core.maps[0].reshape(len(agents) * 3, n * n), core.positions[0])
                 if lossy:
                     self._fast_views += (core.links[0], core.failed_links[0])
             self._settle_comm_pad = None if lossy else int(cfg.comm_pad)
-            slots = getattr(core, "inflight_valid", None) if self._fast else None
+            slots = core.inflight_valid if self._fast else None
             self._fast_in_flight = slots[0] if slots is not None and slots.shape[1] > 0 else None
             self._use_block((self.flush_steps, len(agents), n, beams))
             # step == env.step_count where the timeline allows it (a recording started mid-episode
@@ -165,7 +167,7 @@ class Recorder:
             t_start = max(self._next_step, int(env.step_count))
             self._offset = t_start - int(env.step_count)
             seed_trail = None
-            if not self._has_poses and int(env.step_count) > 0 and getattr(env, "trajectories", None):
+            if not self._has_poses and int(env.step_count) > 0 and env.trajectories:
                 seed_trail = [dedupe(style.cell_to_scene(np.asarray(env.trajectories[a], np.float32).reshape(-1, 2), n))
                               for a in agents]  # a recording started mid-episode keeps the path so far
             self._episodes += 1
@@ -175,7 +177,7 @@ class Recorder:
                 has_scans=self._has_scans, has_poses=self._has_poses, arena=np.array(env.arena, np.uint8),
                 sim_time=float(env.sim_time) if self._has_sim_time else 0.0,
                 detection_pad=int(cfg.detection_pad), comm_pad=int(cfg.comm_pad), seed_trail=seed_trail,
-                lossy=float(getattr(cfg, "comm_loss", 0.0)) > 0, latency=int(getattr(cfg, "comm_latency", 0))))
+                lossy=float(cfg.comm_loss) > 0, latency=int(cfg.comm_latency), has_estimate=has_estimate))
             blk, i, env_step, t = self._next_row(int(env.step_count))
             if self._fast:
                 fast_reset_row(blk, i, t, env_step, core, self._fast_in_flight)
@@ -185,12 +187,12 @@ class Recorder:
             what = (f"episode {self._episodes} start" if env_step == 0 else
                     f"episode {self._episodes}: recording starts at step {env_step}")
             blk.notes[i].append((f"{what}: {len(agents)} agents, {n}x{n} arena, "
-                                 f"study case {getattr(cfg, 'study_case', '?')}", "INFO"))
+                                 f"study case {cfg.study_case}", "INFO"))
             self._end_of_step()
         if _exit.pending is not None:
             _exit.deliver()
 
-    def log_step(self, env: Any, actions: Mapping[str, int] | None, rewards: Mapping[str, float] | None,
+    def log_step(self, env: ExplorationWorld, actions: Mapping[str, int] | None, rewards: Mapping[str, float] | None,
                  infos: Mapping[str, Mapping[str, Any]], *,
                  terminations: Mapping[str, bool] | None = None,
                  truncations: Mapping[str, bool] | None = None,
@@ -356,7 +358,7 @@ class Recorder:
         self._next_step = t + 1
         return blk, i, env_step, t
 
-    def _generic_row(self, blk: Block, i: int, t: int, env_step: int, env: Any, actions: Any, rewards: Any,
+    def _generic_row(self, blk: Block, i: int, t: int, env_step: int, env: ExplorationWorld, actions: Any, rewards: Any,
                      infos: Any, observations: Any) -> None:
         generic_row(blk, i, t, env_step, env, self._agents, actions, rewards, infos, observations,
                     poses=self._has_poses, scans=self._has_scans, sim_time=self._has_sim_time)

@@ -208,6 +208,10 @@ class _TurtleBotCore(BatchedExplorationEnv):
         self.d_since[0] = 0
         self.d_shared[0] = 0
         self.needs_reset[0] = False
+        self.inflight_valid[0] = False  # messages of the last episode never land
+        self.failed_links[0] = False  # a reset is no step: no link fails
+        if seed is not None:
+            self._seed_env(0, seed)  # the link-failure stream (comm_loss) restarts with the episode
         self._scan(force=True)
         self._detect()  # the first detection is no step's discovery
         self._count_known()
@@ -231,31 +235,25 @@ class _TurtleBotCore(BatchedExplorationEnv):
         act = actions[0].astype(np.int64)
         collided = self._move(act)
         discovered, discovered_free = self._detect()
-        self._count_known()
-        n_unknown = self.n * self.n - self.known[0]
-        pos, links, reach = self.positions[0], self.links[0], self.reach[0]
-        kernels.link_networks(pos, c.comm_pad, links, reach)
-        comm = act == COMM
-        exchange = np.zeros((N, N), dtype=bool)
-        gain = np.zeros(N, dtype=np.int64)
-        # Union with docs/design.md's rule (occupied wins): sensed maps can disagree.
-        kernels.merge(self.maps[0], comm, reach, exchange, self.known[0], self.known_free[0], gain)
+        self._count_known()  # sensed maps: known cells are counted, not added up
+        # From here on the step is the grid world's (kernels.communicate): links, link failures,
+        # merges or messages in flight, D_shared, transmission maps, masks, rewards.
+        lossy = self.draw_link_failures()
+        exchange = np.zeros((1, N, N), dtype=bool)
+        gain = np.zeros((1, N), dtype=np.int64)
+        n_unknown = np.zeros((1, N), dtype=np.int64)
+        rewards = np.zeros((1, N), dtype=np.float32)
+        terms = np.zeros((len(REWARD_TERMS), 1, N), dtype=np.float64)
+        pos = self.positions[0]
+        self.communicate(0, pos.copy(), act[None], collided[None], discovered[None], gain, n_unknown, exchange,
+                         rewards, terms, lossy, full=True)
         self._count_known()  # coverage counts true free cells known, whatever value they got
-        self.d_shared[0] += int(gain.sum())
-        kernels.write_transmission(self.maps[0], pos, pos, links, c.comm_pad, True)
-        kernels.action_masks(self.maps[0], pos, c.use_action_mask, self.action_masks[0])
-        rewards = np.zeros(N, dtype=np.float32)
-        terms = np.zeros((len(REWARD_TERMS), N), dtype=np.float64)
-        kernels.rewards_for(c.study_case, self.n, float(c.e_max), c.r_rep, c.r_bou, c.r_col, c.r_ndi,
-                            c.r_exp, act, pos, collided, discovered, gain, n_unknown, comm, reach,
-                            exchange, self.prev_discovered[0], self.d_since[0], rewards, terms)
         contact = self.contact_robot is not None and self.sim_config.end_on_contact
         in_contact = np.zeros(N, dtype=bool)
         for k, _ in self.contacts:
             in_contact[k] = True
-        out = self.finish_step(act[None], rewards[None], collided[None], discovered[None],
-                               discovered_free[None], gain[None], exchange[None], terms[:, None, :],
-                               stop=np.array([contact]))
+        out = self.finish_step(act[None], rewards, collided[None], discovered[None],
+                               discovered_free[None], gain, exchange, terms, stop=np.array([contact]))
         out[-1].update({"contact": in_contact[None], "timed_out": self.timed_out[None].copy(),
                         "sim_time": self.sim.time, "step_sim_time": self.step_sim_time})
         return out
@@ -489,6 +487,12 @@ class TurtleBotEnv(ExplorationEnv):
         """agent -> the pose its mapper believes (equal to ``robot_poses`` without odometry noise)."""
         p = self.core.mapping_poses().tolist()
         return {a: (p[k][0], p[k][1], p[k][2]) for k, a in enumerate(self.possible_agents)}
+
+    @property
+    def estimated_poses(self) -> dict[str, tuple[float, float, float]] | None:
+        """agent -> the pose the robot believes (``mapping_poses``) where it localizes itself
+        (odometry noise or scan matching); None where it goes by the true pose."""
+        return self.mapping_poses if self.localizes else None
 
     @property
     def localizes(self) -> bool:
