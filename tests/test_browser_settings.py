@@ -199,6 +199,9 @@ def test_watch_keeps_playing_across_a_reload_and_shows_the_run_and_its_curve(liv
     assert live.app.panels.policy.value == str(folder)
     plot = page.locator(".uplot").first
     plot.wait_for(state="visible", timeout=TIMEOUT_MS)
+    # as a user who just opened the page sees it: the earlier tests of this page scrolled the panel
+    page.evaluate("() => document.querySelectorAll('*').forEach(e => { if (e.scrollTop) e.scrollTop = 0; })")
+    page.wait_for_timeout(200)
     box = plot.bounding_box()
     assert box["y"] >= 0 and box["y"] + box["height"] <= 800  # in view without scrolling
     live.session.set_speed(20)
@@ -280,8 +283,10 @@ def test_each_world_shows_only_its_own_controls(live: Live) -> None:
     button(page, "Add box").wait_for(state="visible", timeout=TIMEOUT_MS)
     assert page.get_by_text("Brush size", exact=True).is_hidden()
     assert button(page, "Apply settings").is_hidden()
-    _wait_text(page, r"does not simulate comm loss")
-    assert _slider_thumb(page, "Comm loss").get_attribute("data-disabled") in ("true", "")
+    # the TurtleBot3 world honours the comm knobs (kernels.communicate): sliders on, no note
+    assert page.get_by_text(re.compile(r"does not simulate comm loss")).count() == 0 or \
+        page.get_by_text(re.compile(r"does not simulate comm loss")).first.is_hidden()
+    assert _slider_thumb(page, "Comm loss").get_attribute("data-disabled") not in ("true", "")
     live.session.set_world("grid")
     live.app.refresh(sync_inputs=True, force_agents=True)
     button(page, "Add box").wait_for(state="hidden", timeout=TIMEOUT_MS)

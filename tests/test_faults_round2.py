@@ -354,3 +354,16 @@ def test_record_on_a_full_disk_keeps_a_partial_file_and_says_so(tmp_path, capsys
     assert line == (f"explore-viz: error: recording {out} could not be finished (the disk is full); "
                     f"what was written is in {partial}")
     assert not out.exists() and partial.is_file()
+
+
+@pytest.mark.parametrize("which", ["yaml", "image"])
+def test_a_fifo_map_yaml_or_image_is_one_line(tmp_path, capsys, which) -> None:
+    """A ROS map whose YAML, or whose image, is a FIFO: refused without reading, no hang."""
+    yaml_path, image = tmp_path / "lab.yaml", tmp_path / "lab.pgm"
+    if which == "yaml":
+        os.mkfifo(yaml_path)
+    else:
+        yaml_path.write_text("image: lab.pgm\nresolution: 0.05\n")
+        os.mkfifo(image)
+    line = _one_line_error(capsys, _in_thread(lambda: main(["evaluate", "--arenas", str(yaml_path), "--episodes", "1"])))
+    assert line.endswith("not a regular file (a FIFO)") and str(yaml_path if which == "yaml" else image) in line

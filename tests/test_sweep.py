@@ -28,9 +28,9 @@ def sweep_cli(*args: str, timeout: float = 280) -> subprocess.Popen:
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def finish(p: subprocess.Popen, timeout: float = 280) -> str:
+def finish(p: subprocess.Popen, timeout: float = 280, code: int = 0) -> str:
     out, _ = p.communicate(timeout=timeout)
-    assert p.returncode == 0, out
+    assert p.returncode == code, out
     return out
 
 
@@ -85,7 +85,7 @@ def test_tiny_sweep_table_folders_and_a_crashing_trial(tmp_path) -> None:
     out = tmp_path / "sw"
     missing = tmp_path / "missing"
     text = finish(sweep_cli("--case", "4", "--seed", "0", "--out", str(out), "--set", "episodes=2",
-                            "--set", f"init_from=none,{missing}", *TINY))
+                            "--set", f"init_from=none,{missing}", *TINY), code=1)  # a trial failed: exit 1
     data = json.loads((out / "sweep.json").read_text())
     rows = {r["trial"]: r for r in data["trials"]}
     assert list(rows) == ["case4_seed0_init_from=None", f"case4_seed0_init_from={str(missing).replace('/', '-')}"]

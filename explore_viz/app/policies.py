@@ -28,11 +28,16 @@ def allow_command_line_code(specs: list[str]) -> None:
             _command_line_code.append(spec)
 
 
-def default_policy() -> str:
-    """`policies/case4` (in the working folder, else the shipped one), else frontier."""
-    for d in policies_dirs():
-        if (d / "case4" / "policy.json").is_file():
-            return str(d / "case4")
+def default_policy(config: Any = None) -> str:
+    """At the paper's configuration (50 x 50, 4 agents, r_c 5 m, r_d 1 m; or no config given):
+    `policies/case4` (in the working folder, else the shipped one). Elsewhere `policies/general`,
+    which runs any team, arena and range. Else frontier."""
+    paper = config is None or (config.grid_size, config.n_agents, config.comm_range, config.detection_range) == (
+        50, 4, 5.0, 1.0)
+    for name in (("case4",) if paper else ("general",)):
+        for d in policies_dirs():
+            if (d / name / "policy.json").is_file():
+                return str(d / name)
     return "frontier"
 
 

@@ -19,7 +19,7 @@ class ServeArgs:
     """Serve the live browser app: watch, steer and edit exploration, compare and fork policies."""
 
     policy: Annotated[str | None, tyro.conf.arg(
-        metavar="POLICY", help_behavior_hint="(default: policies/case4 if it exists, else frontier)")] = None
+        metavar="POLICY", help_behavior_hint="(default: policies/case4 at the paper's 50x50, 4 agents, r_c 5 m; policies/general elsewhere; else frontier)")] = None
     """A policy folder (policies/case1 ... policies/case4, policies/general, a train --out folder), a built-in policy: frontier, coordinated, random or manual (you pick each agent's action), or your own code FILE.py:NAME / package.module:NAME (it runs that code, so it is taken only from this command line)."""
     compare: Annotated[str | None, tyro.conf.arg(metavar="A,B[,C,D]", help_behavior_hint="")] = None
     """Run 2-4 policies side by side from the start on the same arena, e.g. policies/case4,frontier (FILE.py:NAME allowed too)."""

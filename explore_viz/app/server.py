@@ -9,7 +9,8 @@ never show states out of order. Lock order is always render_lock -> session.lock
 from __future__ import annotations
 
 import dataclasses
-
+import os
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -394,4 +395,11 @@ def run_serve(args: ServeArgs) -> int:
         pass
     finally:
         app.stop()
+    if not app.ready.is_set():
+        # Ctrl-C while the kernels still compile: numba's compiler, in the preparing thread, must
+        # not be torn down by the interpreter's exit (that aborts the process); the server is
+        # stopped and nothing is left to write, so leave at once.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0

@@ -85,7 +85,7 @@ class Session(LayoutEditing, RunsControl, TeamControl):
         self.step_version = 0
         self.episodes = 0  # episodes started (every restart: reset, edit, knob, Settings)
         self.recording = SessionRecording()
-        spec = policy or default_policy()
+        spec = policy or default_policy(self.config)
         first = make_policy(spec, self.config, self.seed)
         from explore_viz.learn.policy import run_study_case
 

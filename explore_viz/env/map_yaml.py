@@ -35,8 +35,11 @@ import numpy as np
 import yaml
 from PIL import Image, UnidentifiedImageError
 
+from explore_viz.fileio import read_bounded
+
 MAP_SUFFIXES = (".yaml", ".yml")
 MAX_YAML_BYTES = 1 << 20
+MAX_IMAGE_BYTES = 256 << 20  # a 16384 px square 8-bit PGM is 256 MiB
 MAX_IMAGE_SIDE = 16384  # px; Pillow reads the size from the header before decoding anything
 FREE_PGM, OCCUPIED_PGM = 254, 0  # map_saver's trinary codes (205 is unknown)
 OCCUPIED_THRESH, FREE_THRESH = 0.65, 0.196  # what map_saver writes
@@ -64,18 +67,12 @@ def _number(d: dict, key: str, source: str, default: float | None = None) -> flo
 def read_map_yaml(path: str | os.PathLike) -> dict[str, Any]:
     """The YAML's keys, checked (``yaml.safe_load``: a ``!!python`` tag is refused, nothing runs)."""
     p = Path(path)
+    # bounded, and a FIFO or a device is refused without reading (fileio.read_bounded)
+    data = read_bounded(p, "map YAML", MAX_YAML_BYTES)
     try:
-        if p.stat().st_size > MAX_YAML_BYTES:
-            raise ValueError(f"{p}: larger than {MAX_YAML_BYTES // 1024} KiB, not a map YAML")
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ValueError(f"{p}: no such map file") from None
-    except IsADirectoryError:
-        raise ValueError(f"{p}: is a folder, expected a map YAML file") from None
+        text = data.decode("utf-8")
     except UnicodeDecodeError:
         raise ValueError(f"{p}: not a text file") from None
-    except OSError as e:
-        raise ValueError(f"{p}: cannot read ({e.strerror})") from None
     try:
         d = yaml.safe_load(text)
     except yaml.YAMLError as e:
@@ -121,8 +118,14 @@ def read_map_yaml(path: str | os.PathLike) -> dict[str, Any]:
 
 def read_shades(image: Path, source: str) -> np.ndarray:
     """``uint8[H, W]`` shades of the map image (row 0 = top), colour channels averaged."""
+    if not os.path.lexists(image):
+        raise ValueError(f"{source}: image {image} does not exist")
     try:
-        with Image.open(image) as im:
+        content = io.BytesIO(read_bounded(image, "map image", MAX_IMAGE_BYTES))
+    except ValueError as e:
+        raise ValueError(f"{source}: image {e}") from None
+    try:
+        with Image.open(content) as im:
             w, h = im.size  # from the header: nothing decoded yet
             if max(w, h) > MAX_IMAGE_SIDE:
                 raise ValueError(f"{source}: image {image.name} is {w}x{h} px, more than "
