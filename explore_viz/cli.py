@@ -164,10 +164,8 @@ def _bench(argv: list[str]) -> int:
         return _fail(f"unknown benchmark {which!r}; choose one of {', '.join(BENCHES)}")
     module, attr, _ = BENCHES[which]
     fn = _load(module, attr, f"bench {which}")
-    if which == "train":  # its flags (--arch, --ppo-epochs, ...) are bench_train's arguments
-        _parse_args(fn, argv[1:], "explore-viz bench train")
-    else:
-        fn()
+    # every benchmark's flags are its function's arguments (--help lists them and runs nothing)
+    _parse_args(fn, argv[1:], f"explore-viz bench {which}")
     return 0
 
 

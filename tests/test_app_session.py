@@ -15,6 +15,7 @@ import pytest
 from explore_viz.app.geometry import ray_to_cell
 from explore_viz.app.layout import EditRefused, check_layout, free_components
 from explore_viz.app.session import Session
+from explore_viz.env import EnvConfig
 from explore_viz.errors import UserError
 
 N = 50
@@ -267,6 +268,13 @@ def test_policy_choices_and_default(tmp_path: Path, monkeypatch: pytest.MonkeyPa
     (tmp_path / "policies" / "case4" / "policy.json").write_text("{}")
     assert default_policy() == "policies/case4"
     assert policy_choices()[0] == "policies/case4"
+    # another team or arena than the paper's: the general policy, which runs it, else frontier
+    assert default_policy(EnvConfig(n_agents=8)) == "frontier"
+    (tmp_path / "policies" / "general").mkdir(parents=True)
+    (tmp_path / "policies" / "general" / "policy.json").write_text("{}")
+    assert default_policy(EnvConfig(n_agents=8)) == "policies/general"
+    assert default_policy(EnvConfig(grid_size=80)) == "policies/general"
+    assert default_policy(EnvConfig()) == "policies/case4"
     with pytest.raises(UserError, match="nothing"):
         Session(policy="policies/nothing")
 

@@ -57,12 +57,13 @@ _OBSERVER_JS = """
 """
 
 
-def server_side(steps: int = 150, runs: int = 1) -> dict[str, float]:
-    """Per displayed step with `runs` random-policy runs side by side (compare)."""
+def server_side(steps: int = 150, runs: int = 1, agents: int = 4, grid_size: int = 50) -> dict[str, float]:
+    """Per displayed step with `runs` random-policy runs side by side (compare), `agents` agents
+    on a `grid_size` arena."""
     from explore_viz.app.server import App
     from explore_viz.app.session import Session
 
-    s = Session(policy="random", seed=0)
+    s = Session(policy="random", seed=0, n_agents=agents, grid_size=grid_size)
     if runs > 1:
         s.compare(["random"] * runs)
     app = App(s, port=0)
@@ -167,9 +168,18 @@ def browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
     return out
 
 
-def bench_app(browser: bool = True) -> dict[str, float]:
-    """Figures for the live app; prints a small table and returns them."""
+def bench_app(browser: bool = True, team: bool = True) -> dict[str, float]:
+    """Figures for the live app; prints a small table and returns them.
+
+    Args:
+        browser: also measure in headless Chromium (steps shown per second).
+        team: also the server side at 8 agents on 80 x 80 and 16 agents on 128 x 128 (the Settings' far end).
+    """
     res = server_side()
+    if team:
+        for agents, n in ((8, 80), (16, 128)):
+            side = server_side(agents=agents, grid_size=n)
+            res[f"server_max_steps_per_s_{agents}_agents_{n}x{n}"] = side["server_max_steps_per_s"]
     for runs in (2, 4):  # compare: every run steps; 12 maps of the selected run, a scene copy per run
         side = server_side(runs=runs)
         res[f"server_ms_per_step_{runs}_runs"] = side["server_ms_per_step"]

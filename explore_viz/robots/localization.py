@@ -13,10 +13,10 @@ is ``exp(-d² / 2σ²)`` with ``d`` the distance from the cell centre to the nea
 (Thrun's likelihood field; Cartographer's and Hector SLAM's smoothed probability grid). It is
 kept at 2.5 cm, finer than the 0.1 m occupancy grid, so that the grid's cells do not quantize the
 pose. Registration is Gauss-Newton on the field (bilinear interpolation, as Hector SLAM does),
-coarse (σ 0.2 m on a 0.1 m field, a basin of some 0.4 m) then fine (σ 5 cm), with a weak prior
+coarse (σ 0.15 m on a 0.1 m field, a basin of some 0.4 m) then fine (σ 5 cm), with a weak prior
 towards the odometry so that directions the scan cannot see (a corridor's axis) stay at odometry.
 A scan with too few beams near mapped surfaces (a featureless room) leaves the odometry as it is.
-Chosen over KISS-ICP, small_gicp and a scipy KD-tree ICP by measurement (docs/localization.md).
+KISS-ICP and small_gicp were not measured against it (docs/localization.md, Measured).
 """
 
 from __future__ import annotations
