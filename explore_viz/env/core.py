@@ -212,15 +212,15 @@ class BatchedExplorationEnv:
             self._link_fails[b, ju, iu] = fails
         return True
 
-    def communicate(self, b: int, old_positions: np.ndarray, actions: np.ndarray, collided: np.ndarray,
+    def communicate(self, old_positions: np.ndarray, actions: np.ndarray, collided: np.ndarray,
                     discovered: np.ndarray, comm_gain: np.ndarray, n_unknown: np.ndarray, exchange: np.ndarray,
                     rewards: np.ndarray, terms: np.ndarray, lossy: bool, full: bool = False) -> None:
-        """The phase of a step every world shares (:func:`kernels.communicate`) for env ``b``,
-        after its own moves and detection: a world with other physics (the TurtleBot3 world) calls
-        this, so the comm knobs and the rewards are the grid world's, not a copy of them."""
+        """The phase of a step every world shares (:func:`kernels.communicate`), for every env,
+        after their own moves and detection: a world with other physics (the TurtleBot3 world)
+        calls this, so the comm knobs and the rewards are the grid world's, not a copy of them."""
         c = self.config
         kernels.communicate(
-            b, self.maps, self.positions, old_positions, actions, self.known, self.known_free,
+            self.maps, self.positions, old_positions, actions, self.known, self.known_free,
             self.prev_discovered, self.d_since, self.d_shared, self.links, self.reach, self.action_masks,
             c.comm_pad, c.study_case, float(c.e_max), c.r_rep, c.r_bou, c.r_col, c.r_ndi, c.r_exp,
             c.use_action_mask, collided, discovered, comm_gain, n_unknown, exchange, rewards, terms,

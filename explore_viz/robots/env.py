@@ -245,7 +245,7 @@ class _TurtleBotCore(BatchedExplorationEnv):
         rewards = np.zeros((1, N), dtype=np.float32)
         terms = np.zeros((len(REWARD_TERMS), 1, N), dtype=np.float64)
         pos = self.positions[0]
-        self.communicate(0, pos.copy(), act[None], collided[None], discovered[None], gain, n_unknown, exchange,
+        self.communicate(pos.copy()[None], act[None], collided[None], discovered[None], gain, n_unknown, exchange,
                          rewards, terms, lossy, full=True)
         self._count_known()  # coverage counts true free cells known, whatever value they got
         contact = self.contact_robot is not None and self.sim_config.end_on_contact
