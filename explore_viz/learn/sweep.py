@@ -39,7 +39,7 @@ from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.env_resolution import resolve
 from explore_viz.learn.evaluate import VALIDATION_SEED
 from explore_viz.learn.networks import check_arch
-from explore_viz.learn.sweep_progress import best_per_case, format_markdown, or_inf, progress_callback, say, write_tables
+from explore_viz.learn.sweep_progress import or_inf, progress_callback, say, write_tables
 from explore_viz.learn.sweep_progress import terminal as terminal_streams
 from explore_viz.learn.train import TrainArgs, check_args, env_config_of, run_train
 
