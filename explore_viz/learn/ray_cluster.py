@@ -71,20 +71,25 @@ def connect(address: str | None, num_cpus: int | None = None) -> None:
 
 @contextlib.contextmanager
 def logs_to(path: Path) -> Iterator[TextIO]:
-    """Send everything written to this process's stderr (file descriptor 2: Ray's Python
-    loggers, its C++ core worker, Tune's error reports and state dumps) to ``path`` while the
+    """Send everything written to this process's stdout and stderr (file descriptors 1 and 2:
+    Ray's Python loggers, its C++ core worker, Tune's error reports, and the raylet's error
+    messages with their state dumps, which Ray's driver prints to stdout) to ``path`` while the
     block runs; the yielded stream is the terminal's stderr, for the lines meant for the user."""
+    sys.stdout.flush()
     sys.stderr.flush()
-    saved = os.dup(2)
-    terminal = os.fdopen(os.dup(saved), "w", buffering=1)
-    with open(path, "a", buffering=1) as log:
-        os.dup2(log.fileno(), 2)
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    terminal = os.fdopen(os.dup(saved[2]), "w", buffering=1)
+    with open(path, "a", buffering=1) as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        for fd in saved:  # and sys.stdout / sys.stderr, for when they are not file descriptors 1 and 2
+            os.dup2(log.fileno(), fd)
         try:
             yield terminal
         finally:
+            sys.stdout.flush()
             sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
+            for fd, copy in saved.items():
+                os.dup2(copy, fd)
+                os.close(copy)
             terminal.close()
 
 
