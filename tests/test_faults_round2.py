@@ -367,3 +367,68 @@ def test_a_fifo_map_yaml_or_image_is_one_line(tmp_path, capsys, which) -> None:
         os.mkfifo(image)
     line = _one_line_error(capsys, _in_thread(lambda: main(["evaluate", "--arenas", str(yaml_path), "--episodes", "1"])))
     assert line.endswith("not a regular file (a FIFO)") and str(yaml_path if which == "yaml" else image) in line
+
+
+# --- the app's widgets (docs/faults.md "The app's widgets"): what a tab may send ---------------------
+
+
+@pytest.fixture
+def app():
+    from explore_viz.app.server import App
+    from explore_viz.app.session import Session
+
+    a = App(Session(policy="manual", seed=0), port=0)
+    try:
+        yield a
+    finally:
+        a.stop()
+
+
+def _notifications(app, monkeypatch) -> list[tuple[str, str]]:
+    said: list[tuple[str, str]] = []
+    monkeypatch.setattr(app, "notify", lambda client, title, body, color="red": said.append((title, body)))
+    return said
+
+
+@pytest.mark.parametrize("kw, message", [
+    ({"bandwidth": 1e12}, "comm bandwidth (cells, 0 = all) must be a whole number 0..2500, got 1000000000000.0"),
+    ({"bandwidth": 2.5}, "comm bandwidth (cells, 0 = all) must be a whole number 0..2500, got 2.5"),
+    ({"latency": 2.5}, "comm latency (steps) must be a whole number 0.."),
+    ({"latency": float("nan")}, "comm latency (steps) must be a whole number 0.."),
+    ({"loss": float("nan")}, "comm loss must be a number 0..1, got nan"),
+])
+def test_a_bad_comm_field_from_a_tab_is_one_notification_and_changes_nothing(app, monkeypatch, kw, message) -> None:
+    said = _notifications(app, monkeypatch)
+    before = app.session.config
+    app.set_comm(None, **kw)
+    assert len(said) == 1 and message in said[0][1], said
+    assert app.session.config == before
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("brush", 1e6, "brush size must be a whole number 1..7, got 1000000.0"),
+    ("overlay", "zzz", "overlay must be one of"),
+    ("arena_drag", "zzz", "drag on arena must be one of"),
+])
+def test_a_bad_view_option_from_a_tab_is_one_notification_and_changes_nothing(app, monkeypatch, field, value,
+                                                                             message) -> None:
+    import dataclasses
+
+    said = _notifications(app, monkeypatch)
+    before = app.view_options
+    app.set_view(None, dataclasses.replace(before, **{field: value}))
+    assert len(said) == 1 and message in said[0][1], said
+    assert app.view_options == before
+
+
+@pytest.mark.parametrize("w, h, message", [(-3.0, 1.0, "box width must be"), (float("nan"), 1.0, "box width must be"),
+                                           (1.0, 1e12, "box depth must be")])
+def test_a_bad_box_size_from_a_tab_is_one_notification_and_changes_nothing(app, monkeypatch, w, h, message) -> None:
+    app.session.set_world("turtlebot")
+    app.add_box(None)
+    said = _notifications(app, monkeypatch)
+    boxes = lambda: [(b.x, b.y, b.w, b.h, b.yaw) for b in app.session.world_data.boxes]  # noqa: E731
+    before = boxes()
+    app.resize_box(None, 0, w, h)
+    assert len(said) == 1 and message in said[0][1], said
+    assert boxes() == before and before

@@ -53,6 +53,10 @@ def test_resume_equals_uninterrupted_run(tmp_path) -> None:
     assert [r["ep_return"] for r in rows_a] == [r["ep_return"] for r in rows_b] and len(rows_a) == 4
     meta = json.loads((tmp_path / "part" / "policy.json").read_text())
     assert meta["arch"] == "compact" and meta["study_case"] == 4 and meta["training"]["updates"] == 4
+    # its training.command is that of the uninterrupted run (the resume's --episodes 8): the one
+    # command that gives these weights (docs/learning.md)
+    full = json.loads((tmp_path / "full" / "policy.json").read_text())["training"]["command"]
+    assert meta["training"]["command"] == full.replace(str(tmp_path / "full"), str(tmp_path / "part"))
     assert (tmp_path / "part" / "train.png").is_file()
     pol = load_policy(tmp_path / "part", EnvConfig(grid_size=12, n_agents=2))
     assert pol.n_agents == 2

@@ -115,9 +115,11 @@ def test_resume_after_interruption_reaches_the_uninterrupted_weights(tmp_path) -
     deadline = time.monotonic() + 240
     while p.poll() is None and time.monotonic() < deadline and not list(out.glob(".tune/sweep/*/checkpoint_*")):
         time.sleep(0.2)
-    if p.poll() is None:
+    interrupted = p.poll() is None
+    if interrupted:
         p.send_signal(signal.SIGINT)  # Tune stops the trials and saves the experiment
-    p.communicate(timeout=240)
+    first, _ = p.communicate(timeout=240)
+    assert p.returncode == (130 if interrupted else 0), first  # Ctrl-C: 130, and --resume continues
     text = finish(sweep_cli(*args, "--resume"))
     data = json.loads((out / "sweep.json").read_text())
     (row,) = data["trials"]

@@ -89,23 +89,25 @@ def test_embedded_ray_does_not_join_a_stale_cluster_file(ray_temp_dir) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # two Ray starts; on a loaded 2-core machine each takes minutes
 def test_sweep_and_evaluate_ray_with_a_stale_cluster_file_start_their_own_ray(ray_temp_dir, tmp_path) -> None:
     stale_cluster_file(ray_temp_dir)
     out = tmp_path / "sw"
     p = cli("sweep", "--case", "4", "--seed", "0", "--out", str(out), "--set", "episodes=2", *TINY,
             "--val-episodes", "0", "--num-cpus", "1")
-    text, _ = p.communicate(timeout=280)
+    text, _ = p.communicate(timeout=400)
     assert p.returncode == 0, text
     assert "1/1 trials done" in text
     assert [r["status"] for r in json.loads((out / "sweep.json").read_text())["trials"]] == ["done"]
     p = cli("evaluate", "--policy", "frontier", "--episodes", "2", "--grid-size", "12", "--agents", "2",
             "--max-steps", "20", "--ray", "--workers", "1")
-    text, _ = p.communicate(timeout=280)
+    text, _ = p.communicate(timeout=400)
     assert p.returncode == 0, text
     assert "frontier" in text
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # a cluster, a sweep and its retries: ~5 min on a 2-core machine at load 9
 def test_a_sweep_that_loses_its_worker_node_mid_trial_finishes_every_trial(ray_temp_dir, tmp_path) -> None:
     """Head node without CPUs, worker node A with two: both trials run on A. Once a trial has
     reported a checkpoint A is killed (every process of it) and node B joins: Tune retries both
@@ -121,13 +123,13 @@ def test_a_sweep_that_loses_its_worker_node_mid_trial_finishes_every_trial(ray_t
         # four updates a trial, a checkpoint after each: A dies with three or more still to run
         p = cli("sweep", "--case", "4", "--seed", "0", "1", "--out", str(out), "--address", cluster.address,
                 "--set", "episodes=8", "--set", "checkpoint_every=1", *TINY, "--val-episodes", "0")
-        deadline = time.monotonic() + 240
+        deadline = time.monotonic() + 600
         while p.poll() is None and time.monotonic() < deadline and not list(out.glob(".tune/sweep/*/checkpoint_*")):
             time.sleep(0.1)
         assert p.poll() is None, p.communicate()[0]
         cluster.remove_node(node_a, allow_graceful=False)
         cluster.add_node(num_cpus=2)
-        text, _ = p.communicate(timeout=400)
+        text, _ = p.communicate(timeout=600)
     finally:
         cluster.shutdown()
     assert p.returncode == 0, text
