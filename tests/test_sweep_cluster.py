@@ -138,3 +138,19 @@ def test_a_sweep_that_loses_its_worker_node_mid_trial_finishes_every_trial(ray_t
     rows = json.loads((out / "sweep.json").read_text())["trials"]
     assert [(r["status"], r["updates"]) for r in rows] == [("done", 4), ("done", 4)]
     assert "state-dump" not in text and "(raylet)" not in text  # Ray's words went to OUT/ray.log
+
+
+def test_embedded_ray_that_cannot_start_says_so_not_address_none(monkeypatch) -> None:
+    import ray
+
+    from explore_viz.errors import UserError
+    from explore_viz.learn import ray_cluster
+
+    def refuse(**kwargs):
+        raise RuntimeError("Failed to start the GCS server\nmore lines")
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", refuse)
+    with pytest.raises(UserError) as err:
+        ray_cluster.connect(None, num_cpus=1)
+    assert str(err.value) == "cannot start embedded Ray (Failed to start the GCS server)"

@@ -64,6 +64,8 @@ def connect(address: str | None, num_cpus: int | None = None) -> None:
             ray.init(address=address, log_to_driver=False, logging_level="ERROR")
     except (ConnectionError, RuntimeError, TimeoutError, ValueError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        if address is None:
+            raise UserError(f"cannot start embedded Ray ({first})") from None
         raise UserError(f"--address {address}: cannot join Ray ({first})") from None
     except ImportError as e:  # ray:// without ray[client]
         raise UserError(f"--address {address}: {e}; install ray[client] for ray:// addresses") from None
