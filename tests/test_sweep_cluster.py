@@ -39,11 +39,9 @@ def dead_address() -> str:
 
 
 def stale_cluster_file(temp_dir: Path) -> Path:
-    """What `ray start` leaves: the file a bare ray.init() reads to join "the" cluster."""
-    from ray._common.utils import get_ray_address_file
-
-    path = Path(get_ray_address_file(None))
-    assert path == temp_dir / "ray" / "ray_current_cluster"  # Ray reads it under RAY_TMPDIR
+    """What `ray start` leaves: the file a bare ray.init() reads to join "the" cluster (Ray 2.x
+    reads it at $RAY_TMPDIR/ray/ray_current_cluster)."""
+    path = temp_dir / "ray" / "ray_current_cluster"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(dead_address())
     return path
@@ -80,6 +78,8 @@ def test_embedded_ray_does_not_join_a_stale_cluster_file(ray_temp_dir) -> None:
     from explore_viz.learn import ray_cluster
 
     stale_cluster_file(ray_temp_dir)
+    with pytest.raises(ValueError, match="existing cluster"):  # the file is read: a bare init would join it
+        ray.init(num_cpus=1)
     ray_cluster.connect(None, num_cpus=1)
     try:
         assert ray.get(ray.remote(lambda: 6 * 7).remote(), timeout=120) == 42
