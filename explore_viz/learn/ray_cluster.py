@@ -64,6 +64,8 @@ def connect(address: str | None, num_cpus: int | None = None) -> None:
             ray.init(address=address, log_to_driver=False, logging_level="ERROR")
     except (ConnectionError, RuntimeError, TimeoutError, ValueError) as e:
         first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        if address is None:
+            raise UserError(f"cannot start embedded Ray ({first})") from None
         raise UserError(f"--address {address}: cannot join Ray ({first})") from None
     except ImportError as e:  # ray:// without ray[client]
         raise UserError(f"--address {address}: {e}; install ray[client] for ray:// addresses") from None
@@ -71,20 +73,25 @@ def connect(address: str | None, num_cpus: int | None = None) -> None:
 
 @contextlib.contextmanager
 def logs_to(path: Path) -> Iterator[TextIO]:
-    """Send everything written to this process's stderr (file descriptor 2: Ray's Python
-    loggers, its C++ core worker, Tune's error reports and state dumps) to ``path`` while the
+    """Send everything written to this process's stdout and stderr (file descriptors 1 and 2:
+    Ray's Python loggers, its C++ core worker, Tune's error reports, and the raylet's error
+    messages with their state dumps, which Ray's driver prints to stdout) to ``path`` while the
     block runs; the yielded stream is the terminal's stderr, for the lines meant for the user."""
+    sys.stdout.flush()
     sys.stderr.flush()
-    saved = os.dup(2)
-    terminal = os.fdopen(os.dup(saved), "w", buffering=1)
-    with open(path, "a", buffering=1) as log:
-        os.dup2(log.fileno(), 2)
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    terminal = os.fdopen(os.dup(saved[2]), "w", buffering=1)
+    with open(path, "a", buffering=1) as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        for fd in saved:  # and sys.stdout / sys.stderr, for when they are not file descriptors 1 and 2
+            os.dup2(log.fileno(), fd)
         try:
             yield terminal
         finally:
+            sys.stdout.flush()
             sys.stderr.flush()
-            os.dup2(saved, 2)
-            os.close(saved)
+            for fd, copy in saved.items():
+                os.dup2(copy, fd)
+                os.close(copy)
             terminal.close()
 
 
