@@ -20,23 +20,23 @@ from explore_viz.errors import UserError
 # name -> (module, args dataclass, run function, one-line help)
 COMMANDS: dict[str, tuple[str, str, str, str]] = {
     "serve": ("explore_viz.app.server", "ServeArgs", "run_serve", "live browser app (viser)"),
-    "train": ("explore_viz.learn.train", "TrainArgs", "run_train", "train HAPPO policies for a study case"),
-    "evaluate": ("explore_viz.learn.evaluate", "EvaluateArgs", "run_evaluate",
+    "train": ("explore_viz.experiments.train", "TrainArgs", "run_train", "train HAPPO policies for a study case"),
+    "evaluate": ("explore_viz.experiments.evaluate", "EvaluateArgs", "run_evaluate",
                  "evaluate policies / baselines on seeded test arenas (paper Table 5)"),
-    "sweep": ("explore_viz.learn.sweep", "SweepArgs", "run_sweep",
+    "sweep": ("explore_viz.experiments.sweep", "SweepArgs", "run_sweep",
               "train a grid of cases / seeds / options as Ray Tune trials, validate each (local or cluster)"),
     "simulate": ("explore_viz.robots.simulate", "SimulateArgs", "run_simulate",
                  "TurtleBot3 physics simulation of a setup (paper Table 6)"),
     "record": ("explore_viz.record.cli", "RecordArgs", "run_record", "headless run to a rerun .rrd recording"),
 }
 BENCHES: dict[str, tuple[str, str, str]] = {
-    "env": ("explore_viz.env.bench", "bench_env", "environment agent-steps/s vs pursuit_v5"),
-    "policy": ("explore_viz.learn.bench", "bench_policy", "network parameters and inference speed"),
-    "train": ("explore_viz.learn.bench", "bench_train", "training throughput"),
-    "sweep": ("explore_viz.learn.bench_sweep", "bench_sweep", "4 short trials serially vs a Ray Tune sweep, cluster projection"),
-    "robots": ("explore_viz.robots.bench", "bench_robots", "TurtleBot3 simulation real-time factor"),
-    "app": ("explore_viz.app.bench", "bench_app", "server cost per displayed step, browser steps/s"),
-    "record": ("explore_viz.record.bench", "bench_record", "recording overhead and bytes per step"),
+    "env": ("explore_viz.bench.env", "bench_env", "environment agent-steps/s vs pursuit_v5"),
+    "policy": ("explore_viz.bench.learn", "bench_policy", "network parameters and inference speed"),
+    "train": ("explore_viz.bench.learn", "bench_train", "training throughput"),
+    "sweep": ("explore_viz.bench.sweep", "bench_sweep", "4 short trials serially vs a Ray Tune sweep, cluster projection"),
+    "robots": ("explore_viz.bench.robots", "bench_robots", "TurtleBot3 simulation real-time factor"),
+    "app": ("explore_viz.bench.app", "bench_app", "server cost per displayed step, browser steps/s"),
+    "record": ("explore_viz.bench.record", "bench_record", "recording overhead and bytes per step"),
 }
 
 

@@ -89,17 +89,13 @@ from explore_viz.record.blueprint import build_blueprint
 from explore_viz.record._files import check_writable, merge_rrd
 from explore_viz.record.recorder import APP_ID, Recorder
 
-__all__ = ["APP_ID", "RecordArgs", "Recorder", "bench_record", "build_blueprint", "check_writable", "merge_rrd",
+__all__ = ["APP_ID", "RecordArgs", "Recorder", "build_blueprint", "check_writable", "merge_rrd",
            "run_record"]
 
 
-def __getattr__(name: str):  # the CLI and benchmark pull in the env/policies only when asked for
+def __getattr__(name: str):  # the CLI pulls in the env/policies only when asked for
     if name in ("RecordArgs", "run_record"):
         from explore_viz.record import cli
 
         return getattr(cli, name)
-    if name == "bench_record":
-        from explore_viz.record.bench import bench_record
-
-        return bench_record
     raise AttributeError(name)

@@ -29,7 +29,7 @@ from explore_viz.env.config import EnvConfig, parse_env_overrides
 from explore_viz.env.grid import UNKNOWN
 from explore_viz.env.metrics import jaccard_matrix
 from explore_viz.errors import UserError
-from explore_viz.learn.env_resolution import Comparison, resolve
+from explore_viz.experiments.env_resolution import Comparison, resolve
 from explore_viz.robots.env import SimConfig, TurtleBotEnv
 from explore_viz.robots.laser import LaserConfig
 from explore_viz.robots.world import World, load_world

@@ -1,6 +1,6 @@
 """Evaluation on held-out arenas: the paper's Table 5 columns, per-episode CSV, plots (``explore-viz
 evaluate``). Which arenas (test seeds, validation seeds, ``--arenas`` files) and how episodes run in
-blocks over processes or Ray tasks is :mod:`explore_viz.learn.episodes`'s docstring. Stochastic
+blocks over processes or Ray tasks is :mod:`explore_viz.experiments.episodes`'s docstring. Stochastic
 policies sample (``--deterministic`` takes the argmax).
 """
 
@@ -21,14 +21,14 @@ from explore_viz.env import EnvConfig, metrics
 from explore_viz.errors import UserError
 from explore_viz.fileio import atomic_write_text, check_writable_output, staged_folder
 # The episode runner's names, re-exported: evaluate is where users look for them.
-from explore_viz.learn.episodes import (EVAL_BLOCK, EVAL_SEED_OFFSET, VALIDATION_SEED, Task, block_seed, check_tasks,
+from explore_viz.experiments.episodes import (EVAL_BLOCK, EVAL_SEED_OFFSET, VALIDATION_SEED, Task, block_seed, check_tasks,
                                         eval_seed, evaluate_policy, make_tasks, mean_episode_return, run_block,
                                         run_episodes)
-from explore_viz.learn.env_resolution import Comparison, resolve
-from explore_viz.learn.env_sweep import split_env_items
-from explore_viz.learn.paper import markdown_table
-from explore_viz.learn.pareto import format_pareto_table, pareto_baseline_specs, write_pareto
-from explore_viz.learn.results import nan_to_none, save_results
+from explore_viz.experiments.env_resolution import Comparison, resolve
+from explore_viz.experiments.env_sweep import split_env_items
+from explore_viz.experiments.paper import markdown_table
+from explore_viz.experiments.pareto import format_pareto_table, pareto_baseline_specs, write_pareto
+from explore_viz.experiments.results import nan_to_none, save_results
 
 
 
@@ -177,7 +177,7 @@ def evaluate_pareto_baselines(config: EnvConfig, tasks: Sequence[Task],
 
 
 def resolve_comparison(args: EvaluateArgs, arena_size: int | None = None) -> Comparison:
-    """The one environment every policy runs in (:mod:`explore_viz.learn.env_resolution`): the
+    """The one environment every policy runs in (:mod:`explore_viz.experiments.env_resolution`): the
     folders' agreed condition, ``--env`` (a single value settles a disagreement; a swept field is
     set value by value), evaluation ``max_steps`` and arenas, ``--case`` for every policy if given."""
     fixed, swept = split_env_items(args.env) if args.env else ({}, {})
@@ -189,7 +189,7 @@ def resolve_comparison(args: EvaluateArgs, arena_size: int | None = None) -> Com
     # `is None`, not `or`: --agents 0 must be refused, not turned into the default
     baseline = {"grid_size": 50 if args.grid_size is None else args.grid_size,
                 "n_agents": 4 if args.agents is None else args.agents}
-    from explore_viz.learn.env_resolution import trained_under
+    from explore_viz.experiments.env_resolution import trained_under
     from explore_viz.learn.policy import is_baseline, is_user_policy
 
     trained = {s: trained_under(s) for s in dict.fromkeys(args.policy) if not is_baseline(s) and not is_user_policy(s)}
@@ -264,7 +264,7 @@ def run_evaluate(args: EvaluateArgs) -> int:
     for spec in args.policy:  # every policy loads (and fits the env) before the first episode
         load_policy(spec, config)
     if args.ray:
-        from explore_viz.learn import ray_cluster
+        from explore_viz.experiments import ray_cluster
 
         ray_cluster.connect(args.address, num_cpus=args.workers if args.workers > 1 else None)
     if args.grid:
@@ -307,7 +307,7 @@ def run_env_sweep(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], 
                   comparison: Comparison | None = None) -> int:
     """Every policy at every value of the swept EnvConfig fields, on the same test arenas (each
     with its own rewards, ``comparison``)."""
-    from explore_viz.learn import env_sweep
+    from explore_viz.experiments import env_sweep
 
     def evaluate(spec: str, cfg: EnvConfig, ts: Sequence[Task]) -> list[metrics.EpisodeResult]:
         changed = ", ".join(f"{k}={getattr(cfg, k)}" for k in swept)
@@ -355,7 +355,7 @@ def _warn_outside_training(policies: Sequence[str], config: EnvConfig) -> None:
 
 def run_env_grid(args: EvaluateArgs, config: EnvConfig, tasks: Sequence[Task], swept: dict[str, list[Any]]) -> int:
     """Every policy at every cell of the cross product of the swept fields (env_grid.py)."""
-    from explore_viz.learn import env_grid
+    from explore_viz.experiments import env_grid
 
     def evaluate(spec: str, cfg: EnvConfig, ts: Sequence[Task]) -> list[metrics.EpisodeResult]:
         changed = ", ".join(f"{k}={getattr(cfg, k)}" for k in swept)

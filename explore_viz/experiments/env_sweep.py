@@ -17,7 +17,7 @@ from explore_viz.env import EnvConfig, metrics
 from explore_viz.env.config import parse_env_overrides
 from explore_viz.errors import UserError
 from explore_viz.learn import checkpoint as ckpt
-from explore_viz.learn.env_resolution import with_env as with_env  # re-exported: its old home
+from explore_viz.experiments.env_resolution import with_env as with_env  # re-exported: its old home
 
 SWEEP_METRICS = ("n_steps_mean", "n_steps_std", "robustness", "final_coverage_mean", "d_shared_mean")
 

@@ -279,7 +279,7 @@ class Run:
 
 def _final_eval(out: Path, config: EnvConfig, episodes: int, progress: bool = True) -> dict[str, Any]:
     """On validation arenas (never the test arenas of seed 0), so a run's own figure can pick it."""
-    from explore_viz.learn.evaluate import VALIDATION_SEED, evaluate_policy, make_tasks, quick_summary
+    from explore_viz.experiments.evaluate import VALIDATION_SEED, evaluate_policy, make_tasks, quick_summary
 
     eval_cfg = config.replace(max_steps=scaled_max_steps(config),  # 1000 at the paper's configuration
                               arena_generator=EnvConfig().arena_generator)  # the usual arenas

@@ -36,12 +36,12 @@ import tyro
 from explore_viz.errors import UserError
 from explore_viz.fileio import check_writable_output
 from explore_viz.learn import checkpoint as ckpt
-from explore_viz.learn.env_resolution import resolve
-from explore_viz.learn.evaluate import VALIDATION_SEED
+from explore_viz.experiments.env_resolution import resolve
+from explore_viz.experiments.evaluate import VALIDATION_SEED
 from explore_viz.learn.networks import check_arch
-from explore_viz.learn.sweep_progress import or_inf, progress_callback, say, write_tables
-from explore_viz.learn.sweep_progress import terminal as terminal_streams
-from explore_viz.learn.train import TrainArgs, check_args, env_config_of, run_train
+from explore_viz.experiments.sweep_progress import or_inf, progress_callback, say, write_tables
+from explore_viz.experiments.sweep_progress import terminal as terminal_streams
+from explore_viz.experiments.train import TrainArgs, check_args, env_config_of, run_train
 
 EXPERIMENT = "sweep"  # Tune experiment name under OUT/.tune
 # Fields the sweep sets itself (its own flags, or fixed for a trial).
@@ -192,7 +192,7 @@ def run_trial(config: dict[str, Any]) -> None:
     """Tune function trainable: train (resuming from Tune's checkpoint), then validate."""
     from ray import tune
 
-    from explore_viz.learn.evaluate import evaluate_policy, make_tasks, quick_summary
+    from explore_viz.experiments.evaluate import evaluate_policy, make_tasks, quick_summary
 
     trial, sweep = config["trial"], config["sweep"]
     out = Path(sweep["root"]) / trial["name"]
@@ -304,7 +304,7 @@ def run_sweep(args: SweepArgs) -> int:
     root = Path(args.out).resolve()
     spec = spec_of(args, trials)
     check_out(root, spec, args.resume)
-    from explore_viz.learn import ray_cluster
+    from explore_viz.experiments import ray_cluster
 
     if args.address is not None:
         ray_cluster.check_address(args.address)
@@ -333,7 +333,7 @@ RAY_LOG = "ray.log"
 
 def _fit(args: SweepArgs, trials: list[dict[str, Any]], spec: dict[str, Any], root: Path,
          terminal: TextIO) -> tuple[list[dict[str, Any]], float]:
-    from explore_viz.learn import ray_cluster
+    from explore_viz.experiments import ray_cluster
 
     terminal_streams.append(terminal)
     try:

@@ -113,7 +113,7 @@ def read_environments(out: Path) -> dict[str, EnvConfig]:
 
 def compact_results(out: Path) -> None:
     """Rewrite an evaluation folder's results in the current format (plots and CSV untouched):
-    ``python -c "from explore_viz.learn.results import compact_results; compact_results('DIR')"``."""
+    ``python -c "from explore_viz.experiments.results import compact_results; compact_results('DIR')"``."""
     config, args_dict, results, summaries = read_results(Path(out))
     environments = read_json(Path(out) / "results.json", "results").get("environments")
     save_results(Path(out), config, args_dict, results, summaries, environments=environments)

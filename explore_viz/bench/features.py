@@ -1,4 +1,4 @@
-"""Benchmarks of the geodesic features and actor (``python -m explore_viz.learn.bench_features``).
+"""Benchmarks of the geodesic features and actor (``python -m explore_viz.bench.features``).
 
 * ``bench_features``: µs per sample of ``features.geodesic_inputs`` against the forward pass of
   the ``compact`` and ``geodesic`` actors at the same batch.

@@ -8,9 +8,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from explore_viz.learn import ray_cluster
-from explore_viz.learn.sweep import SweepArgs, run_sweep
-from explore_viz.learn.train import TrainArgs, run_train
+from explore_viz.experiments import ray_cluster
+from explore_viz.experiments.sweep import SweepArgs, run_sweep
+from explore_viz.experiments.train import TrainArgs, run_train
 
 TRIAL = {"arch": "compact", "grid_size": 20, "agents": 2, "num_envs": 2, "max_steps": 50, "episodes": 6}  # 3 updates each
 SEEDS = (0, 1, 2, 3)

@@ -23,7 +23,7 @@ from explore_viz.errors import UserError
 from explore_viz.fileio import atomic_write_text
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn.configs import scaled_max_steps
-from explore_viz.learn.env_sweep import with_env
+from explore_viz.experiments.env_sweep import with_env
 
 REFERENCE = "coordinated"
 ROBUST = 0.99

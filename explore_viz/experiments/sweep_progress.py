@@ -106,7 +106,7 @@ def format_markdown(rows: list[dict[str, Any]], best: dict[str, str], split: dic
 def write_tables(root: Path, spec: dict[str, Any], rows: list[dict[str, Any]], state: str) -> str:
     """sweep.json and sweep.md (atomic); returns sweep.md's text. A case whose finished trials ran
     in different environments is said so (``env_resolution.disagreements``)."""
-    from explore_viz.learn.env_resolution import disagreements
+    from explore_viz.experiments.env_resolution import disagreements
 
     split = disagreements((r["case"], r["folder"]) for r in rows if r["val_robustness"] is not None)
     best, extra = best_per_case(rows), ({"not_one_environment": split} if split else {})
