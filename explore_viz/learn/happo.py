@@ -8,7 +8,7 @@ What the paper (§3.3, Alg. 1) and HARL (``harl/algorithms/actors/happo.py``,
 * per update a random permutation of the agents; the first agent's objective uses the advantage,
   each later agent's clipped objective is weighted by the correction factor
   ``M = prod_{earlier agents j} pi_j_new(a_j|o_j) / pi_j_old(a_j|o_j)``, evaluated after agent j
-  was updated (``happo_surrogate`` / ``update_factor`` below, tested against hand numbers);
+  was updated (``happo_surrogate`` / ``update_factor`` in happo_update.py, tested against hand numbers);
 * GAE (gamma 0.99, lambda 0.95), clip 0.2, Adam lr 5e-4 (eps 1e-5) for actors and critic, 5 epochs,
   entropy bonus 0.01, value normalisation (HARL's ValueNorm), Huber value loss (delta 10) with value
   clipping, max grad norm 10, proper time limits: a truncated episode bootstraps from
@@ -31,10 +31,8 @@ rollout buffers in host memory.
 
 from __future__ import annotations
 
-import dataclasses
 import time
-from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -45,204 +43,18 @@ from explore_viz.env import EnvConfig
 from explore_viz.learn import checkpoint as ckpt
 from explore_viz.learn import encoding as enc
 from explore_viz.learn.configs import ConfigDistribution, RolloutEnvs
+from explore_viz.learn.happo_config import HappoConfig
+from explore_viz.learn.happo_update import (happo_surrogate, huber, masked_log_probs, sequential_actor_update,
+                                            update_factor)
 from explore_viz.learn.memory import CommClock
 from explore_viz.learn.networks import SHARED_ARCHS, build_actor, build_critic
+from explore_viz.learn.returns import ValueNorm, compute_gae
+
+# This module was HAPPO's whole home: the pieces that moved stay importable from here.
+__all__ = ["TRAIN_SEED_SPACE", "Happo", "HappoConfig", "ValueNorm", "compute_gae", "happo_surrogate", "huber",
+           "masked_log_probs", "rollout_seed", "sequential_actor_update", "update_factor"]
 
 TRAIN_SEED_SPACE = 10**6  # training env seeds are < this; evaluation seeds start here
-
-
-@dataclass
-class HappoConfig:
-    """Every HAPPO hyper-parameter and its default: the single source (``explore-viz train``'s
-    TrainArgs derives from it). Defaults: paper Table 3 / HARL happo.yaml, except
-    ``actor_minibatches`` 4 (HARL: 1), what every shipped policy was trained with."""
-
-    arch: str = "compact"  # network architecture (networks.ARCHS: compact, paper, ...)
-    num_envs: int = 8  # parallel envs per rollout (each rollout = num_envs x max_steps steps)
-    gamma: float = 0.99  # discount factor
-    gae_lambda: float = 0.95  # GAE lambda
-    clip: float = 0.2  # PPO ratio clip
-    actor_lr: float = 5e-4  # actor learning rate (the paper's); a warm-started policy may prefer less (e.g. 1e-4)
-    critic_lr: float = 5e-4  # critic learning rate
-    adam_eps: float = 1e-5  # Adam's epsilon
-    ppo_epochs: int = 5  # actor epochs per update
-    critic_epochs: int = 5  # critic epochs per update
-    actor_minibatches: int = 4  # minibatches per PPO epoch (HARL: 1)
-    critic_minibatches: int = 1  # minibatches per critic epoch
-    entropy_coef: float = 0.01  # weight of the entropy bonus
-    value_loss_coef: float = 1.0  # weight of the value loss
-    max_grad_norm: float = 10.0  # gradient clipping (global norm)
-    huber_delta: float = 10.0  # delta of the Huber value loss
-    use_value_norm: bool = True  # normalize value targets (running mean and variance)
-    use_clipped_value_loss: bool = True  # clip the value update as PPO clips the ratio
-    use_proper_time_limits: bool = True  # bootstrap the value at a time-limit truncation
-    advantage: str = "team"  # team (joint advantage, HAPPO theory) | agent (per-agent rewards and critic heads)
-    random_order: bool = True  # HAPPO's random agent permutation per update
-    chunk: int = 1024  # forward-pass chunk for no-grad evaluation
-
-    def __post_init__(self) -> None:
-        if self.advantage not in ("team", "agent"):
-            raise ValueError(f"advantage must be 'team' or 'agent', got {self.advantage!r}")
-        if self.num_envs <= 0:
-            raise ValueError(f"num_envs must be positive, got {self.num_envs}")
-        for name in ("ppo_epochs", "critic_epochs", "actor_minibatches", "critic_minibatches", "chunk"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-
-    def to_dict(self) -> dict[str, Any]:
-        return {f.name: getattr(self, f.name) for f in dataclasses.fields(HappoConfig)}
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "HappoConfig":
-        known = {f.name for f in dataclasses.fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in known})
-
-
-# ---------------------------------------------------------------------------------------------
-# the math (pure functions, tested by hand)
-
-
-def masked_log_probs(logits: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """log pi(a) and entropy of the categorical over (already masked) logits."""
-    logp_all = F.log_softmax(logits, dim=-1)
-    probs = logp_all.exp()
-    logp = logp_all.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
-    entropy = -(probs * logp_all).sum(-1)
-    return logp, entropy
-
-
-def happo_surrogate(logp_new: torch.Tensor, logp_old: torch.Tensor, adv: torch.Tensor,
-                    factor: torch.Tensor, clip: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """HAPPO's clipped objective as a loss: -mean(M * min(r A, clip(r, 1±eps) A)).
-
-    ``factor`` is M's product of earlier agents' ratios (Alg. 1 folds it into M^{i_1:k} = factor·A;
-    since factor > 0 the two forms agree). Returns (loss, ratio)."""
-    ratio = torch.exp(logp_new - logp_old)
-    surr1 = ratio * adv
-    surr2 = torch.clamp(ratio, 1.0 - clip, 1.0 + clip) * adv
-    return -(factor * torch.min(surr1, surr2)).mean(), ratio
-
-
-def update_factor(factor: torch.Tensor, logp_new: torch.Tensor, logp_old: torch.Tensor) -> torch.Tensor:
-    """M^{i_1:k+1} / A = M^{i_1:k} / A * pi_new(a|o) / pi_old(a|o) for the agent just updated."""
-    return factor * torch.exp(logp_new - logp_old)
-
-
-def compute_gae(rewards: np.ndarray, values: np.ndarray, next_values: np.ndarray, dones: np.ndarray,
-                gamma: float, lam: float) -> tuple[np.ndarray, np.ndarray]:
-    """GAE over time axis 0. ``values[t]`` = V(s_t); ``next_values[t]`` = the bootstrap value of
-    s_{t+1} (0 after termination, V(final_state) after truncation, V(s_{t+1}) otherwise);
-    ``dones[t]`` stops the trace (episode ended at t). Shapes [T, B, V] (dones [T, B, 1])."""
-    T = rewards.shape[0]
-    adv = np.zeros_like(rewards, dtype=np.float64)
-    last = np.zeros(rewards.shape[1:], dtype=np.float64)
-    for t in reversed(range(T)):
-        delta = rewards[t] + gamma * next_values[t] - values[t]
-        last = delta + gamma * lam * (1.0 - dones[t]) * last
-        adv[t] = last
-    return adv.astype(np.float32), (adv + values).astype(np.float32)
-
-
-class ValueNorm:
-    """HARL's running mean / variance of returns (debiased EMA, beta 0.99999)."""
-
-    def __init__(self, size: int, beta: float = 0.99999, eps: float = 1e-5) -> None:
-        self.beta, self.eps = beta, eps
-        self.mean = np.zeros(size, dtype=np.float64)
-        self.mean_sq = np.zeros(size, dtype=np.float64)
-        self.debias = 0.0
-
-    def update(self, x: np.ndarray) -> None:
-        x = x.reshape(-1, self.mean.size).astype(np.float64)
-        self.mean = self.beta * self.mean + (1 - self.beta) * x.mean(0)
-        self.mean_sq = self.beta * self.mean_sq + (1 - self.beta) * (x**2).mean(0)
-        self.debias = self.beta * self.debias + (1 - self.beta)
-
-    def stats(self) -> tuple[np.ndarray, np.ndarray]:
-        d = max(self.debias, self.eps)
-        mean = self.mean / d
-        var = np.clip(self.mean_sq / d - mean**2, 1e-2, None)
-        return mean, var
-
-    def normalize(self, x: np.ndarray) -> np.ndarray:
-        mean, var = self.stats()
-        return ((x - mean) / np.sqrt(var)).astype(np.float32)
-
-    def denormalize(self, x: np.ndarray) -> np.ndarray:
-        mean, var = self.stats()
-        return (x * np.sqrt(var) + mean).astype(np.float32)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"mean": self.mean.tolist(), "mean_sq": self.mean_sq.tolist(), "debias": self.debias}
-
-    def load_dict(self, d: dict[str, Any]) -> None:
-        self.mean = np.asarray(d["mean"], dtype=np.float64)
-        self.mean_sq = np.asarray(d["mean_sq"], dtype=np.float64)
-        self.debias = float(d["debias"])
-
-
-def huber(x: torch.Tensor, delta: float) -> torch.Tensor:
-    a = x.abs()
-    return torch.where(a <= delta, 0.5 * x**2, delta * (a - 0.5 * delta))
-
-
-def sequential_actor_update(
-    actors: Sequence[nn.Module], optimizers: Sequence[torch.optim.Optimizer], order: Sequence[int],
-    obs: Sequence[enc.Encoded], masks: Sequence[torch.Tensor], actions: Sequence[torch.Tensor],
-    logp_old: Sequence[torch.Tensor], adv: Sequence[torch.Tensor], cfg: HappoConfig,
-    rng: np.random.Generator,
-) -> tuple[dict[str, float], list[torch.Tensor]]:
-    """HAPPO's sequential actor update (Alg. 1 inner loop). Per-agent tensors are indexed by agent
-    id; ``obs[k]`` is agent k's observations or their encoding (encoding.py), on the actors'
-    device like every other tensor; ``adv[k]`` is agent k's advantage (the same tensor for all in
-    team mode). Returns stats and the factor each agent saw (``factors[i]`` for the i-th agent in
-    ``order``)."""
-    n = masks[0].shape[0]
-    device = masks[0].device
-    factor = torch.ones(n, device=device)
-    factors: list[torch.Tensor] = []
-    stats = {"policy_loss": 0.0, "entropy": 0.0, "clip_frac": 0.0, "approx_kl": 0.0}
-    count = 0
-    for k in order:
-        factors.append(factor.clone())
-        actor, opt = actors[k], optimizers[k]
-        for _ in range(cfg.ppo_epochs):
-            perm = rng.permutation(n)
-            for mb in np.array_split(perm, cfg.actor_minibatches):
-                idx = torch.from_numpy(mb).to(device)
-                logits = enc.forward_encoded(actor, enc.take(obs[k], idx), masks[k][idx])
-                logp, ent = masked_log_probs(logits, actions[k][idx])
-                loss, ratio = happo_surrogate(logp, logp_old[k][idx], adv[k][idx], factor[idx], cfg.clip)
-                total = loss - cfg.entropy_coef * ent.mean()
-                opt.zero_grad()
-                total.backward()
-                nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
-                opt.step()
-                with torch.no_grad():
-                    stats["policy_loss"] += float(loss)
-                    stats["entropy"] += float(ent.mean())
-                    stats["clip_frac"] += float(((ratio - 1).abs() > cfg.clip).float().mean())
-                    stats["approx_kl"] += float((logp_old[k][idx] - logp).mean())
-                count += 1
-        with torch.no_grad():
-            logp_new = evaluate_log_probs(actor, obs[k], masks[k], actions[k], cfg.chunk)
-        factor = update_factor(factor, logp_new, logp_old[k])
-    return {key: v / max(count, 1) for key, v in stats.items()}, factors
-
-
-@torch.no_grad()
-def evaluate_log_probs(actor: nn.Module, obs: enc.Encoded, masks: torch.Tensor, actions: torch.Tensor,
-                       chunk: int) -> torch.Tensor:
-    out = []
-    for i in range(0, masks.shape[0], chunk):
-        part = slice(i, i + chunk)
-        logits = enc.forward_encoded(actor, enc.take(obs, part), masks[part])
-        out.append(masked_log_probs(logits, actions[part])[0])
-    return torch.cat(out)
-
-
-# ---------------------------------------------------------------------------------------------
-# the trainer
 
 
 def rollout_seed(seed: int, update: int, num_envs: int) -> int:

@@ -1,294 +1,24 @@
 """``explore-viz simulate``: the paper's Gazebo runs (§5.3) in the pymunk TurtleBot3 world.
 
-One run: a setup (Table 4) with a policy until the best collaborative map reaches the coverage
-target, a robot touches something (or, with ``--continue-after-collision``, on to the target or
-``max_steps``); prints the Table 6 metrics (map coverage and the six pairwise Jaccard
-coefficients), writes them as JSON (``--out FILE.json``), draws the Fig. 11 map of the regions
-explored by one or more agents (PNG), and records the run with ``--record``.
-
-Several setups and/or policies (or ``--episodes N``) make a table: every policy × setup,
-in parallel, written to ``--out DIR`` (:mod:`explore_viz.robots.table`).
+One run (:mod:`explore_viz.robots.simulation`): a setup (Table 4) with a policy; prints the
+Table 6 metrics, writes them as JSON (``--out FILE.json``), draws the Fig. 11 map (PNG), and
+records the run with ``--record``. Several setups and/or policies (or ``--episodes N``) make a
+table: every policy × setup, in parallel, written to ``--out DIR`` (:mod:`explore_viz.robots.table`).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import itertools
 import json
-import math
-import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any, Callable
+from typing import Any, Callable
 
-import numpy as np
-import tyro
-
-from explore_viz.fileio import atomic_write_text, check_writable_output
-from explore_viz.env.config import EnvConfig, parse_env_overrides
-from explore_viz.env.grid import UNKNOWN
-from explore_viz.env.metrics import jaccard_matrix
 from explore_viz.errors import UserError
-from explore_viz.experiments.env_resolution import Comparison, resolve
-from explore_viz.robots.env import SimConfig, TurtleBotEnv
-from explore_viz.robots.laser import LaserConfig
-from explore_viz.robots.world import World, load_world
+from explore_viz.fileio import atomic_write_text, check_writable_output
+from explore_viz.robots.simulation import (SimulateArgs, SimulateResult, check_numbers, comparison_of,
+                                           explored_regions_png, format_table6, policies_of, setups_of, simulate)
+from explore_viz.robots.table import run_table
 
-
-@dataclass
-class SimulateArgs:
-    """Run the TurtleBot3 world (paper §5.3): one policy on one setup of starting positions, or
-    every policy x setup as the paper's Table 6 (several --setup / --policy, or --episodes)."""
-
-    setup: Annotated[tuple[int, ...], tyro.conf.arg(metavar="K [K ...]")] = (1,)
-    """starting positions, Table 4 (1..4); several make a table"""
-    policy: Annotated[tuple[str, ...], tyro.conf.arg(metavar="POLICY [POLICY ...]")] = ("frontier",)
-    """policy folders, "frontier", "coordinated", "random", or your code FILE.py:NAME / package.module:NAME (it runs that code: give it only here, on the command line); several make a table"""
-    out: Annotated[Path | None, tyro.conf.arg(metavar="FILE.json|DIR", help_behavior_hint="")] = None
-    """one run: metrics FILE.json (the Fig. 11 PNG next to it); a table: a DIR"""
-    record: Annotated[Path | None, tyro.conf.arg(metavar="FILE.rrd", help_behavior_hint="")] = None
-    """rerun .rrd recording of the run"""
-    max_steps: int = 1000  # RL steps
-    world: str = "paper"
-    """world file, a name in static/worlds (paper, paper-noisy, paper-slam, rooms, warehouse), or a ROS map .yaml (walls from its occupied cells; setup 1 its starts, else drawn from --seed; the env takes its size)"""
-    seed: int = 0  # laser noise and policy sampling
-    png: Annotated[Path | None, tyro.conf.arg(metavar="FILE.png", help_behavior_hint="(default: next to --out, else simulate_setup<k>.png)")] = None
-    """Fig. 11 image of one run"""
-    noise: float = 0.01  # laser range noise, standard deviation (m)
-    deterministic: bool = False  # network policies: argmax instead of sampling
-    episodes: int = 1  # runs per policy x setup (seeds seed, seed+1, ...: laser noise, sampling)
-    continue_after_collision: bool = False  # go on after contacts; report coverage then and at the end
-    workers: int = 0  # table: parallel processes (0: one per CPU, at most one per run)
-    # EnvConfig fields, key=value (repeatable): set for every policy; settles a field the policy
-    # folders disagree on (e.g. comm_loss=0), and the table names who runs outside its training
-    env: list[str] = dataclasses.field(default_factory=list)
-
-
-def setups_of(args: SimulateArgs) -> list[int]:
-    """``--setup`` as a list (a bare int, as older callers pass, is one setup)."""
-    return [args.setup] if isinstance(args.setup, int) else [int(k) for k in args.setup]
-
-
-def policies_of(args: SimulateArgs) -> list[str]:
-    """``--policy`` as a list (a bare string is one policy)."""
-    return [args.policy] if isinstance(args.policy, str) else [str(p) for p in args.policy]
-
-
-@dataclass
-class SimulateResult:
-    metrics: dict[str, Any]
-    env: TurtleBotEnv
-
-
-def comparison_of(args: SimulateArgs) -> Comparison:
-    """One environment for every policy of the run or table (``learn.env_resolution``): the
-    folders' agreed condition, ``--env``, ``--max-steps``; each policy keeps its study case."""
-    return resolve(policies_of(args), settled=parse_env_overrides(args.env), command={"max_steps": args.max_steps})
-
-
-def policy_config(spec: str, max_steps: int) -> EnvConfig:
-    """The policy's own EnvConfig (a folder's policy.json) or the defaults, with max_steps."""
-    return comparison_of(SimulateArgs(policy=(spec,), max_steps=max_steps)).environments[spec]
-
-
-def table6_metrics(env: TurtleBotEnv) -> dict[str, Any]:
-    """Map coverage (best collaborative map, share of free cells) and pairwise Jaccard indices of
-    the agent-specific maps, keyed like the paper (``J_1_2`` is agents i_1, i_2 = agent_0, agent_1)."""
-    agents = env.possible_agents
-    specific = np.stack([env.agent_specific_map(a) for a in agents])
-    J = jaccard_matrix(specific)
-    pairs = {f"J_{i + 1}_{j + 1}": round(float(J[i, j]), 4)
-             for i, j in itertools.combinations(range(len(agents)), 2)}
-    free = env.arena == 0
-    union_known = (specific != UNKNOWN).any(axis=0)
-    # Correctness (the paper's draft metric): known cells of the best collaborative map whose
-    # value matches the rasterized truth.
-    best = max(agents, key=lambda a: env.coverage[a])
-    co = env.collaborative_map(best)
-    known = co != UNKNOWN
-    correct = float((co[known] == env.arena[known]).mean()) if known.any() else 1.0
-    return {
-        "map_coverage": round(float(env.team_coverage), 4),
-        "map_correctness": round(correct, 4),
-        "team_union_coverage": round(float((union_known & free).sum() / max(int(free.sum()), 1)), 4),
-        "jaccard": pairs,
-        "jaccard_mean": round(float(np.mean(list(pairs.values()))) if pairs else 0.0, 4),
-    }
-
-
-def explored_regions_png(env: TurtleBotEnv, path: Path, title: str = "") -> None:
-    """The paper's Fig. 11: obstacles black, unexplored white, explored cells coloured by the
-    set of agents whose agent-specific maps know them."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import ListedColormap
-    from matplotlib.patches import Patch
-
-    agents = env.possible_agents
-    specific = np.stack([env.agent_specific_map(a) for a in agents]) != UNKNOWN  # [N, n, n]
-    code = np.zeros(env.arena.shape, dtype=np.int64)
-    for k in range(len(agents)):
-        code |= specific[k].astype(np.int64) << k
-    subsets = sorted(set(code[(code > 0)].tolist()), key=lambda s: (bin(s).count("1"), s))
-    palette = plt.get_cmap("tab20").colors
-    colours = [(1, 1, 1), (0, 0, 0)] + [palette[i % len(palette)] for i in range(len(subsets))]
-    img = np.zeros(code.shape, dtype=np.int64)  # 0 unexplored
-    for i, s in enumerate(subsets):
-        img[code == s] = i + 2
-    img[env.arena == 1] = 1
-    n = env.arena.shape[0]
-    l = env.world.cell_size
-    fig, ax = plt.subplots(figsize=(7.5, 6), dpi=120)
-    ax.imshow(img, origin="lower", cmap=ListedColormap(colours), vmin=0, vmax=len(colours) - 1,
-              extent=(0, n * l, 0, n * l), interpolation="nearest")
-    for k, a in enumerate(agents):
-        traj = np.array(env.trajectories[a], dtype=float)
-        ax.plot((traj[:, 1] + 0.5) * l, (traj[:, 0] + 0.5) * l, lw=0.8, color="0.35")
-        ax.plot((traj[0, 1] + 0.5) * l, (traj[0, 0] + 0.5) * l, "o", ms=4, color="0.2")
-    handles = [Patch(facecolor=(0, 0, 0), label="obstacle"), Patch(facecolor=(1, 1, 1), edgecolor="0.5",
-                                                                  label="unexplored")]
-    for i, s in enumerate(subsets):
-        names = ",".join(f"i{k + 1}" for k in range(len(agents)) if s >> k & 1)
-        handles.append(Patch(facecolor=colours[i + 2], label=names))
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
-    ax.set_xlabel("x (m)")
-    ax.set_ylabel("y (m)")
-    ax.set_title(title or "regions explored by one or more agents", fontsize=9)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp)
-    plt.close(fig)
-    tmp.replace(path)
-
-
-def check_numbers(args: SimulateArgs) -> None:
-    """The numeric options, before any world is loaded or run started (one-line UserErrors)."""
-    if args.max_steps <= 0:
-        raise UserError(f"--max-steps must be positive, got {args.max_steps}")
-    if not (math.isfinite(args.noise) and args.noise >= 0):  # NaN compares False with everything
-        raise UserError(f"--noise must be a number >= 0 (metres), got {args.noise}")
-    if args.episodes < 1:
-        raise UserError(f"--episodes must be >= 1, got {args.episodes}")
-    if args.workers < 0:
-        raise UserError(f"--workers must be >= 0, got {args.workers}")
-
-
-def simulate(args: SimulateArgs, progress: bool = True,
-             recorder_factory: Callable[[Path], Any] | None = None, config: EnvConfig | None = None) -> SimulateResult:
-    """Run one simulation and return its metrics (no files written but the recording).
-
-    ``recorder_factory`` (e.g. ``explore_viz.record.Recorder``) is passed in by the layer above:
-    robots never import the recorder themselves. ``config``: the environment a table resolved
-    for this policy (default: :func:`comparison_of` this run)."""
-    check_numbers(args)
-    (setup,), (policy_spec,) = setups_of(args), policies_of(args)
-    note = ""
-    if config is None:
-        comparison = comparison_of(args)
-        config, note = comparison.environments[policy_spec], comparison.note(policy_spec)
-    world: World = load_world(args.world, n_agents=config.n_agents, seed=args.seed)
-    if setup not in world.setups:
-        raise UserError(f"--setup must be one of {sorted(world.setups)} for world {world.name!r}, got {setup}")
-    if world.grid_size != config.grid_size:  # the env takes the world's size (a fixed-size policy refuses it)
-        config = config.replace(grid_size=world.grid_size)
-    sim = SimConfig(laser=LaserConfig(noise_std=args.noise), end_on_contact=not args.continue_after_collision)
-    env = TurtleBotEnv(world, config, setup=setup, seed=args.seed, sim=sim)
-    from explore_viz.learn.policy import load_policy
-
-    policy = load_policy(policy_spec, config, seed=args.seed, deterministic=args.deterministic)
-    recorder = None
-    if args.record is not None:
-        if recorder_factory is None:
-            raise UserError("--record needs a recorder: run it through the explore-viz command")
-        recorder = recorder_factory(args.record)
-    from tqdm import tqdm
-
-    t0 = time.perf_counter()
-    obs, infos = env.reset(seed=args.seed)
-    policy.reset()
-    if recorder is not None:
-        recorder.log_reset(env, infos)
-    curve: list[float] = []
-    outcome = "max_steps"
-    at_first_contact: dict[str, Any] | None = None
-    bar = tqdm(total=args.max_steps, desc=f"setup {setup}", unit="step", disable=not progress)
-    try:
-        while env.agents:
-            actions = policy.act(obs)
-            obs, rewards, terms, truncs, infos = env.step(actions)
-            curve.append(round(env.team_coverage, 4))
-            if recorder is not None:
-                recorder.log_step(env, actions, rewards, infos, terminations=terms, truncations=truncs,
-                                  observations=obs)
-            bar.update(1)
-            bar.set_postfix(coverage=f"{env.team_coverage:.1%}", sim=f"{env.sim_time:.0f}s")
-            if env.first_contact_step == env.step_count and at_first_contact is None:
-                at_first_contact = {"step": env.step_count, **table6_metrics(env)}
-            if env.collided_robot is not None and not args.continue_after_collision:
-                outcome = "collision"
-            elif any(terms.values()):
-                outcome = "coverage_target"
-    finally:
-        bar.close()
-        if recorder is not None:
-            recorder.close()
-    wall = time.perf_counter() - t0
-    metrics: dict[str, Any] = {
-        "world": world.name, "setup": setup, "policy": policy_spec, "seed": args.seed,
-        "study_case": config.study_case, **({"outside_training": note} if note else {}),
-        "outcome": outcome, "collided_robot": env.collided_robot,
-        "first_contact_step": env.first_contact_step, "contacts": env.contact_count,
-        "continued_after_collision": args.continue_after_collision,
-        "steps": env.step_count, "sim_time_s": round(env.sim_time, 2), "wall_time_s": round(wall, 2),
-        "real_time_factor": round(env.sim_time / wall, 1) if wall > 0 else None,
-        **table6_metrics(env),
-        "d_shared": env.d_shared,
-        "at_first_contact": at_first_contact,
-        "coverage_curve": curve,
-        "starts_m": [list(p) for p in world.setups[setup]],
-        "final_poses": {a: [round(v, 4) for v in p] for a, p in env.robot_poses.items()},
-    }
-    if env.localizes:
-        metrics["localization"] = localization_metrics(env)
-    return SimulateResult(metrics=metrics, env=env)
-
-
-def localization_metrics(env: TurtleBotEnv) -> dict[str, Any]:
-    """RMS pose error over the run (every scan, all robots pooled; and per robot) of the robots'
-    estimates and of their dead reckoning alone."""
-    per = env.pose_errors
-    pooled = {key: round(float(np.sqrt(np.mean([e[key] ** 2 for e in per.values()]))), 4)
-              for key in next(iter(per.values()))}
-    return {"mode": env.sim_config.with_realism(env.world.realism).localization or "dead_reckoning",
-            **{f"rms_{k}": v for k, v in pooled.items()},
-            "per_robot": {a: {k: round(v, 4) for k, v in e.items()} for a, e in per.items()}}
-
-
-def format_table6(m: dict[str, Any]) -> str:
-    lines = [f"setup {m['setup']} | policy {m['policy']} | {m['outcome']}"
-             + (f" ({m['collided_robot']})" if m["collided_robot"] and m["outcome"] == "collision" else "")
-             + f" after {m['steps']} steps, {m['sim_time_s']:.0f} s simulated ({m['real_time_factor']}x real time)",
-             *([f"  ! runs outside its training condition: {m['outside_training']}"]
-               if m.get("outside_training") else []),
-             f"  Map coverage  {100 * m['map_coverage']:.1f}%",
-             f"  (correctness  {100 * m['map_correctness']:.1f}% of its known cells match the true grid)"]
-    for key, v in m["jaccard"].items():
-        i, j = key.split("_")[1:]
-        lines.append(f"  J(i{i},i{j})     {v:.3f}")
-    loc = m.get("localization")
-    if loc:
-        lines.append(f"  pose error ({loc['mode']}): RMS {100 * loc['rms_position_m']:.1f} cm, "
-                     f"{loc['rms_heading_deg']:.2f} deg (dead reckoning alone {100 * loc['rms_odometry_position_m']:.1f} cm, "
-                     f"{loc['rms_odometry_heading_deg']:.2f} deg)")
-    first = m.get("at_first_contact")
-    if m.get("continued_after_collision"):
-        lines.append(f"  went on after collisions: {m['contacts']} robot contacts; " + (
-            f"the first at step {first['step']}, coverage then {100 * first['map_coverage']:.1f}%"
-            if first else "none"))
-    return "\n".join(lines)
+__all__ = ["SimulateArgs", "SimulateResult", "run_simulate", "simulate"]
 
 
 def check_output_path(out: Path, folder: bool) -> None:
@@ -327,8 +57,6 @@ def run_simulate(args: SimulateArgs, recorder_factory: Callable[[Path], Any] | N
             raise UserError("--record records one run: give one --setup and one --policy")
         comparison_of(args)  # policies that disagree on the environment: refused before --out is made
         check_output_path(Path(args.out), folder=True)
-        from explore_viz.robots.table import run_table
-
         return run_table(args)
     if args.out is not None:
         check_output_path(Path(args.out), folder=False)

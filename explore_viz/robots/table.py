@@ -29,8 +29,8 @@ from explore_viz.env.config import EnvConfig
 from explore_viz.errors import UserError
 from explore_viz.fileio import atomic_write_text
 from explore_viz.experiments.env_resolution import Comparison
-from explore_viz.robots.simulate import (SimulateArgs, comparison_of, explored_regions_png, policies_of, setups_of,
-                                         simulate)
+from explore_viz.robots.simulation import (SimulateArgs, comparison_of, explored_regions_png, policies_of, setups_of,
+                                           simulate)
 from explore_viz.robots.world import load_world
 
 PAIRS = ("J_1_2", "J_1_3", "J_1_4", "J_2_3", "J_2_4", "J_3_4")
