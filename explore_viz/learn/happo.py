@@ -21,7 +21,7 @@ Rollouts are episode-aligned: every update resets all envs with seeds derived fr
 ``(seed, update)`` and collects ``max_steps`` steps (envs that finish early auto-reset, and their
 unfinished episode bootstraps from the critic at the end). So a checkpoint between updates
 needs no environment state, and ``--resume`` reproduces an uninterrupted run bit for bit.
-Training env seeds lie in [0, 10**6); evaluation uses seeds from 10**6 on (see evaluate.py).
+Training env seeds lie in [0, 10**6); evaluation uses seeds from 10**6 on (see experiments/episodes.py).
 
 Speed: each network's weight-free input encoding (encoding.py) is computed once per sample, not
 once per epoch and minibatch (the actors' during the rollout, kept for the update; the critic's

@@ -77,7 +77,7 @@ class SimulateResult:
 
 
 def comparison_of(args: SimulateArgs) -> Comparison:
-    """One environment for every policy of the run or table (``learn.env_resolution``): the
+    """One environment for every policy of the run or table (``experiments.env_resolution``): the
     folders' agreed condition, ``--env``, ``--max-steps``; each policy keeps its study case."""
     return resolve(policies_of(args), settled=parse_env_overrides(args.env), command={"max_steps": args.max_steps})
 
