@@ -21,7 +21,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -29,8 +29,8 @@ from explore_viz.env.config import EnvConfig
 from explore_viz.errors import UserError
 from explore_viz.fileio import atomic_write_text
 from explore_viz.experiments.env_resolution import Comparison
-from explore_viz.robots.simulation import (SimulateArgs, comparison_of, explored_regions_png, policies_of, setups_of,
-                                           simulate)
+from explore_viz.robots.simulation import (SimulateArgs, SimulateResult, comparison_of, explored_regions_png,
+                                           policies_of, setups_of)
 from explore_viz.robots.world import load_world
 
 PAIRS = ("J_1_2", "J_1_3", "J_1_4", "J_2_3", "J_2_4", "J_3_4")
@@ -73,7 +73,11 @@ def fig11_name(label: str, setup: int) -> str:
     return f"fig11_{label}_setup{setup}.png"
 
 
-def run_one(job: dict[str, Any]) -> dict[str, Any]:
+# One run: ``explore_viz.robots.simulate.simulate``, handed in by the command (it calls the table).
+RunOne = Callable[..., SimulateResult]
+
+
+def run_one(simulate: RunOne, job: dict[str, Any]) -> dict[str, Any]:
     """One run in a worker process: its metrics (and, for episode 0, its Fig. 11 image), in the
     environment the table resolved for its policy."""
     args = SimulateArgs(**job["args"])
@@ -187,8 +191,9 @@ def table_jobs(args: SimulateArgs, out: Path,
     return jobs, labels, policies
 
 
-def run_table(args: SimulateArgs) -> int:
-    """Run the table (``--out`` was checked to be a writable folder), print and write it."""
+def run_table(args: SimulateArgs, simulate: RunOne) -> int:
+    """Run the table (``--out`` was checked to be a writable folder), print and write it; ``simulate``
+    runs one policy on one setup (a top-level function: the worker processes import it by name)."""
     from tqdm import tqdm
 
     out = Path(args.out)
@@ -202,11 +207,11 @@ def run_table(args: SimulateArgs) -> int:
     try:
         if workers == 1:
             for i, job in enumerate(jobs):
-                results[i] = run_one(job)
+                results[i] = run_one(simulate, job)
                 bar.update(1)
         else:
             with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-                futures = {pool.submit(run_one, job): i for i, job in enumerate(jobs)}
+                futures = {pool.submit(run_one, simulate, job): i for i, job in enumerate(jobs)}
                 for f in as_completed(futures):
                     results[futures[f]] = f.result()
                     bar.update(1)
