@@ -1,8 +1,9 @@
 """The batched exploration core: B arenas × N agents stepped together.
 
-The step rules live once, in the compiled loops of :mod:`explore_viz.env.kernels`; this class
-owns the arrays, arenas and resets, and :class:`~explore_viz.env.pz_env.ExplorationEnv` is a
-view over a core with B = 1.
+The step rules live once, in the compiled loops of :mod:`explore_viz.env.kernels`, applied to the
+whole batch in the phases of :mod:`explore_viz.env.phases`; this class owns the arrays, arenas and
+resets, hands the phases one bundle of its arrays (:mod:`explore_viz.env.batch_state`), and
+:class:`~explore_viz.env.pz_env.ExplorationEnv` is a view over a core with B = 1.
 
 State per env b:
 - ``arena[b]`` true 0/1 grid; ``positions[b, k] = (y, x)``;
@@ -15,19 +16,26 @@ State per env b:
   step and ``failed_links[b]`` those in range that failed; messages in flight wait in
   ``inflight[b, slot, k]`` (a map of what receiver k gets, unknown elsewhere) while
   ``inflight_valid[b, slot, k]``; slot t mod L holds those sent at step t. Link failures are drawn
-  from a stream of their own, seeded with the env's seed, so arenas and starts do not depend on them.
+  from a stream of their own, seeded with the env's seed, so arenas and starts do not depend on them
+  (``link_fails[b]``: this step's draw).
+
+A step is :meth:`~BatchedExplorationEnv.move_and_detect` (the physical phase: a world with other
+physics, the TurtleBot3 world, overrides it), then :meth:`~BatchedExplorationEnv.communicate` (the
+phase every world shares: links, exchange, transmission maps, masks, rewards), then
+:meth:`~BatchedExplorationEnv.finish_step`.
 """
 
 from __future__ import annotations
 
 import copy
-from typing import Any, Sequence
+from typing import Any, NamedTuple, Sequence
 
 import numpy as np
 
 from explore_viz.env.arena import Start, generate_arena, validate_arena, validate_starts
 from explore_viz.env.config import EnvConfig
-from explore_viz.env import kernels
+from explore_viz.env import phases
+from explore_viz.env.batch_state import STATE_FIELDS, batch_state
 from explore_viz.env.comm_kernels import count_known_or_in_flight
 from explore_viz.env.metrics import reaches_target
 from explore_viz.env.grid import N_ACTIONS, UNKNOWN, merge_maps
@@ -41,6 +49,30 @@ COMM_STREAM = 0x636F6D6D  # second entropy word of the link-failure RNG ("comm")
 STATE_ARRAYS = ("arena", "maps", "positions", "step_count", "free_total", "known", "known_free", "prev_discovered",
                 "d_since", "d_shared", "links", "failed_links", "reach", "action_masks", "needs_reset", "inflight",
                 "inflight_valid")
+
+
+class StepArrays(NamedTuple):
+    """One step's outputs, a row per env: the phases write them in full every step (through the
+    bundle), and the step hands out copies."""
+
+    actions: np.ndarray  # int64[B, N], this step's
+    old_positions: np.ndarray  # int64[B, N, 2], before the move
+    collided: np.ndarray  # bool[B, N]: failed moves (and, with robots, contacts)
+    discovered: np.ndarray  # int64[B, N]: cells new to the collaborative map by detection
+    discovered_free: np.ndarray  # int64[B, N]: of those, the free ones
+    comm_gain: np.ndarray  # int64[B, N]: cells new to the collaborative map by exchange
+    n_unknown: np.ndarray  # int64[B, N]: cells unknown before the exchange
+    exchange: np.ndarray  # bool[B, N, N]: who exchanged maps with whom
+    rewards: np.ndarray  # float32[B, N]
+    terms: np.ndarray  # float64[len(REWARD_TERMS), B, N]
+
+    @classmethod
+    def zeros(cls, B: int, N: int) -> "StepArrays":
+        i64 = np.int64
+        return cls(np.zeros((B, N), i64), np.zeros((B, N, 2), i64), np.zeros((B, N), bool),
+                   np.zeros((B, N), i64), np.zeros((B, N), i64), np.zeros((B, N), i64), np.zeros((B, N), i64),
+                   np.zeros((B, N, N), bool), np.zeros((B, N), np.float32),
+                   np.zeros((len(REWARD_TERMS), B, N), np.float64))
 
 
 def coverage_of(known_free: np.ndarray, free_total: np.ndarray | int) -> np.ndarray:
@@ -99,7 +131,11 @@ class BatchedExplorationEnv:
         slots = c.comm_latency if c.comm_latency > 0 else (1 if c.comm_bandwidth > 0 else 0)
         self.inflight = np.full((B, slots, N, n, n), UNKNOWN, dtype=np.uint8)
         self.inflight_valid = np.zeros((B, slots, N), dtype=bool)
-        self._link_fails = np.zeros((B, N, N), dtype=bool)
+        self.link_fails = np.zeros((B, N, N), dtype=bool)
+        self.step_arrays = StepArrays.zeros(B, N)
+        # The arrays above are never rebound (loading a state copies into them): the bundle holds them.
+        self.batch = batch_state({**{name: getattr(self, name) for name in STATE_FIELDS},
+                                  **self.step_arrays._asdict()}, self.rules())
         self._pair_index = np.triu_indices(N, 1)
         self._rngs: list[np.random.Generator] = [None] * B  # type: ignore[list-item]
         self._comm_rngs: list[np.random.Generator] = [None] * B  # type: ignore[list-item]
@@ -107,6 +143,18 @@ class BatchedExplorationEnv:
             self._seed_env(b, None if seed is None else seed + b)
         self._env_index = np.arange(B)[:, None]
         self._last_info: dict[str, np.ndarray] = {}
+
+    # Whether a step redraws the transmission maps whole (agents may move further than a cell).
+    full_transmission = False
+
+    def rules(self) -> dict[str, Any]:
+        """The rules' constants the phases read (batch_state.RULE_FIELDS), from the config."""
+        c = self.config
+        return {"detection_pad": c.detection_pad, "comm_pad": c.comm_pad, "study_case": c.study_case,
+                "e_max": c.e_max, "r_rep": c.r_rep, "r_bou": c.r_bou, "r_col": c.r_col, "r_ndi": c.r_ndi,
+                "r_exp": c.r_exp, "use_action_mask": c.use_action_mask, "comm_latency": c.comm_latency,
+                "comm_bandwidth": c.comm_bandwidth, "lossy": c.comm_loss > 0,
+                "full_transmission": self.full_transmission}
 
     # -----------------------------------------------------------------------------------------
     # reset
@@ -146,8 +194,15 @@ class BatchedExplorationEnv:
             if starts is not None:
                 validate_starts(np.zeros((self.n, self.n), dtype=np.uint8), starts, c.n_agents)
             grid, start_list = generate_arena(rng, c, starts)
+        self.place(b, grid, start_list)
+        # The first detection is no step's discovery; it only seeds the known-cell counters.
+        phases.reset_env_maps(self.batch, b)
+
+    def place(self, b: int, grid: np.ndarray, starts: Sequence[Start]) -> None:
+        """Env b's new episode before its first detection: its arena and agents, blank maps,
+        counters at zero, no message in flight, no failed link."""
         self.arena[b] = grid
-        self.positions[b] = np.asarray(start_list, dtype=np.int64)
+        self.positions[b] = np.asarray(starts, dtype=np.int64)
         self.maps[b, :, :2] = UNKNOWN
         self.step_count[b] = 0
         self.free_total[b] = int((grid == 0).sum())
@@ -159,17 +214,17 @@ class BatchedExplorationEnv:
         self.needs_reset[b] = False
         self.inflight_valid[b] = False  # messages of the last episode never land
         self.failed_links[b] = False  # a reset is no step: no link fails
-        # The first detection is no step's discovery; it only seeds the known-cell counters.
-        kernels.reset_env_maps(self.arena[b], self.maps[b], self.positions[b], c.detection_pad,
-                               c.comm_pad, c.use_action_mask, self.links[b], self.reach[b],
-                               self.action_masks[b], self.known[b], self.known_free[b])
+
+    def draw_first_views(self, b: int) -> None:
+        """Env b's links, transmission maps and masks after its first detection (a world that
+        detects otherwise calls this after its own)."""
+        phases.first_views(self.batch, b)
 
     # -----------------------------------------------------------------------------------------
     # step
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray,
                                                  np.ndarray, dict[str, Any]]:
-        c = self.config
         B, N = self.num_envs, self.n_agents
         actions = np.asarray(actions)
         if actions.shape != (B, N):
@@ -179,80 +234,68 @@ class BatchedExplorationEnv:
         if self.needs_reset.any():
             raise RuntimeError("an episode has ended: call reset()")
         actions = actions.astype(np.int64)
-        collided = np.zeros((B, N), dtype=bool)
-        discovered = np.zeros((B, N), dtype=np.int64)
-        discovered_free = np.zeros((B, N), dtype=np.int64)
-        comm_gain = np.zeros((B, N), dtype=np.int64)
-        n_unknown = np.zeros((B, N), dtype=np.int64)
-        exchange = np.zeros((B, N, N), dtype=bool)
-        rewards = np.zeros((B, N), dtype=np.float32)
-        terms = np.zeros((len(REWARD_TERMS), B, N), dtype=np.float64)
-        lossy = self.draw_link_failures()
-        kernels.step_envs(
-            self.arena, self.maps, self.positions, actions, self.known, self.known_free,
-            self.prev_discovered, self.d_since, self.d_shared, self.links, self.reach,
-            self.action_masks, c.detection_pad, c.comm_pad, c.study_case, float(c.e_max),
-            c.r_rep, c.r_bou, c.r_col, c.r_ndi, c.r_exp, c.use_action_mask,
-            collided, discovered, discovered_free, comm_gain, n_unknown, exchange, rewards, terms,
-            lossy, self._link_fails, self.failed_links, c.comm_latency, c.comm_bandwidth,
-            self.inflight, self.inflight_valid, self.step_count)
-        return self.finish_step(actions, rewards, collided, discovered, discovered_free, comm_gain,
-                                exchange, terms)
+        self.step_arrays.actions[:] = actions
+        self.draw_link_failures()
+        self.move_and_detect()
+        self.communicate()
+        return self.finish_step(actions)
 
-    def draw_link_failures(self) -> bool:
-        """This step's link failures of every env (``comm_loss``; each env's own stream, drawn only
-        when links can fail): whether links can fail."""
+    def move_and_detect(self) -> None:
+        """The physical phase of every env: the grid world's moves and detection
+        (:func:`phases.move_and_detect`). A world with other physics overrides this phase only,
+        writing its moves, ``step_arrays.collided`` / ``discovered`` / ``discovered_free`` and its
+        detection into the maps and the known-cell counters."""
+        phases.move_and_detect(self.batch)
+
+    def communicate(self) -> None:
+        """The phase of a step every world shares (:func:`phases.communicate`), for every env,
+        after their moves and detection: links with failures, the exchange of maps, D_shared,
+        transmission maps, masks, rewards."""
+        phases.communicate(self.batch)
+
+    def draw_link_failures(self) -> None:
+        """This step's link failures of every env, ``link_fails`` (``comm_loss``; each env's own
+        stream, drawn only when links can fail)."""
         c = self.config
         if c.comm_loss <= 0:
-            return False
+            return
         iu, ju = self._pair_index
         for b in range(self.num_envs):
             fails = self._comm_rngs[b].random(len(iu)) < c.comm_loss
-            self._link_fails[b, iu, ju] = fails
-            self._link_fails[b, ju, iu] = fails
-        return True
+            self.link_fails[b, iu, ju] = fails
+            self.link_fails[b, ju, iu] = fails
 
-    def communicate(self, old_positions: np.ndarray, actions: np.ndarray, collided: np.ndarray,
-                    discovered: np.ndarray, comm_gain: np.ndarray, n_unknown: np.ndarray, exchange: np.ndarray,
-                    rewards: np.ndarray, terms: np.ndarray, lossy: bool, full: bool = False) -> None:
-        """The phase of a step every world shares (:func:`kernels.communicate`), for every env,
-        after their own moves and detection: a world with other physics (the TurtleBot3 world)
-        calls this, so the comm knobs and the rewards are the grid world's, not a copy of them."""
-        c = self.config
-        kernels.communicate(
-            self.maps, self.positions, old_positions, actions, self.known, self.known_free,
-            self.prev_discovered, self.d_since, self.d_shared, self.links, self.reach, self.action_masks,
-            c.comm_pad, c.study_case, float(c.e_max), c.r_rep, c.r_bou, c.r_col, c.r_ndi, c.r_exp,
-            c.use_action_mask, collided, discovered, comm_gain, n_unknown, exchange, rewards, terms,
-            lossy, self._link_fails, self.failed_links, c.comm_latency, c.comm_bandwidth,
-            self.inflight, self.inflight_valid, self.step_count, full)
+    def stopped(self) -> np.ndarray | None:
+        """Which envs a world ends this step besides the coverage target (``bool[B]``), or None."""
+        return None
 
-    def finish_step(self, actions: np.ndarray, rewards: np.ndarray, collided: np.ndarray,
-                    discovered: np.ndarray, discovered_free: np.ndarray, comm_gain: np.ndarray,
-                    exchange: np.ndarray, terms: np.ndarray, stop: np.ndarray | None = None,
+    def finish_step(self, actions: np.ndarray,
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
-        """The end of every core's step (this one's and subclasses' such as the TurtleBot3 world's):
-        count the step, coverage, termination (the coverage target, or ``stop[b]``), truncation,
-        the info dict, and the autoreset of finished envs. Returns what ``step`` returns."""
+        """The end of every core's step: count the step, coverage, termination (the coverage
+        target, or :meth:`stopped`), truncation, the info dict (copies of ``step_arrays``), and
+        the autoreset of finished envs. Returns what ``step`` returns."""
         c = self.config
+        out = self.step_arrays
+        rewards, terms = out.rewards.copy(), out.terms.copy()
         self.step_count += 1
         coverage = coverage_of(self.known_free, self.free_total)
         team_coverage = team_coverage_of(coverage)
         # Checked after each step: a first detection that already reaches the target ends the
         # episode after step 1.
         terminated = reaches_target(team_coverage, c.coverage_target)
+        stop = self.stopped()
         if stop is not None:
             terminated = terminated | stop
         truncated = (self.step_count >= c.max_steps) & ~terminated
         info: dict[str, Any] = {
             "coverage": coverage,
             "team_coverage": team_coverage,
-            "discovered": discovered,
-            "discovered_free": discovered_free,
-            "comm_gain": comm_gain,
+            "discovered": out.discovered.copy(),
+            "discovered_free": out.discovered_free.copy(),
+            "comm_gain": out.comm_gain.copy(),
             "network": network_of(self.reach),
-            "collided": collided,
-            "exchange": exchange,
+            "collided": out.collided.copy(),
+            "exchange": out.exchange.copy(),
             "actions": actions,
             "reward_terms": dict(zip(REWARD_TERMS, terms)),
             "d_shared": self.d_shared.copy(),

@@ -1,8 +1,8 @@
-"""The step rules of the grid model, compiled with numba: plain loops over envs and agents.
+"""The step rules of the grid model, compiled with numba: plain loops over one env's agents.
 
-Each function reads like the rule it implements (docs/design.md "Grid model" and "Rewards"); the
-batched core (:mod:`explore_viz.env.core`) owns the arrays and calls :func:`step_envs` once per
-step. Compiled once and cached on disk (``cache=True``). The scalar reference rules in
+Each function reads like the rule it implements (docs/design.md "Grid model" and "Rewards") and
+acts on one env's arrays; the phases of a step (:mod:`explore_viz.env.phases`) apply them to every
+env of a batch. Compiled once and cached on disk (``cache=True``). The scalar reference rules in
 :mod:`explore_viz.env.grid` are held equal to these by the test suite.
 """
 
@@ -11,13 +11,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from explore_viz.env.comm_kernels import compose_messages, land_messages, mark_failed_links, union_value
+from explore_viz.env.comm_kernels import union_value
 
 # Kept literal here so numba sees constants; grid.py holds the named versions.
 _FREE, _OCC, _UNK = 0, 1, 2
 _N_MOVES, _STAY, _COMM = 8, 8, 9
 _MOVES = np.array([(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)], dtype=np.int64)
-
 
 
 @njit(cache=True)
@@ -280,108 +279,3 @@ def rewards_received(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, acti
                     d_since[k, j] = 0
     for k in range(N):
         prev_discovered[k] = discovered[k]
-
-
-@njit(cache=True)
-def step_envs(arena, maps, positions, actions, known, known_free, prev_discovered, d_since, d_shared,
-              links, reach, masks, det_pad, comm_pad, case, e_max, r_rep, r_bou, r_col, r_ndi,
-              r_exp_min, use_mask, collided, discovered, discovered_free, gain, n_unknown, exchange,
-              rewards, terms, lossy, fails, failed, latency, bandwidth, inflight, inflight_valid,
-              step_count):
-    """One step of every env: the grid world's moves and detection (:func:`move_and_detect`),
-    then the phase every world shares (:func:`communicate`): links, comm merges, maps, masks,
-    rewards. Arguments as :func:`communicate`'s, plus ``det_pad``."""
-    B, N = actions.shape
-    old_pos = np.empty((B, N, 2), dtype=np.int64)
-    move_and_detect(arena, maps, positions, actions, det_pad, known, known_free, collided, discovered,
-                    discovered_free, old_pos)
-    communicate(maps, positions, old_pos, actions, known, known_free, prev_discovered, d_since,
-                d_shared, links, reach, masks, comm_pad, case, e_max, r_rep, r_bou, r_col, r_ndi,
-                r_exp_min, use_mask, collided, discovered, gain, n_unknown, exchange, rewards, terms,
-                lossy, fails, failed, latency, bandwidth, inflight, inflight_valid, step_count, False)
-
-
-@njit(cache=True)
-def move_and_detect(arena, maps, positions, actions, det_pad, known, known_free, collided, discovered,
-                    discovered_free, old_pos):
-    """The grid world's physical phase of every env: moves resolved on the grid, then detection;
-    ``old_pos[b]`` gets the positions before the move."""
-    B, N = actions.shape
-    new_pos = np.empty((N, 2), dtype=np.int64)
-    for b in range(B):
-        old_pos[b] = positions[b]
-        resolve_moves(arena[b], positions[b], actions[b], new_pos, collided[b])
-        positions[b, :, :] = new_pos
-        detect(arena[b], maps[b], positions[b], det_pad, discovered[b], discovered_free[b])
-        for k in range(N):
-            known[b, k] += discovered[b, k]
-            known_free[b, k] += discovered_free[b, k]
-
-
-@njit(cache=True)
-def communicate(maps, positions, old_pos, actions, known, known_free, prev_discovered, d_since,
-                d_shared, links, reach, masks, comm_pad, case, e_max, r_rep, r_bou, r_col, r_ndi,
-                r_exp_min, use_mask, collided, discovered, gain, n_unknown, exchange, rewards, terms,
-                lossy, fails, failed, latency, bandwidth, inflight, inflight_valid, step_count, full):
-    """The phase of a step every world shares, for every env once its agents have moved and
-    detected (the grid world's :func:`move_and_detect`, the TurtleBot3 world's physics and mapper):
-    links, comm merges, D_shared, transmission maps, masks, rewards.
-
-    Communication constraints (EnvConfig.comm_*; all off gives the paper's step): ``lossy``
-    uses this step's link failures ``fails[b]`` (``failed[b]`` gets the failed links in range);
-    with ``latency`` L > 0 the messages sent at step t wait in ring slot t mod L of ``inflight[b]``
-    (``inflight_valid[b]`` marks the live ones) and land at step t + L, before the step's own
-    exchanges are composed; with a ``bandwidth`` and no latency, slot 0 is scratch space.
-    ``step_count[b]`` is the number of steps before this one; ``old_pos[b]``: the positions before
-    the move (``full``: redraw the transmission maps whole instead of around the moves)."""
-    B, N = actions.shape
-    n = maps.shape[3]
-    comm = np.empty(N, dtype=np.bool_)
-    received = np.empty(N, dtype=np.bool_)
-    messaging = latency > 0 or bandwidth > 0
-    for b in range(B):
-        for k in range(N):
-            n_unknown[b, k] = n * n - known[b, k]
-            comm[k] = actions[b, k] == _COMM
-        if lossy:
-            link_networks_lossy(positions[b], comm_pad, fails[b], links[b], failed[b], reach[b])
-        else:
-            link_networks(positions[b], comm_pad, links[b], reach[b])
-        if not messaging:
-            merge(maps[b], comm, reach[b], exchange[b], known[b], known_free[b], gain[b])
-            received[:] = comm
-        else:
-            for i in range(N):
-                gain[b, i] = 0
-                for j in range(N):
-                    exchange[b, i, j] = comm[i] and comm[j] and i != j and reach[b, i, j]
-            slot = (step_count[b] + 1) % latency if latency > 0 else 0
-            if latency > 0:  # messages sent L steps ago arrive first
-                land_messages(maps[b], inflight[b, slot], inflight_valid[b, slot], known[b],
-                              known_free[b], gain[b], received)
-            compose_messages(maps[b], exchange[b], positions[b], bandwidth, inflight[b, slot],
-                             inflight_valid[b, slot])
-            if latency == 0:
-                land_messages(maps[b], inflight[b, slot], inflight_valid[b, slot], known[b],
-                              known_free[b], gain[b], received)
-        for k in range(N):
-            d_shared[b] += gain[b, k]
-        write_transmission(maps[b], old_pos[b], positions[b], links[b], comm_pad, full)
-        if lossy:
-            mark_failed_links(maps[b], positions[b], failed[b])
-        action_masks(maps[b], positions[b], use_mask, masks[b])
-        rewards_received(case, n, e_max, r_rep, r_bou, r_col, r_ndi, r_exp_min, actions[b],
-                         positions[b], collided[b], discovered[b], gain[b], n_unknown[b], comm,
-                         received, reach[b], exchange[b], prev_discovered[b], d_since[b],
-                         rewards[b], terms[:, b])
-
-
-@njit(cache=True)
-def reset_env_maps(arena, maps, pos, det_pad, comm_pad, use_mask, links, reach, masks,
-                   discovered, discovered_free):
-    """Blank maps, first detection (no step's discovery), links, transmission maps, masks."""
-    maps[:, 0:2, :, :] = _UNK
-    detect(arena, maps, pos, det_pad, discovered, discovered_free)
-    link_networks(pos, comm_pad, links, reach)
-    write_transmission(maps, pos, pos, links, comm_pad, True)
-    action_masks(maps, pos, use_mask, masks)
