@@ -283,7 +283,7 @@ def test_each_world_shows_only_its_own_controls(live: Live) -> None:
     button(page, "Add box").wait_for(state="visible", timeout=TIMEOUT_MS)
     assert page.get_by_text("Brush size", exact=True).is_hidden()
     assert button(page, "Apply settings").is_hidden()
-    # the TurtleBot3 world honours the comm knobs (kernels.communicate): sliders on, no note
+    # the TurtleBot3 world honours the comm knobs (phases.communicate): sliders on, no note
     assert page.get_by_text(re.compile(r"does not simulate comm loss")).count() == 0 or \
         page.get_by_text(re.compile(r"does not simulate comm loss")).first.is_hidden()
     assert _slider_thumb(page, "Comm loss").get_attribute("data-disabled") not in ("true", "")

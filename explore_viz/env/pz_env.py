@@ -172,7 +172,7 @@ class ExplorationEnv(ParallelEnv):
             return 0
         return int(np.count_nonzero(self.core.inflight_valid[0, self.step_count % latency]))
 
-    honours_comm_knobs = True  # comm loss, latency and bandwidth act here (kernels.communicate)
+    honours_comm_knobs = True  # comm loss, latency and bandwidth act here (phases.communicate)
 
     # What only a world with robots has (ExplorationWorld): None in the grid world.
     robot_poses = None
