@@ -1,7 +1,7 @@
 """The compiled rules of constrained communication (EnvConfig ``comm_latency``,
 ``comm_bandwidth``, ``comm_loss``): messages composed when agents exchange, landed later, and the
 failed-link marks of the transmission map. The exchange phase of a step
-(:func:`explore_viz.env.phases.exchange_phase`) calls them; with every constraint off it uses
+(:func:`explore_viz.env.phases.communicate`) calls them; with every constraint off it uses
 ``kernels.merge`` instead, the paper's instant merge.
 """
 
