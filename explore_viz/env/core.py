@@ -102,6 +102,9 @@ class BatchedExplorationEnv:
     Seeds: ``reset(seed=s)`` seeds env b with ``s + b`` (a list gives one seed per env).
     """
 
+    # Whether a step redraws the transmission maps whole (agents may move further than a cell).
+    full_transmission = False
+
     def __init__(self, config: EnvConfig | None = None, num_envs: int = 1, seed: int | None = None,
                  autoreset: bool = True) -> None:
         self.config = config or EnvConfig()
@@ -143,9 +146,6 @@ class BatchedExplorationEnv:
             self._seed_env(b, None if seed is None else seed + b)
         self._env_index = np.arange(B)[:, None]
         self._last_info: dict[str, np.ndarray] = {}
-
-    # Whether a step redraws the transmission maps whole (agents may move further than a cell).
-    full_transmission = False
 
     def rules(self) -> dict[str, Any]:
         """The rules' constants the phases read (batch_state.RULE_FIELDS), from the config."""
