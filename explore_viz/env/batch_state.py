@@ -8,8 +8,8 @@ phase of :mod:`explore_viz.env.phases`. A structref, not a NamedTuple: numba typ
 argument by one attribute lookup, where a tuple of 40 fields costs more per call than the 40
 positional arguments it replaces (measured: 1.6 µs against 17 µs and 9 µs a call).
 
-The Python side never reads the bundle's fields (each field read from Python would compile a
-getter): it keeps its own references to the same arrays.
+The Python side never reads the bundle's fields (the proxy defines no Python accessors): the
+core keeps its own references to the same arrays.
 """
 
 from __future__ import annotations
