@@ -156,7 +156,13 @@ def browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
                 deadline = time.perf_counter() + 5.0
                 while s.edits == edits and time.perf_counter() < deadline:
                     time.sleep(0.01)
-                page.wait_for_timeout(400)
+                # Wait for the page to show it (not a fixed pause: a loaded machine is slower).
+                from playwright.sync_api import TimeoutError as PageTimeout
+
+                try:
+                    page.wait_for_function(f"() => window.__bench.edits.length > {len(lat)}", timeout=10_000)
+                except PageTimeout:  # not shown within 10 s: counted as not timed
+                    pass
                 vals = page.evaluate("() => window.__bench.edits")
                 if len(vals) > len(lat):
                     lat = list(vals)
