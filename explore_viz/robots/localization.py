@@ -39,6 +39,8 @@ class ScanMatchConfig:
     max_gap: float = 0.3  # m: neighbouring hits closer than this are taken to lie on one surface
     trim: int = 3  # hits at either end of a surface that a match leaves out (see scan_surface)
     prior: float = 50.0  # pull towards odometry, per m² / rad² (a beam on a fine-field slope weighs ~150)
+    # points' worth of surface a direction needs to be corrected (else: it stays at odometry)
+    min_information: float = 10.0
 
     def __post_init__(self) -> None:
         if min(self.fine_resolution, self.fine_sigma, self.coarse_resolution, self.coarse_sigma) <= 0:
@@ -110,9 +112,10 @@ def _sample(field: np.ndarray, res: float, x: float, y: float) -> tuple[float, f
 
 @numba.njit(cache=True, nogil=True)
 def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, pose: np.ndarray,
-                  prior_pose: np.ndarray, prior: float, iterations: int) -> int:
+                  prior_pose: np.ndarray, prior: float, iterations: int, basis: np.ndarray) -> int:
     """Refine ``pose`` (in place) to maximize the field under the points ``(px, py)`` (robot
-    frame); returns how many points lay on the field's support at the end."""
+    frame), moving only within the span of ``basis``'s columns (``float[3, m]``); returns how
+    many points lay on the field's support at the end."""
     n_on = 0
     for _ in range(iterations):
         c = math.cos(pose[2])
@@ -151,7 +154,7 @@ def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray,
         H[1, 0] = H[0, 1]
         H[2, 0] = H[0, 2]
         H[2, 1] = H[1, 2]
-        step = np.linalg.solve(H, g)
+        step = basis @ np.linalg.solve(basis.T @ H @ basis, basis.T @ g)
         pose[0] += step[0]
         pose[1] += step[1]
         pose[2] += step[2]
@@ -162,21 +165,74 @@ def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray,
 
 @numba.njit(cache=True, nogil=True)
 def match_scan(coarse: np.ndarray, coarse_res: float, fine: np.ndarray, fine_res: float,
-               px: np.ndarray, py: np.ndarray, pose: np.ndarray, prior: float, iterations: int,
-               min_points: int) -> bool:
-    """Register the points (robot frame) against the two fields, starting from ``pose`` (the
-    odometry prediction), coarse then fine; ``pose`` becomes the match, or stays where it was
-    when too few points lie near mapped surfaces. True when matched."""
+               px: np.ndarray, py: np.ndarray, nx: np.ndarray, ny: np.ndarray, pose: np.ndarray,
+               prior: float, iterations: int, min_points: int, min_information: float) -> bool:
+    """Register the points (robot frame; ``(nx, ny)`` their surface normals) against the two
+    fields, starting from ``pose`` (the odometry prediction), coarse then fine; ``pose`` becomes
+    the match, or stays where it was when too few points lie near mapped surfaces. True when
+    matched. The correction is kept only along the directions the matched points constrain:
+    their point-to-line information ``Σ J Jᵀ``, ``J = (n, p × n)``, counts how many points'
+    worth of surface face each eigen-direction; one below ``min_information`` (a wall's axis, a
+    wall's end just come into view) stays at the odometry (degeneracy-aware solution remapping,
+    Zhang et al., ICRA 2016). Without it a long wall's mapped end pulls a moving estimate back."""
     guess = pose.copy()
     trial = pose.copy()
-    _gauss_newton(coarse, coarse_res, px, py, trial, guess, prior, max(iterations // 2, 1))
-    n_on = _gauss_newton(fine, fine_res, px, py, trial, guess, prior, iterations)
+    every = np.eye(3)
+    _gauss_newton(coarse, coarse_res, px, py, trial, guess, prior, max(iterations // 2, 1), every)
+    n_on = _gauss_newton(fine, fine_res, px, py, trial, guess, prior, iterations, every)
     if n_on < min_points:
         return False
-    pose[0] = trial[0]
-    pose[1] = trial[1]
-    pose[2] = (trial[2] + math.pi) % (2 * math.pi) - math.pi
+    basis = constrained_directions(fine, fine_res, px, py, nx, ny, trial, min_information)
+    delta = trial - guess
+    delta[2] = (delta[2] + math.pi) % (2 * math.pi) - math.pi
+    kept = basis @ (basis.T @ delta)  # the correction's part along the constrained directions
+    pose[0] = guess[0] + kept[0]
+    pose[1] = guess[1] + kept[1]
+    pose[2] = (guess[2] + kept[2] + math.pi) % (2 * math.pi) - math.pi
     return True
+
+
+@numba.njit(cache=True, nogil=True)
+def constrained_directions(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, nx: np.ndarray,
+                           ny: np.ndarray, pose: np.ndarray, min_information: float) -> np.ndarray:
+    """``float[3, m]``: the pose directions (x, y, θ) that the points near mapped surfaces
+    (``field`` > 0.1 at ``pose``) constrain: eigenvectors of their point-to-line information
+    ``Σ J Jᵀ``, ``J = (n, p × n)`` with ``n`` the surface normal, of eigenvalue at least
+    ``min_information`` (points' worth of surface facing that way)."""
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    info = np.zeros((3, 3))
+    for i in range(px.shape[0]):
+        v, _, _ = _sample(field, res, pose[0] + c * px[i] - s * py[i], pose[1] + s * px[i] + c * py[i])
+        if v <= 0.1:
+            continue
+        j = np.array([c * nx[i] - s * ny[i], s * nx[i] + c * ny[i], px[i] * ny[i] - py[i] * nx[i]])
+        info += np.outer(j, j)
+    lam, V = np.linalg.eigh(info)
+    keep = lam >= min_information
+    return np.ascontiguousarray(V[:, keep])
+
+
+@numba.njit(cache=True, nogil=True)
+def surface_normals(px: np.ndarray, py: np.ndarray, joined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals of a scan's hits (robot frame), from the chord between each hit's two
+    neighbours on its surface (one neighbour at a run's end; a lone hit: towards the laser)."""
+    n = px.shape[0]
+    nx = np.empty(n)
+    ny = np.empty(n)
+    for i in range(n):
+        a = i - 1 if i > 0 else n - 1
+        b = i + 1 if i + 1 < n else 0
+        ax, ay = (px[a], py[a]) if n > 1 and joined[a] else (px[i], py[i])
+        bx, by = (px[b], py[b]) if n > 1 and joined[i] else (px[i], py[i])
+        tx, ty = bx - ax, by - ay
+        t = math.hypot(tx, ty)
+        if t == 0.0:
+            t = math.hypot(px[i], py[i])
+            nx[i], ny[i] = (px[i] / t, py[i] / t) if t > 0 else (1.0, 0.0)
+        else:
+            nx[i], ny[i] = -ty / t, tx / t
+    return nx, ny
 
 
 class ScanMatcher:
@@ -211,14 +267,15 @@ class ScanMatcher:
         p[:, 1] += np.where(moved, ds * np.sin(mid), 0.0)
         p[:, 2] = (p[:, 2] + np.where(moved, dth, 0.0) + math.pi) % (2 * math.pi) - math.pi
 
-    def correct(self, which: np.ndarray, points: list[tuple[np.ndarray, np.ndarray]]) -> None:
-        """Register robot ``which[i]``'s scan points (robot frame, ``points[i] = (px, py)``)."""
+    def correct(self, which: np.ndarray, points: list[tuple[np.ndarray, ...]]) -> None:
+        """Register robot ``which[i]``'s scan points (robot frame, ``points[i] = (px, py, nx,
+        ny)``: positions and surface normals)."""
         c = self.config
-        for k, (px, py) in zip(which.tolist(), points):
+        for k, (px, py, nx, ny) in zip(which.tolist(), points):
             pose = self.poses[k].copy()
             pose[:2] += self.MARGIN  # field coordinates
             ok = match_scan(self.coarse[k], c.coarse_resolution, self.fine[k], c.fine_resolution,
-                            px, py, pose, c.prior, c.iterations, c.min_points)
+                            px, py, nx, ny, pose, c.prior, c.iterations, c.min_points, c.min_information)
             if ok:
                 pose[:2] -= self.MARGIN
                 self.poses[k] = pose
@@ -328,8 +385,9 @@ class Localizer:
             return
         pts = []
         for k in which.tolist():
-            px, py, _, inner = self._surface(k, scans[k])
-            pts.append((px[inner], py[inner]))
+            px, py, joined, inner = self._surface(k, scans[k])
+            nx, ny = surface_normals(px, py, joined)
+            pts.append((px[inner], py[inner], nx[inner], ny[inner]))
         self.matcher.correct(which, pts)
         self.moved[which] = False
 
