@@ -131,3 +131,31 @@ def test_realism_localization_is_checked() -> None:
     assert SimConfig().with_realism(load_world("paper-slam").realism).localization == "scan_matching"
     with pytest.raises(ValueError, match="localization"):
         SimConfig(localization="amcl")
+
+
+def test_driving_along_a_long_wall_the_estimate_does_not_stick() -> None:
+    """A 25 m room, a robot driving 6 m along its bottom wall 2 m away with exact odometry: the
+    wall constrains only the distance to it and the heading; the direction along it must stay at
+    odometry. (The matcher once let the mapped wall's end, where the laser's range left off,
+    pull each newly seen stretch back: the estimate lagged, 2.7 cm after these 6 m, and the lag
+    grew over a run.)"""
+    world = World("hall", [], 25.0, 0.5, {})
+    cfg = LaserConfig()
+    laser = Laser(cfg, world.segments(), 0.105, np.random.default_rng(1))
+    truth = np.array([[8.0, 2.0, 0.0]])
+    loc = localizer_for(world, cfg)
+    loc.reset(truth)
+    loc.add_scans(np.array([0]), laser.scan(truth))
+    last = truth.copy()
+    step = 0.044  # m per scan: 0.22 m/s at 5 Hz
+    for _ in range(int(6.0 / step)):
+        truth = truth + [[step, 0.0, 0.0]]
+        loc.predict((np.array([step]), np.array([0.0]), np.array([True])))
+        loc.correct(laser.scan(truth))
+        if loc.poses[0, 0] - last[0, 0] >= 0.1:  # the mapper's rule: a scan every 0.1 m
+            loc.add_scans(np.array([0]), laser.scan(truth))
+            last = loc.poses.copy()
+    err = loc.poses[0] - truth[0]
+    assert abs(err[0]) < 0.002  # along the wall: the odometry's (exact) distance (before: 2.7 cm behind)
+    assert abs(err[1]) < 0.01 and abs(math.degrees(err[2])) < 0.5
+    assert loc.matcher.matched[0] > 0
