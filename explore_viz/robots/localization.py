@@ -15,8 +15,11 @@ kept at 2.5 cm, finer than the 0.1 m occupancy grid, so that the grid's cells do
 pose. Registration is Gauss-Newton on the field (bilinear interpolation, as Hector SLAM does),
 coarse (σ 0.15 m on a 0.1 m field, a basin of some 0.4 m) then fine (σ 5 cm), with a weak prior
 towards the odometry so that directions the scan cannot see (a corridor's axis) stay at odometry.
-A scan with too few beams near mapped surfaces (a featureless room) leaves the odometry as it is.
-KISS-ICP and small_gicp were not measured against it (docs/localization.md, Measured).
+A scan with too few beams near mapped surfaces (a featureless room) leaves the odometry as it is,
+and a match's correction is kept only along the pose directions the scan's surfaces constrain
+(:func:`constrained_directions`): along a lone wall's axis the estimate stays at odometry.
+KISS-ICP and small_gicp were measured against it on recorded scans (docs/localization.md,
+Measured): as accurate over short replays but 25-140x slower per scan.
 """
 
 from __future__ import annotations
@@ -26,6 +29,12 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+
+from explore_viz.robots.pose_errors import PoseErrors
+from explore_viz.robots.scan_surface import scan_surface, surface_normals
+
+__all__ = ["Localizer", "PoseErrors", "ScanMatchConfig", "ScanMatcher", "match_scan", "scan_surface",
+           "splat_scan", "surface_normals", "constrained_directions"]
 
 
 @dataclass(frozen=True)
@@ -213,28 +222,6 @@ def constrained_directions(field: np.ndarray, res: float, px: np.ndarray, py: np
     return np.ascontiguousarray(V[:, keep])
 
 
-@numba.njit(cache=True, nogil=True)
-def surface_normals(px: np.ndarray, py: np.ndarray, joined: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals of a scan's hits (robot frame), from the chord between each hit's two
-    neighbours on its surface (one neighbour at a run's end; a lone hit: towards the laser)."""
-    n = px.shape[0]
-    nx = np.empty(n)
-    ny = np.empty(n)
-    for i in range(n):
-        a = i - 1 if i > 0 else n - 1
-        b = i + 1 if i + 1 < n else 0
-        ax, ay = (px[a], py[a]) if n > 1 and joined[a] else (px[i], py[i])
-        bx, by = (px[b], py[b]) if n > 1 and joined[i] else (px[i], py[i])
-        tx, ty = bx - ax, by - ay
-        t = math.hypot(tx, ty)
-        if t == 0.0:
-            t = math.hypot(px[i], py[i])
-            nx[i], ny[i] = (px[i] / t, py[i] / t) if t > 0 else (1.0, 0.0)
-        else:
-            nx[i], ny[i] = -ty / t, tx / t
-    return nx, ny
-
-
 class ScanMatcher:
     """Pose estimates ``float64[R, 3]`` of R robots, each with its own likelihood fields over a
     ``size × size`` m arena and a margin around it (the walls stand on its edges)."""
@@ -292,59 +279,6 @@ class ScanMatcher:
         splat_scan(self.coarse[k], c.coarse_resolution, c.coarse_sigma, xs, ys, joined)
 
 
-@numba.njit(cache=True, nogil=True)
-def scan_surface(ranges: np.ndarray, angles: np.ndarray, mount_x: float, range_min: float,
-                 pose: np.ndarray, others: np.ndarray, other_radius: float, max_gap: float, trim: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A scan's hit points in the robot frame (laser ``mount_x`` ahead of the base): finite
-    ranges >= ``range_min`` not ending within ``other_radius`` of another robot (``others[M, 2]``,
-    world frame, seen from ``pose``; the mapper drops those too). Returns ``(px, py, joined,
-    inner)``: ``joined[i]``, hit i and the next (cyclically) come from neighbouring beams within
-    ``max_gap`` of each other, so a surface runs between them; ``inner[i]``, hit i lies at least
-    ``trim`` places from either end of its run of joined hits. A run's ends are where a surface
-    leaves the laser's range or goes behind something: the part that the last step brought into
-    view lies there, beyond the mapped surface, and would pull a moving estimate back (it would
-    stick along walls), so matches use the inner hits only."""
-    B = ranges.shape[0]
-    px = np.empty(B)
-    py = np.empty(B)
-    beam = np.empty(B, dtype=np.int64)
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    n = 0
-    r2 = other_radius * other_radius
-    for b in range(B):
-        r = ranges[b]
-        if not (math.isfinite(r) and r >= range_min):
-            continue
-        x = mount_x + r * math.cos(angles[b])
-        y = r * math.sin(angles[b])
-        wx, wy = pose[0] + c * x - s * y, pose[1] + s * x + c * y
-        near = False
-        for m in range(others.shape[0]):
-            dx, dy = wx - others[m, 0], wy - others[m, 1]
-            if dx * dx + dy * dy < r2:
-                near = True
-        if near:
-            continue
-        px[n], py[n], beam[n] = x, y, b
-        n += 1
-    joined = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
-        j = i + 1 if i + 1 < n else 0
-        if n > 1 and (beam[j] - beam[i]) % B == 1 and math.hypot(px[j] - px[i], py[j] - py[i]) <= max_gap:
-            joined[i] = True
-    inner = np.zeros(n, dtype=np.bool_)
-    i = 0
-    while i < n:  # runs, the last one not wrapped round
-        k = i
-        while k < n - 1 and joined[k]:
-            k += 1
-        for m in range(i + trim, k - trim + 1):
-            inner[m] = True
-        i = k + 1
-    return px[:n], py[:n], joined, inner
-
-
 class Localizer:
     """The environment's side of scan matching for R robots: estimates moved by odometry
     increments every tick, corrected at each scan of a robot that moved since its last one, and
@@ -399,29 +333,3 @@ class Localizer:
             px, py, joined, _ = self._surface(k, scans[k])
             c, s = math.cos(p[2]), math.sin(p[2])
             self.matcher.add_hits(k, p[0] + c * px - s * py, p[1] + s * px + c * py, joined)
-
-
-class PoseErrors:
-    """Squared pose errors of R robots' estimates and of their dead reckoning, summed over the
-    samples taken (one per scan): RMS position (m) and heading (deg) per robot."""
-
-    def __init__(self, n_robots: int) -> None:
-        self.sums = np.zeros((2, 2, n_robots))  # [estimate | dead reckoning, position | heading]
-        self.count = 0
-
-    def reset(self) -> None:
-        self.sums[:] = 0.0
-        self.count = 0
-
-    def add(self, truth: np.ndarray, estimate: np.ndarray, dead_reckoning: np.ndarray) -> None:
-        for i, p in enumerate((estimate, dead_reckoning)):
-            d = p - truth
-            self.sums[i, 0] += d[:, 0] ** 2 + d[:, 1] ** 2
-            self.sums[i, 1] += ((d[:, 2] + math.pi) % (2 * math.pi) - math.pi) ** 2
-        self.count += 1
-
-    def rms(self) -> np.ndarray:
-        """``[2, 2, R]``: RMS of [estimate | dead reckoning] x [position m | heading deg]."""
-        out = np.sqrt(self.sums / max(self.count, 1))
-        out[:, 1] = np.degrees(out[:, 1])
-        return out
