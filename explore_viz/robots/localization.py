@@ -15,8 +15,11 @@ kept at 2.5 cm, finer than the 0.1 m occupancy grid, so that the grid's cells do
 pose. Registration is Gauss-Newton on the field (bilinear interpolation, as Hector SLAM does),
 coarse (σ 0.15 m on a 0.1 m field, a basin of some 0.4 m) then fine (σ 5 cm), with a weak prior
 towards the odometry so that directions the scan cannot see (a corridor's axis) stay at odometry.
-A scan with too few beams near mapped surfaces (a featureless room) leaves the odometry as it is.
-KISS-ICP and small_gicp were not measured against it (docs/localization.md, Measured).
+A scan with too few beams near mapped surfaces (a featureless room) leaves the odometry as it is,
+and a match's correction is kept only along the pose directions the scan's surfaces constrain
+(:func:`constrained_directions`): along a lone wall's axis the estimate stays at odometry.
+KISS-ICP and small_gicp were measured against it on recorded scans (docs/localization.md,
+Measured): as accurate over short replays but 25-140x slower per scan.
 """
 
 from __future__ import annotations
@@ -26,6 +29,12 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+
+from explore_viz.robots.pose_errors import PoseErrors
+from explore_viz.robots.scan_surface import scan_surface, surface_normals
+
+__all__ = ["Localizer", "PoseErrors", "ScanMatchConfig", "ScanMatcher", "match_scan", "scan_surface",
+           "splat_scan", "surface_normals", "constrained_directions"]
 
 
 @dataclass(frozen=True)
@@ -39,6 +48,8 @@ class ScanMatchConfig:
     max_gap: float = 0.3  # m: neighbouring hits closer than this are taken to lie on one surface
     trim: int = 3  # hits at either end of a surface that a match leaves out (see scan_surface)
     prior: float = 50.0  # pull towards odometry, per m² / rad² (a beam on a fine-field slope weighs ~150)
+    # points' worth of surface a direction needs to be corrected (else: it stays at odometry)
+    min_information: float = 10.0
 
     def __post_init__(self) -> None:
         if min(self.fine_resolution, self.fine_sigma, self.coarse_resolution, self.coarse_sigma) <= 0:
@@ -110,9 +121,10 @@ def _sample(field: np.ndarray, res: float, x: float, y: float) -> tuple[float, f
 
 @numba.njit(cache=True, nogil=True)
 def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, pose: np.ndarray,
-                  prior_pose: np.ndarray, prior: float, iterations: int) -> int:
+                  prior_pose: np.ndarray, prior: float, iterations: int, basis: np.ndarray) -> int:
     """Refine ``pose`` (in place) to maximize the field under the points ``(px, py)`` (robot
-    frame); returns how many points lay on the field's support at the end."""
+    frame), moving only within the span of ``basis``'s columns (``float[3, m]``); returns how
+    many points lay on the field's support at the end."""
     n_on = 0
     for _ in range(iterations):
         c = math.cos(pose[2])
@@ -151,7 +163,7 @@ def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray,
         H[1, 0] = H[0, 1]
         H[2, 0] = H[0, 2]
         H[2, 1] = H[1, 2]
-        step = np.linalg.solve(H, g)
+        step = basis @ np.linalg.solve(basis.T @ H @ basis, basis.T @ g)
         pose[0] += step[0]
         pose[1] += step[1]
         pose[2] += step[2]
@@ -162,21 +174,52 @@ def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray,
 
 @numba.njit(cache=True, nogil=True)
 def match_scan(coarse: np.ndarray, coarse_res: float, fine: np.ndarray, fine_res: float,
-               px: np.ndarray, py: np.ndarray, pose: np.ndarray, prior: float, iterations: int,
-               min_points: int) -> bool:
-    """Register the points (robot frame) against the two fields, starting from ``pose`` (the
-    odometry prediction), coarse then fine; ``pose`` becomes the match, or stays where it was
-    when too few points lie near mapped surfaces. True when matched."""
+               px: np.ndarray, py: np.ndarray, nx: np.ndarray, ny: np.ndarray, pose: np.ndarray,
+               prior: float, iterations: int, min_points: int, min_information: float) -> bool:
+    """Register the points (robot frame; ``(nx, ny)`` their surface normals) against the two
+    fields, starting from ``pose`` (the odometry prediction), coarse then fine; ``pose`` becomes
+    the match, or stays where it was when too few points lie near mapped surfaces. True when
+    matched. The correction is kept only along the directions the matched points constrain:
+    their point-to-line information ``Σ J Jᵀ``, ``J = (n, p × n)``, counts how many points'
+    worth of surface face each eigen-direction; one below ``min_information`` (a wall's axis, a
+    wall's end just come into view) stays at the odometry (degeneracy-aware solution remapping,
+    Zhang et al., ICRA 2016). Without it a long wall's mapped end pulls a moving estimate back."""
     guess = pose.copy()
     trial = pose.copy()
-    _gauss_newton(coarse, coarse_res, px, py, trial, guess, prior, max(iterations // 2, 1))
-    n_on = _gauss_newton(fine, fine_res, px, py, trial, guess, prior, iterations)
+    every = np.eye(3)
+    _gauss_newton(coarse, coarse_res, px, py, trial, guess, prior, max(iterations // 2, 1), every)
+    n_on = _gauss_newton(fine, fine_res, px, py, trial, guess, prior, iterations, every)
     if n_on < min_points:
         return False
-    pose[0] = trial[0]
-    pose[1] = trial[1]
-    pose[2] = (trial[2] + math.pi) % (2 * math.pi) - math.pi
+    basis = constrained_directions(fine, fine_res, px, py, nx, ny, trial, min_information)
+    delta = trial - guess
+    delta[2] = (delta[2] + math.pi) % (2 * math.pi) - math.pi
+    kept = basis @ (basis.T @ delta)  # the correction's part along the constrained directions
+    pose[0] = guess[0] + kept[0]
+    pose[1] = guess[1] + kept[1]
+    pose[2] = (guess[2] + kept[2] + math.pi) % (2 * math.pi) - math.pi
     return True
+
+
+@numba.njit(cache=True, nogil=True)
+def constrained_directions(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, nx: np.ndarray,
+                           ny: np.ndarray, pose: np.ndarray, min_information: float) -> np.ndarray:
+    """``float[3, m]``: the pose directions (x, y, θ) that the points near mapped surfaces
+    (``field`` > 0.1 at ``pose``) constrain: eigenvectors of their point-to-line information
+    ``Σ J Jᵀ``, ``J = (n, p × n)`` with ``n`` the surface normal, of eigenvalue at least
+    ``min_information`` (points' worth of surface facing that way)."""
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    info = np.zeros((3, 3))
+    for i in range(px.shape[0]):
+        v, _, _ = _sample(field, res, pose[0] + c * px[i] - s * py[i], pose[1] + s * px[i] + c * py[i])
+        if v <= 0.1:
+            continue
+        j = np.array([c * nx[i] - s * ny[i], s * nx[i] + c * ny[i], px[i] * ny[i] - py[i] * nx[i]])
+        info += np.outer(j, j)
+    lam, V = np.linalg.eigh(info)
+    keep = lam >= min_information
+    return np.ascontiguousarray(V[:, keep])
 
 
 class ScanMatcher:
@@ -211,14 +254,15 @@ class ScanMatcher:
         p[:, 1] += np.where(moved, ds * np.sin(mid), 0.0)
         p[:, 2] = (p[:, 2] + np.where(moved, dth, 0.0) + math.pi) % (2 * math.pi) - math.pi
 
-    def correct(self, which: np.ndarray, points: list[tuple[np.ndarray, np.ndarray]]) -> None:
-        """Register robot ``which[i]``'s scan points (robot frame, ``points[i] = (px, py)``)."""
+    def correct(self, which: np.ndarray, points: list[tuple[np.ndarray, ...]]) -> None:
+        """Register robot ``which[i]``'s scan points (robot frame, ``points[i] = (px, py, nx,
+        ny)``: positions and surface normals)."""
         c = self.config
-        for k, (px, py) in zip(which.tolist(), points):
+        for k, (px, py, nx, ny) in zip(which.tolist(), points):
             pose = self.poses[k].copy()
             pose[:2] += self.MARGIN  # field coordinates
             ok = match_scan(self.coarse[k], c.coarse_resolution, self.fine[k], c.fine_resolution,
-                            px, py, pose, c.prior, c.iterations, c.min_points)
+                            px, py, nx, ny, pose, c.prior, c.iterations, c.min_points, c.min_information)
             if ok:
                 pose[:2] -= self.MARGIN
                 self.poses[k] = pose
@@ -233,59 +277,6 @@ class ScanMatcher:
         xs, ys = xs + self.MARGIN, ys + self.MARGIN
         splat_scan(self.fine[k], c.fine_resolution, c.fine_sigma, xs, ys, joined)
         splat_scan(self.coarse[k], c.coarse_resolution, c.coarse_sigma, xs, ys, joined)
-
-
-@numba.njit(cache=True, nogil=True)
-def scan_surface(ranges: np.ndarray, angles: np.ndarray, mount_x: float, range_min: float,
-                 pose: np.ndarray, others: np.ndarray, other_radius: float, max_gap: float, trim: int
-                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """A scan's hit points in the robot frame (laser ``mount_x`` ahead of the base): finite
-    ranges >= ``range_min`` not ending within ``other_radius`` of another robot (``others[M, 2]``,
-    world frame, seen from ``pose``; the mapper drops those too). Returns ``(px, py, joined,
-    inner)``: ``joined[i]``, hit i and the next (cyclically) come from neighbouring beams within
-    ``max_gap`` of each other, so a surface runs between them; ``inner[i]``, hit i lies at least
-    ``trim`` places from either end of its run of joined hits. A run's ends are where a surface
-    leaves the laser's range or goes behind something: the part that the last step brought into
-    view lies there, beyond the mapped surface, and would pull a moving estimate back (it would
-    stick along walls), so matches use the inner hits only."""
-    B = ranges.shape[0]
-    px = np.empty(B)
-    py = np.empty(B)
-    beam = np.empty(B, dtype=np.int64)
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    n = 0
-    r2 = other_radius * other_radius
-    for b in range(B):
-        r = ranges[b]
-        if not (math.isfinite(r) and r >= range_min):
-            continue
-        x = mount_x + r * math.cos(angles[b])
-        y = r * math.sin(angles[b])
-        wx, wy = pose[0] + c * x - s * y, pose[1] + s * x + c * y
-        near = False
-        for m in range(others.shape[0]):
-            dx, dy = wx - others[m, 0], wy - others[m, 1]
-            if dx * dx + dy * dy < r2:
-                near = True
-        if near:
-            continue
-        px[n], py[n], beam[n] = x, y, b
-        n += 1
-    joined = np.zeros(n, dtype=np.bool_)
-    for i in range(n):
-        j = i + 1 if i + 1 < n else 0
-        if n > 1 and (beam[j] - beam[i]) % B == 1 and math.hypot(px[j] - px[i], py[j] - py[i]) <= max_gap:
-            joined[i] = True
-    inner = np.zeros(n, dtype=np.bool_)
-    i = 0
-    while i < n:  # runs, the last one not wrapped round
-        k = i
-        while k < n - 1 and joined[k]:
-            k += 1
-        for m in range(i + trim, k - trim + 1):
-            inner[m] = True
-        i = k + 1
-    return px[:n], py[:n], joined, inner
 
 
 class Localizer:
@@ -328,8 +319,9 @@ class Localizer:
             return
         pts = []
         for k in which.tolist():
-            px, py, _, inner = self._surface(k, scans[k])
-            pts.append((px[inner], py[inner]))
+            px, py, joined, inner = self._surface(k, scans[k])
+            nx, ny = surface_normals(px, py, joined)
+            pts.append((px[inner], py[inner], nx[inner], ny[inner]))
         self.matcher.correct(which, pts)
         self.moved[which] = False
 
@@ -341,29 +333,3 @@ class Localizer:
             px, py, joined, _ = self._surface(k, scans[k])
             c, s = math.cos(p[2]), math.sin(p[2])
             self.matcher.add_hits(k, p[0] + c * px - s * py, p[1] + s * px + c * py, joined)
-
-
-class PoseErrors:
-    """Squared pose errors of R robots' estimates and of their dead reckoning, summed over the
-    samples taken (one per scan): RMS position (m) and heading (deg) per robot."""
-
-    def __init__(self, n_robots: int) -> None:
-        self.sums = np.zeros((2, 2, n_robots))  # [estimate | dead reckoning, position | heading]
-        self.count = 0
-
-    def reset(self) -> None:
-        self.sums[:] = 0.0
-        self.count = 0
-
-    def add(self, truth: np.ndarray, estimate: np.ndarray, dead_reckoning: np.ndarray) -> None:
-        for i, p in enumerate((estimate, dead_reckoning)):
-            d = p - truth
-            self.sums[i, 0] += d[:, 0] ** 2 + d[:, 1] ** 2
-            self.sums[i, 1] += ((d[:, 2] + math.pi) % (2 * math.pi) - math.pi) ** 2
-        self.count += 1
-
-    def rms(self) -> np.ndarray:
-        """``[2, 2, R]``: RMS of [estimate | dead reckoning] x [position m | heading deg]."""
-        out = np.sqrt(self.sums / max(self.count, 1))
-        out[:, 1] = np.degrees(out[:, 1])
-        return out
