@@ -71,7 +71,7 @@ def live_app(arena_file: Path, tmp: Path, timeout_ms: float) -> Iterator[Live]:
     from explore_viz.app.session import Session
 
     session = Session(policy="manual", seed=0)
-    session.load_arena_file(arena_file)
+    session.editor.load_arena_file(arena_file)
     app = App(session, port=0)
     pw = sync_playwright().start()
     browser = launch_chromium(pw)

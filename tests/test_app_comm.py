@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from explore_viz.app.panels import comm_from_tab
 from explore_viz.app.scene_run import DASHES, dashed_segments
 from explore_viz.app.session import Session
 from explore_viz.errors import UserError
@@ -38,7 +39,7 @@ def write_arena(path: Path) -> Path:
 @pytest.fixture
 def session(tmp_path: Path) -> Session:
     s = Session(policy="manual", seed=0)
-    s.load_arena_file(write_arena(tmp_path / "ring.json"))
+    s.editor.load_arena_file(write_arena(tmp_path / "ring.json"))
     return s
 
 
@@ -61,7 +62,7 @@ def test_knobs_restart_at_step_0_on_the_same_arena(session: Session) -> None:
     assert (c.comm_loss, c.comm_latency, c.comm_bandwidth) == (0.5, 3, 100)
     snap = session.snapshot()
     assert snap.step == 0 and np.array_equal(snap.arena, arena) and snap.starts == STARTS
-    assert (snap.comm_loss, snap.comm_latency, snap.comm_bandwidth) == (0.5, 3, 100)
+    assert (snap.config.comm_loss, snap.config.comm_latency, snap.config.comm_bandwidth) == (0.5, 3, 100)
     session.set_comm(latency=0)  # None keeps the others
     c = session.env.config
     assert (c.comm_loss, c.comm_latency, c.comm_bandwidth) == (0.5, 0, 100)
@@ -80,7 +81,7 @@ def test_a_bad_knob_is_refused_and_nothing_changes(session: Session, kw: dict) -
 
 def test_loss_1_counts_lost_links_and_draws_them_dashed(app) -> None:
     s = app.session
-    app.set_comm(None, loss=1.0)
+    app.act(None, app.session.set_comm, 1.0)  # loss
     assert s.all_communicate_now()
     snap = s.snapshot()
     # Every link in range fails: the pairs (0, 1) and (2, 3); nothing merges.
@@ -98,7 +99,7 @@ def test_loss_1_counts_lost_links_and_draws_them_dashed(app) -> None:
 
 def test_latency_3_puts_messages_in_flight(app) -> None:
     s = app.session
-    app.set_comm(None, latency=3)
+    app.act(None, app.session.set_comm, None, 3)  # latency
     assert s.all_communicate_now()  # both networks exchange: one message to each agent
     snap = s.snapshot()
     assert snap.in_flight.tolist() == [1, 1, 1, 1] and snap.late_sent == 4
@@ -127,7 +128,7 @@ def test_knobs_at_0_add_no_nodes_and_no_readout(app) -> None:
 def test_a_bad_knob_from_a_tab_is_told(app, monkeypatch) -> None:
     said: list[tuple[str, str]] = []
     monkeypatch.setattr(app, "notify", lambda client, title, body, color="red": said.append((title, body)))
-    app.set_comm(None, loss=1.5)
+    app.act(None, comm_from_tab, app.session, 1.5, None, None)  # loss, as a tab sent it
     assert said == [("Not possible", "comm loss must be a number 0..1, got 1.5")]
     assert app.session.config.comm_loss == 0.0
 
@@ -141,7 +142,7 @@ def test_each_run_line_counts_lost_links(session: Session) -> None:
     from explore_viz.app.panels_lab import run_line
 
     session.set_comm(loss=1.0)
-    session.fork()
+    session.runs.fork()
     session.all_communicate_now()
     for i, run in enumerate(session.snapshot().runs):
         assert "lost links 2 · late 0" in run_line(i, run)

@@ -22,7 +22,7 @@ def _state(snap) -> tuple:
 
 def test_compare_runs_two_policies_in_lockstep_on_the_same_layout() -> None:
     s = Session(policy="random", seed=3, grid_size=20)
-    s.compare(["random", "frontier"])
+    s.runs.compare(["random", "frontier"])
     snap = s.snapshot()
     assert [r.run_name for r in snap.runs] == ["random", "frontier"]
     assert [r.policy for r in snap.runs] == ["random", "frontier"]
@@ -37,7 +37,7 @@ def test_compare_runs_two_policies_in_lockstep_on_the_same_layout() -> None:
     assert a.positions.tolist() != b.positions.tolist()
     s.reset()  # applies to every run
     assert [r.step for r in s.snapshot().runs] == [0, 0]
-    s.single_run()
+    s.runs.single_run()
     assert s.snapshot().others == []
 
 
@@ -45,7 +45,7 @@ def test_compare_replays_the_same_run_as_a_plain_session() -> None:
     """Run 1 of a compare steps exactly as a session of that policy alone would."""
     alone = Session(policy="frontier", seed=5, grid_size=20)
     s = Session(policy="random", seed=5, grid_size=20)
-    s.compare(["random", "frontier"])
+    s.runs.compare(["random", "frontier"])
     for _ in range(8):
         alone.step()
         s.step()
@@ -56,8 +56,8 @@ def test_fork_copies_the_exact_state_and_steps_identically() -> None:
     s = Session(policy="random", seed=1, grid_size=20)
     for _ in range(7):
         s.step()
-    k = s.fork()
-    assert k == 1 and s.selected == 1
+    k = s.runs.fork()
+    assert k == 1 and s.runs.selected == 1
     orig, fork = s.snapshot().runs
     assert fork.run_name == "random fork@7"
     assert _state(fork) == _state(orig)  # the fork's first state is the original's at step 7
@@ -73,12 +73,12 @@ def test_fork_with_another_policy_starts_from_the_same_state() -> None:
     s = Session(policy="random", seed=2, grid_size=20)
     for _ in range(4):
         s.step()
-    s.fork(policy="manual")
+    s.runs.fork(policy="manual")
     orig, fork = s.snapshot().runs
     assert _state(fork) == _state(orig) and fork.policy == "manual"
     at_fork = fork.positions.tolist()
     for a in s.agents:
-        s.set_manual_action(a, STAY)
+        s.steering.set_manual_action(a, STAY)
     s.step()
     orig, fork = s.snapshot().runs
     assert fork.step == orig.step == 5
@@ -87,9 +87,9 @@ def test_fork_with_another_policy_starts_from_the_same_state() -> None:
 
 def test_force_comm_acts_on_the_selected_run_only() -> None:
     s = Session(policy="manual", seed=0, grid_size=20)
-    s.fork()
-    s.select_run(1)
-    s.force_comm("agent_0")
+    s.runs.fork()
+    s.runs.select(1)
+    s.steering.force_comm("agent_0")
     s.step()
     orig, fork = s.snapshot().runs
     assert fork.last_actions[0] == "comm" and orig.last_actions[0] != "comm"
@@ -106,18 +106,18 @@ def test_bad_policy_in_compare_changes_nothing(tmp_path: Path) -> None:
     s.step()
     before = _state(s.snapshot())
     with pytest.raises(UserError, match="30x30 grid"):
-        s.compare(["random", str(other)])
+        s.runs.compare(["random", str(other)])
     with pytest.raises(UserError, match="2 to 4"):
-        s.compare(["random"])
+        s.runs.compare(["random"])
     assert len(s.runs) == 1 and _state(s.snapshot()) == before
 
 
 def test_fork_limits() -> None:
     s = Session(policy="random", seed=0, grid_size=20)
     for _ in range(3):
-        s.fork()
+        s.runs.fork()
     with pytest.raises(UserError, match="at most 4"):
-        s.fork()
+        s.runs.fork()
     assert len(s.runs) == 4
 
 
@@ -132,13 +132,13 @@ def _ring_with_block(tmp_path: Path) -> Session:
     path.write_text(json.dumps({"name": "block", "cell_size": 0.5, "rows": rows,
                                 "starts": [[1, 1], [1, 3], [15, 15], [15, 17]]}))
     s = Session(policy="manual", seed=0, grid_size=20)
-    s.load_arena_file(path)
+    s.editor.load_arena_file(path)
     return s
 
 
 def test_a_block_moves_as_one(tmp_path: Path) -> None:
     s = _ring_with_block(tmp_path)
-    s.move_block(9, 10, 3, -2)  # grabbed at its corner cell, 3 up, 2 left
+    s.editor.move_block(9, 10, 3, -2)  # grabbed at its corner cell, 3 up, 2 left
     expect = np.zeros((20, 20), np.uint8)
     expect[0, :] = expect[-1, :] = expect[:, 0] = expect[:, -1] = 1
     expect[11:13, 6:9] = 1
@@ -151,11 +151,11 @@ def test_a_block_onto_a_start_or_splitting_space_is_refused(tmp_path: Path) -> N
     s = _ring_with_block(tmp_path)
     before, edits = s.env.arena.copy(), s.edits
     with pytest.raises(EditRefused, match="agent_2's start \\(15, 15\\) would be on an obstacle"):
-        s.move_block(8, 8, 6, 6)
+        s.editor.move_block(8, 8, 6, 6)
     with pytest.raises(EditRefused, match="leave the 20x20 arena"):
-        s.move_block(8, 8, 0, 12)
+        s.editor.move_block(8, 8, 0, 12)
     with pytest.raises(EditRefused, match="not an obstacle"):
-        s.move_block(5, 5, 1, 1)
+        s.editor.move_block(5, 5, 1, 1)
     assert np.array_equal(s.env.arena, before) and s.edits == edits
 
 
@@ -166,14 +166,14 @@ def test_paint_and_erase_along_a_path(tmp_path: Path) -> None:
     s = _ring_with_block(tmp_path)
     path = cells_between((4, 4), (4, 7))
     assert path == [(4, 4), (4, 5), (4, 6), (4, 7)]
-    s.paint_cells(path, 1)
+    s.editor.paint_cells(path, 1)
     assert s.env.arena[4, 4:8].tolist() == [1, 1, 1, 1]
-    s.paint_cells(cells_between((8, 8), (9, 10)), 0)  # (8,8) (8,9)/(9,9) (9,10) erased
+    s.editor.paint_cells(cells_between((8, 8), (9, 10)), 0)  # (8,8) (8,9)/(9,9) (9,10) erased
     assert s.env.arena[8, 8] == 0 and s.env.arena[9, 10] == 0
     before = s.env.arena.copy()
     wall = cells_between((1, 5), (18, 5))  # a full wall splits the free space
     with pytest.raises(EditRefused, match="split"):
-        s.paint_cells(wall, 1)
+        s.editor.paint_cells(wall, 1)
     assert np.array_equal(s.env.arena, before)
 
 
@@ -193,9 +193,9 @@ def app():
 
 
 def test_compare_in_the_app_shows_a_line_a_curve_and_an_arena_per_run(app) -> None:
-    app.compare(None, ["random", "frontier"])
-    app.step(None)
-    app.step(None)
+    app.act(None, app.session.runs.compare, ["random", "frontier"])
+    app.act(None, app.session.step_once)
+    app.act(None, app.session.step_once)
     assert len(app.view.layers) == 2 and app.view.layers[1].prefix == "/runs/run_1"
     html = app.panels.runs_readout.content
     assert html.count("data-run=") == 2 and "<b>frontier</b> · step 2" in html
@@ -203,18 +203,18 @@ def test_compare_in_the_app_shows_a_line_a_curve_and_an_arena_per_run(app) -> No
     steps, cov0, cov1 = app.panels.cov_plot.data
     assert steps.tolist() == [0, 1, 2] and len(cov0) == len(cov1) == 3
     assert app.panels.lab.maps_of.options == ("random", "frontier")
-    app.single_run(None)
+    app.act(None, app.session.runs.single_run)
     assert len(app.view.layers) == 1 and app.panels.runs_readout.content == ""
     assert [s["label"] for s in app.panels.cov_plot.series][:2] == ["step", "team"]
 
 
 def test_fork_in_the_app_selects_the_fork_for_the_agent_folders(app) -> None:
     for _ in range(3):
-        app.step(None)
-    app.fork(None, None)
-    assert app.session.selected == 1 and app.panels.lab.maps_of.value == "random fork@3"
-    app.select_run(None, 0)
-    assert app.session.selected == 0
+        app.act(None, app.session.step_once)
+    app.act(None, app.session.runs.fork, None, None)
+    assert app.session.runs.selected == 1 and app.panels.lab.maps_of.value == "random fork@3"
+    app.act(None, app.session.runs.select, 0)
+    assert app.session.runs.selected == 0
 
 
 def _policy_copy(tmp_path: Path, updates: int) -> Path:
@@ -235,11 +235,11 @@ def _policy_copy(tmp_path: Path, updates: int) -> Path:
 
 def test_watch_reloads_the_policy_at_a_new_checkpoint(app, tmp_path: Path) -> None:
     folder = _policy_copy(tmp_path, updates=40)
-    app.watch(None, str(folder))
+    app.act(None, app.panels.lab.start_watch, str(folder))
     assert app.session.policy_spec == str(folder) and app.told[-1][0] == "Watching"
     assert app.panels.lab.train_plot.data[1].tolist() == [0.5, 0.6]
-    app.step(None)
-    app.watcher.next_poll = 0.0
+    app.act(None, app.session.step_once)
+    app.watching.current.next_poll = 0.0
     app.poll_watch()  # nothing new
     assert app.session.snapshot().step == 1
     meta = json.loads((folder / "policy.json").read_text())
@@ -247,24 +247,24 @@ def test_watch_reloads_the_policy_at_a_new_checkpoint(app, tmp_path: Path) -> No
     (folder / "policy.json").write_text(json.dumps(meta))
     with open(folder / "train.csv", "a") as f:
         f.write("3,0.7\n")
-    app.watcher.next_poll = 0.0
+    app.watching.current.next_poll = 0.0
     app.poll_watch()
     assert app.told[-1] == ("Policy updated", "run: update 41 loaded; the episode restarted on the same arena")
-    assert app.session.snapshot().step == 0 and app.watcher.loaded == ("updates", 41)
+    assert app.session.snapshot().step == 0 and app.watching.current.loaded == ("updates", 41)
     assert app.panels.lab.train_plot.data[1].tolist() == [0.5, 0.6, 0.7]
 
 
 def test_watch_tolerates_a_folder_mid_write(app, tmp_path: Path) -> None:
     folder = _policy_copy(tmp_path, updates=40)
-    app.watch(None, str(folder))
-    app.step(None)
+    app.act(None, app.panels.lab.start_watch, str(folder))
+    app.act(None, app.session.step_once)
     meta = json.loads((folder / "policy.json").read_text())
     meta["training"]["updates"] = 41
     (folder / "policy.json").write_text(json.dumps(meta))
     (folder / "agent_2.safetensors").write_bytes(b"half")  # caught mid-write
-    app.watcher.next_poll = 0.0
+    app.watching.current.next_poll = 0.0
     app.poll_watch()
-    assert app.session.snapshot().step == 1 and app.watcher.loaded == ("updates", 40)
+    assert app.session.snapshot().step == 1 and app.watching.current.loaded == ("updates", 40)
 
 
 @pytest.mark.parametrize("which", ["missing", "empty"])
@@ -272,17 +272,17 @@ def test_watch_a_bad_folder_is_one_notification(app, tmp_path: Path, which: str)
     folder = tmp_path / "nothing"
     if which == "empty":
         folder.mkdir()
-    app.step(None)
+    app.act(None, app.session.step_once)
     app.told.clear()
-    app.watch(None, str(folder))
+    app.act(None, app.panels.lab.start_watch, str(folder))
     assert len(app.told) == 1 and str(folder) in app.told[0][1]
-    assert app.watcher is None and app.session.policy_spec == "random" and app.session.snapshot().step == 1
+    assert app.watching.current is None and app.session.policy_spec == "random" and app.session.snapshot().step == 1
 
 
 def test_compare_with_a_policy_for_another_grid_is_one_notification(app) -> None:
-    app.step(None)
+    app.act(None, app.session.step_once)
     app.told.clear()
-    app.compare(None, ["random", str(ROOT / "policies" / "case4")])  # trained on 50x50, the app runs 20x20
+    app.act(None, app.session.runs.compare, ["random", str(ROOT / "policies" / "case4")])  # trained on 50x50, the app runs 20x20
     assert len(app.told) == 1 and "50x50 grid" in app.told[0][1]
     assert len(app.session.runs) == 1 and app.session.snapshot().step == 1
 
@@ -291,7 +291,7 @@ def test_a_run_that_finishes_waits_while_the_others_go_on() -> None:
     from explore_viz.app.panels_lab import runs_html
 
     s = Session(policy="frontier", seed=4, grid_size=12)
-    s.compare(["frontier", "random"])
+    s.runs.compare(["frontier", "random"])
     while not s.done:
         s.step()
     first, second = s.snapshot().runs
@@ -321,20 +321,20 @@ def test_compare_session_records_every_run_under_runs_name(tmp_path: Path, to_fi
     from explore_viz.record.readback import read_recording
 
     s = Session(policy="random", seed=3, grid_size=20)
-    s.compare(["random", "frontier"])
+    s.runs.compare(["random", "frontier"])
     out = tmp_path / "cmp.rrd"
-    s.start_recording(str(out) if to_file else None)
+    s.recording.start(str(out) if to_file else None)
     for _ in range(3):
         assert s.step()
-    s.fork(0)
+    s.runs.fork(0)
     for _ in range(2):
         assert s.step()
     snap = s.snapshot()
-    s.stop_recording()
+    s.recording.stop()
     if to_file:
         assert sorted(p.name for p in tmp_path.iterdir()) == ["cmp.rrd"]  # the runs' files merged
     else:
-        out.write_bytes(s.recording_bytes())
+        out.write_bytes(s.recording.rrd_bytes())
     data = read_recording(out)
     assert not any(p.startswith(("/arena", "/agents", "/metrics", "/events")) for p in data)
     names = {"random": "random", "frontier": "frontier"}

@@ -42,18 +42,18 @@ def lab_map(folder: Path, n: int = 12) -> Path:
 def test_load_a_map_yaml_and_save_one_by_extension(tmp_path: Path) -> None:
     path = lab_map(tmp_path)
     s = Session(policy="frontier", seed=0, grid_size=12)  # serve --arena sizes the session from the map
-    s.load_arena_file(path)
+    s.editor.load_arena_file(path)
     np.testing.assert_array_equal(s.env.arena, load_arena(path).grid)
     assert [tuple(p) for p in s.starts] == [(1, 1), (1, 10), (10, 1), (10, 10)]
-    out = s.save_arena_file(tmp_path / "saved.yaml")
+    out = s.editor.save_arena_file(tmp_path / "saved.yaml")
     assert yaml.safe_load(out.read_text())["image"] == "saved.pgm" and (tmp_path / "saved.pgm").is_file()
     np.testing.assert_array_equal(load_arena(out).grid, s.env.arena)
     with pytest.raises(UserError, match="not Upload"):
-        s.load_arena_bytes("lab.yaml", path.read_bytes())
+        s.editor.load_arena_bytes("lab.yaml", path.read_bytes())
     big = Session(policy="frontier", seed=0)  # 50x50: the 12x12 map does not fit, one line, nothing changes
     before = big.env.arena.copy()
     with pytest.raises(UserError, match="12x12, the app runs 50x50"):
-        big.load_arena_file(path)
+        big.editor.load_arena_file(path)
     np.testing.assert_array_equal(big.env.arena, before)
 
 
@@ -79,7 +79,7 @@ def test_a_failing_user_policy_is_one_message_and_no_run_moves(tmp_path: Path, m
     monkeypatch.setattr(app_policies, "_command_line_code", [])
     app_policies.allow_command_line_code([bad])
     s = Session(policy="frontier", seed=0)
-    s.compare(["frontier", bad])
+    s.runs.compare(["frontier", bad])
     before = [r.env.step_count for r in s.runs]
     with pytest.raises(UserError, match="action 12 for agent_0 is not an integer 0-9") as err:
         s.step()

@@ -47,7 +47,7 @@ def app(tmp_path: Path) -> Iterator:
     from explore_viz.app.server import App
 
     s = Session(policy="manual", seed=0)
-    s.load_arena_file(write_arena(tmp_path / "ring.json", ring_arena(), STARTS))
+    s.editor.load_arena_file(write_arena(tmp_path / "ring.json", ring_arena(), STARTS))
     a = App(s, port=0)
     try:
         yield a
@@ -115,7 +115,7 @@ def test_panel_map_strip_carries_the_three_pngs(app) -> None:
     assert ring is not None and content.count('data-own="agent_1"') == 3
     assert [float(v) for v in ring.groups()] == pytest.approx([2.0, 92.0, 10.0, 10.0])
     before = list(app.panels.map_pngs[1])
-    app.session.set_manual_action("agent_1", 0)  # up: (1, 3) -> (2, 3)
+    app.session.steering.set_manual_action("agent_1", 0)  # up: (1, 3) -> (2, 3)
     app.session.step()
     app.refresh()
     assert app.panels.map_pngs[1][2] != before[2]  # the transmission map follows every move
@@ -133,7 +133,7 @@ def test_map_image_palette() -> None:
 
 def test_blocks_batched_one_instance_per_occupied_cell(app) -> None:
     assert app.view.blocks.batched_positions.shape == (4 * 50 - 4, 3)
-    app.session.toggle_cell(20, 20)
+    app.session.editor.toggle_cell(20, 20)
     app.refresh()
     pos = app.view.blocks.batched_positions
     assert pos.shape == (4 * 50 - 4 + 1, 3)
@@ -142,8 +142,8 @@ def test_blocks_batched_one_instance_per_occupied_cell(app) -> None:
 
 def test_links_and_merge_edges(app) -> None:
     s = app.session
-    s.force_comm("agent_0")
-    s.force_comm("agent_1")
+    s.steering.force_comm("agent_0")
+    s.steering.force_comm("agent_1")
     s.step()
     app.refresh()
     pairs = app.view.pairs
@@ -161,7 +161,7 @@ def test_links_and_merge_edges(app) -> None:
 
 def test_trajectory_and_heading(app) -> None:
     s = app.session
-    s.set_manual_action("agent_0", 0)  # up
+    s.steering.set_manual_action("agent_0", 0)  # up
     for _ in range(3):
         s.step()
     app.refresh()
@@ -175,28 +175,28 @@ def test_refused_edit_notifies_and_keeps_state(app, monkeypatch) -> None:
     s = app.session
     said = _said(app, monkeypatch)
     before = s.env.arena.copy()
-    assert app.act(None, s.toggle_cell, 1, 1, 1) is None  # start cell: refused, no raise
+    assert app.act(None, s.editor.toggle_cell, 1, 1, 1) is None  # start cell: refused, no raise
     assert np.array_equal(s.env.arena, before)
-    app.set_start_text(None, "agent_0", "a, b")
+    app.act(None, app.session.editor.set_start_text, "agent_0", "a, b")
     assert said[-1][0] == "Edit refused" and "two integers" in said[-1][1] and s.starts[0] == (1, 1)
     with pytest.raises(EditRefused):
-        s.set_start("agent_0", 0, 0)
+        s.editor.set_start("agent_0", 0, 0)
 
 
 def test_recording_in_memory_exports_rrd(app) -> None:
-    app.set_recording(None, True)
+    app.act(None, app.session.recording.switch, True)
     for _ in range(3):
-        app.step(None)
-    data = app.session.recording_bytes()
+        app.act(None, app.session.step_once)
+    data = app.session.recording.rrd_bytes()
     assert data[:4] == b"RRF2" and len(data) > 1000
-    app.set_recording(None, False)
-    assert app.session.recording_bytes()[:4] == b"RRF2"  # still exportable after stopping
+    app.act(None, app.session.recording.switch, False)
+    assert app.session.recording.rrd_bytes()[:4] == b"RRF2"  # still exportable after stopping
 
 
 def test_record_to_file(tmp_path: Path) -> None:
     s = Session(policy="random", seed=0)
     out = tmp_path / "run.rrd"
-    s.start_recording(str(out))
+    s.recording.start(str(out))
     for _ in range(4):
         s.step()
     s.close()
@@ -232,7 +232,7 @@ def test_scene_redraws_at_most_scene_hz_while_playing_maps_every_step() -> None:
         assert a.panels.scene_hz.value == 2
         a.session.set_speed(40.0)
         steps0, scenes0, t0 = a.steps_drawn, a.scenes_drawn, time.perf_counter()
-        a.play(None, True)
+        a.act(None, a.session.set_playing, True)
         deadline = time.monotonic() + 60  # wait for progress, not for a time: a slow machine draws fewer steps
         while a.steps_drawn - steps0 < 20 and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -278,23 +278,23 @@ def test_turtlebot_world_boxes(tmp_path: Path) -> None:
     assert snap.robot_poses is not None
     x, y, w, h, yaw = snap.boxes[0]
     with pytest.raises(EditRefused, match="outside"):
-        s.set_box(0, 0.2, 0.2)  # would stick out of the 25 m arena
+        s.editor.set_box(0, 0.2, 0.2)  # would stick out of the 25 m arena
     assert s.snapshot().boxes[0] == (x, y, w, h, yaw)
     sy, sx = s.starts[0]
     with pytest.raises(EditRefused, match="obstacle"):
-        s.add_box((sx + 0.5) * 0.5, (sy + 0.5) * 0.5)  # a box on agent_0's start cell
+        s.editor.add_box((sx + 0.5) * 0.5, (sy + 0.5) * 0.5)  # a box on agent_0's start cell
     n = len(s.world_data.boxes)
     assert s.env.arena[45, 20] == 0 and s.env.arena[8, 20] == 0
-    i = s.add_box(10.0, 22.5)  # 1 m box: covers cell (y 45, x 20)
+    i = s.editor.add_box(10.0, 22.5)  # 1 m box: covers cell (y 45, x 20)
     assert len(s.world_data.boxes) == n + 1 and s.env.arena[45, 20] == 1
-    s.set_box(i, 10.0, 4.0, yaw=0.3)
+    s.editor.set_box(i, 10.0, 4.0, yaw=0.3)
     assert s.env.arena[8, 20] == 1 and s.env.arena[45, 20] == 0
-    s.delete_box(i)
+    s.editor.delete_box(i)
     assert len(s.world_data.boxes) == n
-    out = s.save_arena_file(tmp_path / "world.json")
+    out = s.editor.save_arena_file(tmp_path / "world.json")
     assert '"boxes"' in out.read_text()
     with pytest.raises(UserError):
-        s.toggle_cell(10, 10)
+        s.editor.toggle_cell(10, 10)
     s.step()
     assert s.snapshot().pose_trails[0].shape == (2, 3)
 
@@ -310,11 +310,11 @@ def test_world_dropdown_lists_shipped_worlds(app) -> None:
 
 
 def test_drag_start_snaps_to_cell(app) -> None:
-    app.drag_start(None, "agent_2", 5.3, 7.9)  # metres -> cell (y 15, x 10)
+    app.act(None, app.session.editor.set_start_at, "agent_2", 5.3, 7.9)  # metres -> cell (y 15, x 10)
     assert app.session.starts[2] == (15, 10)
     assert tuple(app.session.env.positions["agent_2"]) == (15, 10)
     assert np.allclose(app.view.start_gizmos[2].position[:2], (5.25, 7.75))  # snapped centre
-    app.drag_start(None, "agent_2", 0.1, 0.1)  # onto the wall: refused, gizmo put back
+    app.act(None, app.session.editor.set_start_at, "agent_2", 0.1, 0.1)  # onto the wall: refused, gizmo put back
     assert app.session.starts[2] == (15, 10)
     assert np.allclose(app.view.start_gizmos[2].position[:2], (5.25, 7.75))
 
@@ -335,10 +335,10 @@ def test_path_segments_merge_runs_and_repeats() -> None:
 def test_choosing_a_trained_policy_says_its_study_case_changed(app, monkeypatch) -> None:
     shipped = str(Path(__file__).resolve().parents[1] / "policies" / "case2")
     said = _said(app, monkeypatch)
-    app.choose_policy(None, shipped)
+    app.act(None, app.session.set_policy, shipped)
     assert app.session.config.study_case == 2 and app.panels.case.value == "2"
     assert said and said[0][0] == "Study case 2" and shipped in said[0][1]
-    app.choose_policy(None, "frontier")  # no case of its own: nothing to say
+    app.act(None, app.session.set_policy, "frontier")  # no case of its own: nothing to say
     assert len(said) == 1 and app.session.config.study_case == 2
 
 
@@ -346,16 +346,16 @@ def test_a_bad_seed_or_speed_from_a_tab_is_told_and_changes_nothing(app, monkeyp
     """#20: seed -5 / speed NaN typed in the browser: a notification, the session as it was, and
     the inputs back to the running values; Step still works."""
     said = _said(app, monkeypatch)
-    app.set_speed(None, 20)
-    app.new_arena(None, -5)
+    app.act(None, app.session.set_speed, 20)
+    app.act(None, app.session.new_random_arena, -5)
     assert said[-1][0] == "Not possible" and "seed" in said[-1][1]
     assert app.session.seed == 0 and app.panels.seed.value == 0
-    app.set_speed(None, float("nan"))
+    app.act(None, app.session.set_speed, float("nan"))
     assert said[-1][0] == "Not possible" and "speed" in said[-1][1]
     assert app.session.speed == 20.0 and app.panels.speed.value == 20
-    app.step(None)
-    app.reset(None)
-    app.new_arena(None)
+    app.act(None, app.session.step_once)
+    app.act(None, app.session.reset)
+    app.act(None, app.session.new_random_arena)
     assert app.session.seed == 1 and len(said) == 2
 
 
@@ -385,19 +385,23 @@ def test_listen_check_names_the_problem() -> None:
 
 
 def test_panels_need_only_their_actions() -> None:
-    """The panel is built on a bare viser server with a stand-in for the app's actions, and
-    reports the view and edit settings it shows as one ViewOptions."""
+    """The panel is built on a bare viser server with the session, a view state and a stand-in
+    for the app's act, and reports the view and edit settings it shows as one ViewOptions."""
     import viser
 
     from explore_viz.app.panels import Panels
     from explore_viz.app.scene import ViewOptions
+    from explore_viz.app.view_state import ViewState
+    from explore_viz.app.watch import Watching
 
     s = Session(policy="manual", seed=0)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         view = ViewOptions(overlay="transmission", overlay_agent=2, brush=3)
-        p = Panels(server.gui, s.snapshot(), actions=object(), worlds=["grid"], policies=["frontier", "random"],
-                   scene_hz=5.0, view=view)
+        state = ViewState(5.0)
+        state.set_options(view, len(s.agents))
+        p = Panels(server.gui, s.snapshot(), lambda client, fn, *args: None, s, state, Watching(s.reload_policy),
+                   worlds=["grid"], policies=["frontier", "random"])
         assert p.view_options() == view and p.scene_hz.value == 5
         assert p.policy.options[0] == "manual"  # the running policy is offered even if not listed
         p.brush.value = 5

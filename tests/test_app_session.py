@@ -39,7 +39,7 @@ def write_arena(path: Path, grid: np.ndarray, starts: list[tuple[int, int]] | No
 @pytest.fixture
 def session(tmp_path: Path) -> Session:
     s = Session(policy="manual", seed=0)
-    s.load_arena_file(write_arena(tmp_path / "ring.json", ring_arena(), [(1, 1), (1, 3), (40, 40), (40, 44)]))
+    s.editor.load_arena_file(write_arena(tmp_path / "ring.json", ring_arena(), [(1, 1), (1, 3), (40, 40), (40, 44)]))
     return s
 
 
@@ -51,27 +51,27 @@ def test_loaded_layout(session: Session) -> None:
 
 
 def test_toggle_cell_and_back(session: Session) -> None:
-    assert session.toggle_cell(10, 10) == 1
+    assert session.editor.toggle_cell(10, 10) == 1
     assert session.env.arena[10, 10] == 1 and session.env.arena.sum() == 4 * N - 4 + 1
     assert session.edits == 2  # the load counted as one edit
-    assert session.toggle_cell(10, 10) == 0
+    assert session.editor.toggle_cell(10, 10) == 0
     assert session.env.arena.sum() == 4 * N - 4
 
 
 def test_brush_sets_square_to_the_clicked_cells_opposite(session: Session) -> None:
-    session.toggle_cell(10, 10, brush=3)
+    session.editor.toggle_cell(10, 10, brush=3)
     assert session.env.arena[9:12, 9:12].sum() == 9
     assert session.env.arena[8, 10] == 0 and session.env.arena[12, 10] == 0
     # Clicking inside the block again clears all nine cells (set to the clicked cell's opposite).
-    session.toggle_cell(10, 10, brush=3)
+    session.editor.toggle_cell(10, 10, brush=3)
     assert session.env.arena[9:12, 9:12].sum() == 0
 
 
 def test_edit_restarts_episode_on_the_new_arena(session: Session) -> None:
-    session.set_manual_action("agent_0", 2)  # right
+    session.steering.set_manual_action("agent_0", 2)  # right
     session.step()
     assert tuple(session.env.positions["agent_0"]) == (1, 2)
-    session.toggle_cell(20, 20)
+    session.editor.toggle_cell(20, 20)
     assert session.snapshot().step == 0
     assert tuple(session.env.positions["agent_0"]) == (1, 1)
 
@@ -79,14 +79,14 @@ def test_edit_restarts_episode_on_the_new_arena(session: Session) -> None:
 def test_refuse_split_keeps_everything(session: Session, tmp_path: Path) -> None:
     g = ring_arena()
     g[1:48, 25] = 1  # wall across the arena, gap only at y=48
-    session.load_arena_file(write_arena(tmp_path / "wall.json", g, [(1, 1), (1, 3), (40, 40), (40, 44)]))
+    session.editor.load_arena_file(write_arena(tmp_path / "wall.json", g, [(1, 1), (1, 3), (40, 40), (40, 44)]))
     assert free_components(session.env.arena) == 1
-    session.set_manual_action("agent_0", 0)  # up
+    session.steering.set_manual_action("agent_0", 0)  # up
     session.step()
     session.step()
     before = session.env.arena.copy()
     with pytest.raises(EditRefused, match="split into 2 disconnected parts"):
-        session.toggle_cell(48, 25)
+        session.editor.toggle_cell(48, 25)
     assert np.array_equal(session.env.arena, before)
     assert session.snapshot().step == 2  # the running episode was not touched
     assert tuple(session.env.positions["agent_0"]) == (3, 1)
@@ -94,22 +94,22 @@ def test_refuse_split_keeps_everything(session: Session, tmp_path: Path) -> None
 
 def test_refuse_obstacle_on_a_start(session: Session) -> None:
     with pytest.raises(EditRefused, match=r"agent_0's start \(1, 1\) would be on an obstacle"):
-        session.toggle_cell(1, 1)
+        session.editor.toggle_cell(1, 1)
     with pytest.raises(EditRefused, match="agent_1's start"):
-        session.toggle_cell(2, 4, brush=3)  # the 3x3 brush covers (1, 3)..(3, 5)
+        session.editor.toggle_cell(2, 4, brush=3)  # the 3x3 brush covers (1, 3)..(3, 5)
     assert session.env.arena[1:4, 3:6].sum() == 0
 
 
 def test_set_start(session: Session) -> None:
-    session.set_start("agent_2", 10, 12)
+    session.editor.set_start("agent_2", 10, 12)
     assert tuple(session.env.positions["agent_2"]) == (10, 12)
     assert session.starts[2] == (10, 12)
     with pytest.raises(EditRefused, match=r"agent_2's start \(0, 5\) would be on an obstacle"):
-        session.set_start("agent_2", 0, 5)
+        session.editor.set_start("agent_2", 0, 5)
     with pytest.raises(EditRefused, match="same cell"):
-        session.set_start("agent_2", 1, 1)
+        session.editor.set_start("agent_2", 1, 1)
     with pytest.raises(EditRefused, match="outside"):
-        session.set_start("agent_2", 50, 3)
+        session.editor.set_start("agent_2", 50, 3)
     assert session.starts[2] == (10, 12)
 
 
@@ -125,8 +125,8 @@ def test_forced_comm_merges_hand_counted_cells(session: Session) -> None:
     # agent_0 at (1,1) knows y 0..3 x 0..3 (16 cells), agent_1 at (1,3) y 0..3 x 1..5 (20);
     # union 24 cells: agent_0 gains 8, agent_1 gains 4 -> D_shared = 12.
     assert session.env.d_shared == 0
-    session.force_comm("agent_0")
-    session.force_comm("agent_1")
+    session.steering.force_comm("agent_0")
+    session.steering.force_comm("agent_1")
     session.step()
     snap = session.snapshot()
     assert snap.last_actions[:2] == ["comm", "comm"]
@@ -142,7 +142,7 @@ def test_forced_comm_merges_hand_counted_cells(session: Session) -> None:
 
 
 def test_single_forced_agent_merges_nothing(session: Session) -> None:
-    session.force_comm("agent_0")
+    session.steering.force_comm("agent_0")
     session.step()
     snap = session.snapshot()
     assert snap.last_actions[0] == "comm" and snap.merge_pairs == [] and snap.d_shared == 0
@@ -153,17 +153,17 @@ def test_all_communicate_now_and_always(session: Session) -> None:
     snap = session.snapshot()
     assert snap.step == 1 and snap.last_actions == ["comm"] * 4
     assert snap.merge_pairs == [(0, 1), (2, 3)]  # two networks, 39 cells apart
-    session.set_always_comm(True)
+    session.steering.set_always_comm(True)
     session.step()
     assert session.snapshot().last_actions == ["comm"] * 4
-    session.set_always_comm(False)
+    session.steering.set_always_comm(False)
     session.step()
     assert session.snapshot().last_actions == ["stay"] * 4
 
 
 def test_two_agent_jaccard_by_hand(tmp_path: Path) -> None:
     s = Session(policy="manual", seed=0, n_agents=2)
-    s.load_arena_file(write_arena(tmp_path / "two.json", ring_arena(), [(1, 1), (1, 3)]))
+    s.editor.load_arena_file(write_arena(tmp_path / "two.json", ring_arena(), [(1, 1), (1, 3)]))
     # Known sets: 16 and 20 cells, intersection y 0..3 x 1..3 = 12, union 24 -> J = 0.5.
     assert s.snapshot().jaccard == pytest.approx(0.5)
 
@@ -190,36 +190,36 @@ def test_new_random_arena(session: Session) -> None:
 
 
 def test_save_load_roundtrip(session: Session, tmp_path: Path) -> None:
-    session.toggle_cell(30, 5)
-    out = session.save_arena_file(tmp_path / "saved.json")
+    session.editor.toggle_cell(30, 5)
+    out = session.editor.save_arena_file(tmp_path / "saved.json")
     d = json.loads(out.read_text())
     assert d["rows"][N - 1 - 30][5] == "#"  # first string is the top row
     assert d["starts"][0] == [1, 1]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ring.json", "saved.json"]  # no temp left
-    session.toggle_cell(30, 5)
-    session.load_arena_file(out)
+    session.editor.toggle_cell(30, 5)
+    session.editor.load_arena_file(out)
     assert session.env.arena[30, 5] == 1 and session.starts[0] == (1, 1)
 
 
 def test_bad_arena_files(session: Session, tmp_path: Path) -> None:
     with pytest.raises(UserError, match="no such arena file"):
-        session.load_arena_file(tmp_path / "missing.json")
+        session.editor.load_arena_file(tmp_path / "missing.json")
     small = np.zeros((10, 10), np.uint8)
     with pytest.raises(UserError, match="10x10"):
-        session.load_arena_file(write_arena(tmp_path / "small.json", small, None))
+        session.editor.load_arena_file(write_arena(tmp_path / "small.json", small, None))
     with pytest.raises(UserError):
-        session.save_arena_file(tmp_path / "no_such_dir" / "a.json")
+        session.editor.save_arena_file(tmp_path / "no_such_dir" / "a.json")
     assert session.env.arena.sum() == 4 * N - 4  # nothing lost
 
 
 def test_manual_action_and_bad_inputs(session: Session) -> None:
-    session.set_manual_action("agent_1", 0)  # up: (1,3) -> (2,3)
+    session.steering.set_manual_action("agent_1", 0)  # up: (1,3) -> (2,3)
     session.step()
     assert tuple(session.env.positions["agent_1"]) == (2, 3)
     with pytest.raises(UserError):
-        session.set_manual_action("agent_9", 0)
+        session.steering.set_manual_action("agent_9", 0)
     with pytest.raises(UserError):
-        session.set_manual_action("agent_0", 10)
+        session.steering.set_manual_action("agent_0", 10)
     with pytest.raises(UserError):
         session.set_study_case(5)
 
@@ -245,10 +245,10 @@ def test_upload_bytes_loads_the_arena(session: Session, tmp_path: Path) -> None:
     g = ring_arena()
     g[10, 10] = 1
     data = write_arena(tmp_path / "up.json", g, [(2, 2), (2, 4), (30, 30), (30, 34)]).read_bytes()
-    session.load_arena_bytes("up.json", data)
+    session.editor.load_arena_bytes("up.json", data)
     assert session.env.arena[10, 10] == 1 and session.starts[0] == (2, 2)
     with pytest.raises(UserError, match="not valid JSON"):
-        session.load_arena_bytes("bad.json", b"{nope")
+        session.editor.load_arena_bytes("bad.json", b"{nope")
     assert session.starts[0] == (2, 2)
 
 
@@ -282,20 +282,20 @@ def test_policy_choices_and_default(tmp_path: Path, monkeypatch: pytest.MonkeyPa
 def test_a_trained_policy_brings_its_study_case() -> None:
     shipped = Path(__file__).resolve().parents[1] / "policies"
     s = Session(policy=str(shipped / "case2"), seed=0)
-    assert s.snapshot().study_case == 2 and s.env.config.study_case == 2
+    assert s.snapshot().config.study_case == 2 and s.env.config.study_case == 2
     for _ in range(5):
         s.step()
     starts, arena = list(s.starts), s.env.arena.copy()
     s.set_policy(str(shipped / "case3"))  # other rewards: the episode restarts on the same layout
     snap = s.snapshot()
-    assert (snap.study_case, snap.step, s.env.config.study_case) == (3, 0, 3)
+    assert (snap.config.study_case, snap.step, s.env.config.study_case) == (3, 0, 3)
     assert s.starts == starts and np.array_equal(s.env.arena, arena)
     for _ in range(3):
         s.step()
     s.set_policy("frontier")  # a baseline has no case of its own: case and episode go on
-    assert (s.snapshot().study_case, s.snapshot().step) == (3, 3)
+    assert (s.snapshot().config.study_case, s.snapshot().step) == (3, 3)
     s.set_study_case(1)  # the user's choice afterwards stands
-    assert s.snapshot().study_case == 1 and s.policy_spec == "frontier"
+    assert s.snapshot().config.study_case == 1 and s.policy_spec == "frontier"
     assert Session(policy=str(shipped / "case2"), study_case=4).config.study_case == 4  # as asked
 
 
@@ -309,9 +309,9 @@ def test_switching_to_a_policy_of_another_case_loads_its_weights_once(monkeypatc
     monkeypatch.setattr(learn_policy, "load_policy", lambda *a, **k: loads.append(a[0]) or real(*a, **k))
     s.set_policy(str(shipped / "case3"))
     assert loads == [str(shipped / "case3")] and s.config.study_case == 3 and s.snapshot().step == 0
-    first = [s.policy.act(s.obs) for _ in range(3)]  # the switch's policy is fresh: its RNG at the start
+    first = [s.policy.act(s.runs[0].obs) for _ in range(3)]  # the switch's policy is fresh: its RNG at the start
     s.reset()  # a replay loads afresh
-    assert len(loads) == 2 and [s.policy.act(s.obs) for _ in range(3)] == first
+    assert len(loads) == 2 and [s.policy.act(s.runs[0].obs) for _ in range(3)] == first
 
 
 @pytest.mark.parametrize("bad", [-5, -1, 2.5, float("nan"), float("inf"), "3", True, 2**32])
@@ -356,19 +356,19 @@ def test_arena_bytes_are_the_saved_file_and_load_back_without_temp_files(session
 
     monkeypatch.setattr(tempfile, "TemporaryDirectory", no_temp)
     monkeypatch.setattr(tempfile, "NamedTemporaryFile", no_temp)
-    session.toggle_cell(30, 5)
-    data = session.arena_json_bytes()
-    saved = session.save_arena_file(tmp_path / "explore-viz-seed0.json").read_bytes()
+    session.editor.toggle_cell(30, 5)
+    data = session.editor.arena_json_bytes()
+    saved = session.editor.save_arena_file(tmp_path / "explore-viz-seed0.json").read_bytes()
     assert data == saved  # the download is what Save writes (same name: explore-viz-seed0)
-    session.toggle_cell(30, 5)
-    session.load_arena_bytes("back.json", data)
+    session.editor.toggle_cell(30, 5)
+    session.editor.load_arena_bytes("back.json", data)
     assert session.env.arena[30, 5] == 1 and session.starts == [(1, 1), (1, 3), (40, 40), (40, 44)]
     with pytest.raises(UserError, match=r"bad\.json: not valid JSON \(line 1"):
-        session.load_arena_bytes("bad.json", b"{nope")
+        session.editor.load_arena_bytes("bad.json", b"{nope")
     with pytest.raises(UserError, match="odd.json: not a text file"):
-        session.load_arena_bytes("odd.json", b"\xff\xfe")
+        session.editor.load_arena_bytes("odd.json", b"\xff\xfe")
     with pytest.raises(UserError, match="2 starts for 4 agents"):
-        session.load_arena_bytes("two.json", write_arena(tmp_path / "two.json", ring_arena(), [(1, 1), (1, 3)])
+        session.editor.load_arena_bytes("two.json", write_arena(tmp_path / "two.json", ring_arena(), [(1, 1), (1, 3)])
                                  .read_bytes())
     assert session.env.arena[30, 5] == 1  # nothing lost
 
@@ -376,15 +376,15 @@ def test_arena_bytes_are_the_saved_file_and_load_back_without_temp_files(session
 def test_world_bytes_round_trip(tmp_path: Path) -> None:
     s = Session(policy="manual", seed=0)
     s.set_world("turtlebot")
-    s.add_box(10.0, 22.5)
-    data = s.arena_json_bytes()
+    s.editor.add_box(10.0, 22.5)
+    data = s.editor.arena_json_bytes()
     boxes = s.snapshot().boxes
     other = Session(policy="manual", seed=0, world="turtlebot")
     assert other.snapshot().boxes != boxes
-    other.load_arena_bytes("world.json", data)
+    other.editor.load_arena_bytes("world.json", data)
     assert other.snapshot().boxes == boxes  # JSON floats round-trip exactly
     with pytest.raises(UserError, match="world.json: box 0"):
-        other.load_arena_bytes("world.json", b'{"boxes": [{"x": 1}]}')
+        other.editor.load_arena_bytes("world.json", b'{"boxes": [{"x": 1}]}')
     assert other.snapshot().boxes == boxes  # JSON floats round-trip exactly
 
 

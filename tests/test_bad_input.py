@@ -131,9 +131,9 @@ def test_the_app_refuses_a_deeply_nested_arena_in_one_line(tmp_path) -> None:
     deep.write_text("[" * 100_000 + "]" * 100_000)
     session = Session(policy="manual", seed=0)
     with pytest.raises(UserError, match="deep.json: JSON nested too deeply"):  # the server notifies it
-        session.load_arena_file(deep)
+        session.editor.load_arena_file(deep)
     with pytest.raises(UserError, match="nested too deeply"):
-        session.load_arena_bytes("up.json", deep.read_bytes())
+        session.editor.load_arena_bytes("up.json", deep.read_bytes())
 
 
 def _policy_with(tmp_path: Path, **changes) -> Path:

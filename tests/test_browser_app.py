@@ -46,8 +46,8 @@ def _restart(live: Live, policy: str = "manual") -> None:
     s = live.session
     s.set_playing(False)
     s.set_policy(policy)
-    s.set_always_comm(False)
-    s.load_arena_file(live.arena_file)
+    s.steering.set_always_comm(False)
+    s.editor.load_arena_file(live.arena_file)
     live.app.refresh(sync_inputs=True)
     _wait_text(live.page, rf"Edits\s+{s.edits}\b")
 
@@ -101,7 +101,7 @@ def test_agent_maps_shown_crisp_and_live(live: Live) -> None:
     k = MAP_LABELS.index("transmission")
     before = maps[f"agent_1/{MAP_LABELS[k]}"][0]
     assert base64.b64decode(before.split(",", 1)[1]) == live.app.panels.map_pngs[1][k]
-    live.session.set_manual_action("agent_1", 0)  # up: (1, 3) -> (2, 3)
+    live.session.steering.set_manual_action("agent_1", 0)  # up: (1, 3) -> (2, 3)
     button(live.page, "Step").click()
     _wait_text(live.page, r"Step\s+1\b")
     live.page.wait_for_function(
@@ -109,7 +109,7 @@ def test_agent_maps_shown_crisp_and_live(live: Live) -> None:
         arg=[f"agent_1/{MAP_LABELS[k]}", before], timeout=TIMEOUT_MS)
     after = {m[0]: m[1] for m in live.page.evaluate(_MAPS_JS)}[f"agent_1/{MAP_LABELS[k]}"]
     assert base64.b64decode(after.split(",", 1)[1]) == live.app.panels.map_pngs[1][k]
-    live.session.set_manual_action("agent_1", 8)
+    live.session.steering.set_manual_action("agent_1", 8)
 
 
 def test_play_moves_agents(live: Live) -> None:
@@ -194,7 +194,7 @@ def test_record_toggle_and_export_download(live: Live) -> None:
     page.get_by_text("Recording", exact=True).click()  # the folder starts collapsed
     page.get_by_label("Record", exact=True).check()
     page.wait_for_function("() => /recording in memory \\(Export/.test(document.body.innerText)", timeout=TIMEOUT_MS)
-    assert live.session.recorder is not None
+    assert live.session.recording.recorder is not None
     button(page, "Step").click()
     _wait_text(page, r"Step\s+1\b")
     with page.expect_download(timeout=TIMEOUT_MS) as dl:
@@ -203,7 +203,7 @@ def test_record_toggle_and_export_download(live: Live) -> None:
     assert dl.value.suggested_filename == "explore-viz.rrd" and data[:4] == b"RRF2" and len(data) > 1000
     page.get_by_label("Record", exact=True).uncheck()
     _wait_text(page, r"stopped; last recording in memory can be exported")
-    assert live.session.recorder is None
+    assert live.session.recording.recorder is None
 
 
 def _top_down_over(live: Live, x: float, y: float, height: float = 8.0) -> float:
@@ -259,7 +259,7 @@ def test_drag_start_positions_in_the_browser(live: Live) -> None:
         _wait_text(page, r"agent_2 at \(37, 43\)")
         assert s.starts[2] == (37, 43) and s.snapshot().positions[2].tolist() == [37, 43]
 
-        s.toggle_cell(37, 45, 1)  # an obstacle two cells right of the new start
+        s.editor.toggle_cell(37, 45, 1)  # an obstacle two cells right of the new start
         live.app.refresh(sync_inputs=True, force_agents=True)
         ppm = _top_down_over(live, (43 + 0.5) * l, (37 + 0.5) * l)
         _drag(page, _plane_handle(page), 2 * l * ppm, 0.0)

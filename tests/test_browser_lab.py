@@ -45,10 +45,10 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Live]:
 def _restart(live: Live, policy: str = "manual") -> None:
     s = live.session
     s.set_playing(False)
-    s.single_run()
+    s.runs.single_run()
     s.set_world("grid")
     s.set_policy(policy)
-    s.load_arena_file(live.arena_file)
+    s.editor.load_arena_file(live.arena_file)
     live.app.refresh(sync_inputs=True, force_agents=True)
     _wait_text(live.page, rf"Edits\s+{s.edits}\b")
 
@@ -128,8 +128,8 @@ def test_watch_a_training_folder_reloads_at_a_new_checkpoint(live: Live) -> None
     _policy_folder(folder, updates=4)  # the trainer's next checkpoint
     _wait_text(page, r"training: update 4 loaded; the episode restarted")
     _wait_text(page, r"Step\s+0\b")
-    assert live.app.watcher.loaded == ("updates", 4)
-    live.app.watcher = None
+    assert live.app.watching.current.loaded == ("updates", 4)
+    live.app.watching.current = None
 
 
 def test_watch_a_missing_folder_is_one_message(live: Live) -> None:
@@ -140,7 +140,7 @@ def test_watch_a_missing_folder_is_one_message(live: Live) -> None:
     field.press("Enter")
     button(page, "Watch").click()
     _wait_text(page, r"nowhere: no such folder")
-    assert live.app.watcher is None and live.session.policy_spec == "manual"
+    assert live.app.watching.current is None and live.session.policy_spec == "manual"
 
 
 # ----- the arena with the real mouse -----
@@ -211,7 +211,7 @@ def test_paint_cells_along_a_drag(live: Live) -> None:
     l = s.config.cell_size
     edits = s.edits
     app.panels.arena_drag.value = "paint obstacles"
-    app.set_view(None, app.panels.view_options())
+    app.act(None, app.view_state.set_options, app.panels.view_options(), len(app.session.agents))
     try:
         centre = _top_down_over(live, 10.5 * l, 10.5 * l)
         ppm = _ppm(live, 8.0)
@@ -224,7 +224,7 @@ def test_paint_cells_along_a_drag(live: Live) -> None:
         assert {(10, x) for x in range(11, 15)} <= painted <= {(10, x) for x in range(9, 17)}, painted
     finally:
         app.panels.arena_drag.value = "move obstacle block"
-        app.set_view(None, ViewOptions())
+        app.act(None, app.view_state.set_options, ViewOptions(), len(app.session.agents))
         _back_to_initial_camera(live)
 
 

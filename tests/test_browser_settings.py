@@ -48,13 +48,13 @@ def _restart(live: Live, policy: str = "manual") -> None:
 
     s = live.session
     s.set_playing(False)
-    s.single_run()
+    s.runs.single_run()
     s.set_world("grid")
     s.set_policy("manual")
     s.set_comm(0.0, 0, 0)
     s.set_team(TeamSettings(4, 50, 5.0, 1.0))
     s.set_policy(policy)
-    s.load_arena_file(live.arena_file)
+    s.editor.load_arena_file(live.arena_file)
     live.app.refresh(sync_inputs=True, force_agents=True)
     _wait_text(live.page, rf"Edits\s+{s.edits}\b")
 
@@ -153,7 +153,7 @@ def test_compare_frames_every_arena_inside_the_viewport(live: Live, width: int, 
     from explore_viz.app.camera import project
 
     _restart(live)
-    live.session.compare(["manual", "random"])
+    live.session.runs.compare(["manual", "random"])
     live.app.refresh(sync_inputs=True)
     page = live.browser.new_page(viewport={"width": width, "height": height})
     try:
@@ -173,7 +173,7 @@ def test_compare_frames_every_arena_inside_the_viewport(live: Live, width: int, 
         assert (py >= 0).all() and (py <= height).all(), py
     finally:
         page.close()
-        live.session.single_run()
+        live.session.runs.single_run()
 
 
 def _policy_folder(path: Path, updates: int) -> Path:
@@ -191,7 +191,7 @@ def test_watch_keeps_playing_across_a_reload_and_shows_the_run_and_its_curve(liv
     _restart(live)
     page = live.page
     folder = _policy_folder(live.tmp / "training", updates=3)
-    live.app.watch(None, str(folder))
+    live.app.act(None, app.panels.lab.start_watch, str(folder))
     _wait_text(page, r"running update 3")
     dropdown = page.get_by_role("textbox", name="Policy", exact=True)
     if dropdown.count():
@@ -209,12 +209,12 @@ def test_watch_keeps_playing_across_a_reload_and_shows_the_run_and_its_curve(liv
     _wait_text(page, r"Step\s+[1-9]\d*\s+·\s+playing")
     _policy_folder(folder, updates=4)  # the trainer's next checkpoint
     _wait_text(page, r"update 4 loaded; the episode restarted")
-    assert live.app.watcher.loaded == ("updates", 4)
+    assert live.app.watching.current.loaded == ("updates", 4)
     restarted = live.session.episodes
     _wait_text(page, r"Step\s+[1-9]\d*\s+·\s+playing")  # after the reload, without pressing Play
     assert live.session.playing and live.session.episodes == restarted
     live.session.set_playing(False)
-    live.app.watcher = None
+    live.app.watching.current = None
 
 
 def _slider_thumb(page: Any, label: str) -> Any:

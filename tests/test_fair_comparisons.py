@@ -193,11 +193,11 @@ def test_app_compare_marks_a_policy_trained_in_another_environment(tmp_path) -> 
     same = _folder(tmp_path / "same", SMALL)
     s = Session(policy="frontier", seed=0, grid_size=12, n_agents=2)
     assert s.snapshot().trained_note == ""  # a single run: the main readout
-    s.compare(["frontier", lossy, same])
+    s.runs.compare(["frontier", lossy, same])
     s.step()
     snap = s.snapshot()
     assert [r.trained_note for r in snap.runs] == ["", "trained with comm_loss 0.2, running at 0", ""]
-    assert s.config.comm_loss == 0.0 and all(r.comm_loss == 0.0 for r in snap.runs)  # nothing silently changes
+    assert s.config.comm_loss == 0.0 and all(r.config.comm_loss == 0.0 for r in snap.runs)  # nothing silently changes
     text = runs_html(snap)
     assert text.count("&#9888;") == 2 and '<div data-run-note="1"' in text and "data-run-note=\"2\"" not in text
     assert "trained with comm_loss 0.2, running at 0" in text

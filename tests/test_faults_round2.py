@@ -114,9 +114,9 @@ def test_the_app_loads_a_fifo_outside_the_session_lock(fifo) -> None:
 
     session = Session(policy="manual", seed=0)
     with pytest.raises(UserError, match="not a regular file"):
-        _in_thread(lambda: session.load_arena_file(fifo))
+        _in_thread(lambda: session.editor.load_arena_file(fifo))
     with pytest.raises(UserError, match="character device"):
-        session.load_arena_file("/dev/zero")
+        session.editor.load_arena_file("/dev/zero")
     # the file is read before the lock is taken: a read that blocks cannot freeze other tabs
     from explore_viz.app import arena_files
 
@@ -131,7 +131,7 @@ def test_the_app_loads_a_fifo_outside_the_session_lock(fifo) -> None:
 
     arena_files.json_from_file = slow_read
     try:
-        t = threading.Thread(target=lambda: pytest.raises(UserError, session.load_arena_file, fifo), daemon=True)
+        t = threading.Thread(target=lambda: pytest.raises(UserError, session.editor.load_arena_file, fifo), daemon=True)
         t.start()
         assert entered.wait(30)
         assert session.lock.acquire(timeout=5)  # another tab's action gets the session meanwhile
@@ -150,10 +150,10 @@ def test_the_app_does_not_save_over_a_policy_json(tmp_path) -> None:
     before = (folder / "policy.json").read_bytes()
     session = Session(policy="manual", seed=0)
     with pytest.raises(UserError, match=r"cannot save arena over .*policy.json: it is not an arena or world file"):
-        session.save_arena_file(folder / "policy.json")
+        session.editor.save_arena_file(folder / "policy.json")
     assert (folder / "policy.json").read_bytes() == before
-    saved = session.save_arena_file(tmp_path / "a.json")
-    assert session.save_arena_file(saved) == saved  # an arena file is replaced as before
+    saved = session.editor.save_arena_file(tmp_path / "a.json")
+    assert session.editor.save_arena_file(saved) == saved  # an arena file is replaced as before
 
 
 # --- sizes ----------------------------------------------------------------------------------------

@@ -65,7 +65,7 @@ def server_side(steps: int = 150, runs: int = 1, agents: int = 4, grid_size: int
 
     s = Session(policy="random", seed=0, n_agents=agents, grid_size=grid_size)
     if runs > 1:
-        s.compare(["random"] * runs)
+        s.runs.compare(["random"] * runs)
     app = App(s, port=0)
     try:
         for _ in range(10):
@@ -98,9 +98,9 @@ def _fork_ms(repeats: int = 20) -> float:
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        s.fork(0)
+        s.runs.fork(0)
         times.append(time.perf_counter() - t0)
-        s.single_run()
+        s.runs.single_run()
     return 1e3 * statistics.median(times)
 
 
@@ -124,7 +124,7 @@ def browser_side(play_s: float = 5.0, speed: float = 30.0, clicks: int = 5,
             page.evaluate("() => { window.__bench.steps.clear(); window.__bench.imgs.clear(); }")
             sent0 = dict(app.panels.map_changes)
             t0 = time.perf_counter()
-            app.play(None, True)
+            app.act(None, s.set_playing, True)
             time.sleep(play_s)
             s.set_playing(False)
             elapsed = time.perf_counter() - t0

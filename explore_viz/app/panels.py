@@ -1,25 +1,32 @@
 """The control panel (server.gui: one panel shared by every tab) and its live readouts.
 
-The panel knows the app only through `PanelActions`: each widget, when a person uses it, calls
-one action with the tab that asked and the widget's value. The app owns the state; `update`
-and `sync_inputs` show it from a Snapshot.
+Each widget, when a person uses it, calls one method of the session (or of its parts: runs,
+editor, steering, recording) or of the view state with the widget's value, through the app's
+`act(client, fn, *args)`: a refusal is told to the tab that asked and changes nothing. The
+session owns the state; `update` and `sync_inputs` show it from a Snapshot.
 """
 
 from __future__ import annotations
 
 import time
-from typing import Any, Protocol
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import viser
 import viser.uplot as uplot
 
-from explore_viz.app.panels_lab import LabActions, LabPanel, compare_plot_data, compare_series, runs_html
-from explore_viz.app.panels_team import HTML_BOX, AgentFolders, SettingsFolder, TeamActions, pct, swatch
+from explore_viz.app.panels_lab import LabPanel, compare_plot_data, compare_series, runs_html
+from explore_viz.app.panels_team import HTML_BOX, AgentFolders, SettingsFolder, pct, swatch
+from explore_viz.app.replies import Act, Download, Notice
 from explore_viz.app.scene import ARENA_DRAGS, OVERLAYS, ViewOptions
 from explore_viz.app.debounce import Debounced
-from explore_viz.app.settings import SCENE_HZ_RANGE
+from explore_viz.app.settings import BRUSH_MAX, SCENE_HZ_RANGE, checked_comm
+from explore_viz.app.session import Session
+from explore_viz.app.session_edit import LayoutEditor
 from explore_viz.app.snapshot import WORLD_GRID, Snapshot
+from explore_viz.app.view_state import ViewState
+from explore_viz.app.watch import Watching
 from explore_viz.env.config import STUDY_CASES
 from explore_viz.palette import FAILED_LINK_COLOR, MAP_COLORS, MERGE_COLOR, TX_COLORS, agent_color
 from explore_viz.paths import STATIC_DIR
@@ -27,37 +34,8 @@ from explore_viz.paths import STATIC_DIR
 PLOT_PERIOD_S = 0.1  # plots redraw at most 10x a second; readouts and maps every step
 
 
-class PanelActions(LabActions, TeamActions, Protocol):
-    """What the panel's widgets ask for. `client` is the tab that asked; a refused request is
-    told to that tab and changes nothing."""
-
-    def play(self, client: Any, on: bool) -> None: ...
-    def step(self, client: Any) -> None: ...
-    def reset(self, client: Any) -> None: ...
-    def new_arena(self, client: Any, seed: Any = None) -> None: ...
-    def set_speed(self, client: Any, steps_per_s: Any) -> None: ...
-    def choose_policy(self, client: Any, spec: str) -> None: ...
-    def set_world(self, client: Any, world: str) -> None: ...
-    def set_study_case(self, client: Any, case: int) -> None: ...
-    def set_comm(self, client: Any, loss: Any = None, latency: Any = None, bandwidth: Any = None) -> None: ...
-    def all_communicate(self, client: Any) -> None: ...
-    def set_always_comm(self, client: Any, on: bool) -> None: ...
-    def set_view(self, client: Any, options: ViewOptions) -> None: ...
-    def set_scene_hz(self, client: Any, hz: Any) -> None: ...
-    def add_box(self, client: Any) -> None: ...
-    def resize_box(self, client: Any, index: Any, w: Any, h: Any) -> None: ...
-    def delete_box(self, client: Any, index: Any) -> None: ...
-    def save_arena(self, client: Any, path: str) -> None: ...
-    def load_arena(self, client: Any, path: str) -> None: ...
-    def download_arena(self, client: Any) -> None: ...
-    def upload_arena(self, client: Any, name: str, content: bytes) -> None: ...
-    def set_recording(self, client: Any, on: bool) -> None: ...
-    def export_recording(self, client: Any) -> None: ...
-
-
 COMM_LATENCY_MAX = 50  # steps (the slider; EnvConfig allows up to max_steps)
 COMM_BANDWIDTH_MAX = 2500  # cells per exchange (the slider; 50 x 50 arena)
-BRUSH_MAX = 7  # the brush slider's largest square (cells)
 # Number inputs hold floats: viser casts what a tab sends to the widget's current type, so an
 # int widget would turn a seed of 2.5 into 2 (silently) and NaN into a traceback; the server's
 # checks (settings.py) refuse both with a notification.
@@ -66,13 +44,14 @@ BRUSH_MAX = 7  # the brush slider's largest square (cells)
 def comm_readout(snap: Snapshot) -> str:
     """The comm knobs and what they did this episode; empty while every knob is 0 (the paper's
     instant, lossless exchange)."""
-    if not (snap.comm_loss or snap.comm_latency or snap.comm_bandwidth):
+    if not snap.comm_knobs_set:
         return ""
+    c = snap.config
     if not snap.comm_knobs:  # the TurtleBot3 world: the knobs are set but nothing honours them
         return "<br>\n<b>Comm</b> knobs not simulated in this world (exchanges are instant and lossless)"
     flying = 0 if snap.in_flight is None else int(snap.in_flight.sum())
-    bw = snap.comm_bandwidth or "all"
-    return (f"<br>\n<b>Comm</b> loss {snap.comm_loss:g} · latency {snap.comm_latency} · bandwidth {bw} · "
+    bw = c.comm_bandwidth or "all"
+    return (f"<br>\n<b>Comm</b> loss {c.comm_loss:g} · latency {c.comm_latency} · bandwidth {bw} · "
             f"<b>lost links</b> {snap.lost_links} · <b>late</b> {snap.late_sent} sent, {flying} in flight")
 
 
@@ -100,6 +79,17 @@ def _slider_speed(speed: float) -> int:
     return float(round(min(max(speed, 1.0), 60.0)))  # the slider offers 1-60; the session allows more
 
 
+def comm_from_tab(session: Session, loss: Any, latency: Any, bandwidth: Any) -> None:
+    """The Comm sliders' values as a tab sent them: checked first (whatever it sent), then set."""
+    session.set_comm(*checked_comm(session.config, loss, latency, bandwidth))
+
+
+def saved(editor: LayoutEditor, path: str) -> Notice:
+    """Save arena: the file written, told to every tab."""
+    p = editor.save_arena_file(Path(path).expanduser())
+    return Notice("Arena saved", str(p.resolve()), color="green", everyone=True)
+
+
 def record_text(snap: Snapshot) -> str:
     where = "in memory" if snap.record_path is None else f"to `{snap.record_path}`"
     if snap.recording:
@@ -110,10 +100,11 @@ def record_text(snap: Snapshot) -> str:
 class Panels:
     """Builds every GUI element once; `update(snap)` pushes readouts, maps and plots."""
 
-    def __init__(self, gui: viser.GuiApi, snap: Snapshot, actions: PanelActions, worlds: list[str],
-                 policies: list[str], scene_hz: float, view: ViewOptions, watch: str | None = None) -> None:
+    def __init__(self, gui: viser.GuiApi, snap: Snapshot, act: Act, session: Session, view: ViewState,
+                 watching: Watching, worlds: list[str], policies: list[str], watch: str | None = None) -> None:
         self.gui = gui
-        self.actions = actions
+        self.act, self.session, self.view_state = act, session, view
+        scene_hz, options = view.scene_hz, view.options
         self._last_plot = 0.0
         self._plot_len = -1
         self._plot_runs: list[str] = [snap.run_name]  # one run: per-agent curves; more: one curve per run
@@ -133,30 +124,32 @@ class Panels:
             choices = policies if snap.policy in policies else [snap.policy, *policies]
             self.policy = gui.add_dropdown("Policy", choices, initial_value=snap.policy)
             self.world = gui.add_dropdown("World", worlds, initial_value=snap.world_choice)
-            self.case = gui.add_dropdown("Study case", tuple(map(str, STUDY_CASES)), initial_value=str(snap.study_case))
+            cfg = snap.config
+            self.case = gui.add_dropdown("Study case", tuple(map(str, STUDY_CASES)), initial_value=str(cfg.study_case))
             self.seed = gui.add_number("Seed", initial_value=float(snap.seed), min=0, step=1)
             # The env's comm knobs (restart the episode on the same arena); bandwidth 0: unlimited.
-            self.comm_loss = gui.add_slider("Comm loss", min=0.0, max=1.0, step=0.05, initial_value=snap.comm_loss)
+            self.comm_loss = gui.add_slider("Comm loss", min=0.0, max=1.0, step=0.05, initial_value=cfg.comm_loss)
             self.comm_latency = gui.add_slider("Comm latency (steps)", min=0, max=COMM_LATENCY_MAX, step=1,
-                                               initial_value=float(snap.comm_latency))
+                                               initial_value=float(cfg.comm_latency))
             self.comm_bandwidth = gui.add_slider("Comm bandwidth (cells, 0 = all)", min=0, max=COMM_BANDWIDTH_MAX,
-                                                 step=50, initial_value=float(snap.comm_bandwidth))
+                                                 step=50, initial_value=float(cfg.comm_bandwidth))
             self.comm_note = gui.add_markdown("*The TurtleBot3 world does not simulate comm loss, latency or "
                                               "bandwidth yet: the Comm sliders apply to the grid world.*",
                                               visible=False)
             self.new_arena = gui.add_button("New random arena", icon=viser.Icon.DICE)
 
-        self.settings = SettingsFolder(gui, snap, actions)
-        self.lab = LabPanel(gui, snap, actions, policies, watch)
+        self.settings = SettingsFolder(gui, snap, act, session)
+        self.lab = LabPanel(gui, snap, act, session, watching, policies, watch)
 
         with gui.add_folder("Communication"):
             self.all_comm = gui.add_button("All communicate now", icon=viser.Icon.BROADCAST)
             self.always = gui.add_checkbox("Always communicate", initial_value=snap.always_comm)
 
         with gui.add_folder("View"):
-            self.overlay = gui.add_dropdown("Ground overlay", OVERLAYS, initial_value=view.overlay)
-            self.overlay_agent = gui.add_dropdown("Overlay agent", snap.agents, initial_value=snap.agents[view.overlay_agent])
-            self.squares = gui.add_checkbox("Show squares", initial_value=view.show_squares)
+            self.overlay = gui.add_dropdown("Ground overlay", OVERLAYS, initial_value=options.overlay)
+            self.overlay_agent = gui.add_dropdown("Overlay agent", snap.agents,
+                                                  initial_value=snap.agents[options.overlay_agent])
+            self.squares = gui.add_checkbox("Show squares", initial_value=options.show_squares)
             self.scene_hz = gui.add_slider("3-D updates/s", min=SCENE_HZ_RANGE[0], max=SCENE_HZ_RANGE[1], step=1,
                                            initial_value=round(scene_hz),
                                            hint="while playing; readouts and maps update every step. "
@@ -164,13 +157,13 @@ class Panels:
             gui.add_markdown(legend_markdown())
 
         with gui.add_folder("Edit", expand_by_default=False):
-            self.click_edits = gui.add_checkbox("Click toggles obstacles", initial_value=view.click_edits)
-            self.brush = gui.add_slider("Brush size", min=1, max=BRUSH_MAX, step=1, initial_value=float(view.brush))
-            self.arena_drag = gui.add_dropdown("Drag on arena", ARENA_DRAGS, initial_value=view.arena_drag,
+            self.click_edits = gui.add_checkbox("Click toggles obstacles", initial_value=options.click_edits)
+            self.brush = gui.add_slider("Brush size", min=1, max=BRUSH_MAX, step=1, initial_value=float(options.brush))
+            self.arena_drag = gui.add_dropdown("Drag on arena", ARENA_DRAGS, initial_value=options.arena_drag,
                                                hint="grid world: drag an obstacle block as one (snapped to "
                                                     "cells), or paint / erase the cells along a drag")
-            self.drag = gui.add_checkbox("Drag starts", initial_value=view.drag_starts)
-            self.edit_boxes = gui.add_checkbox("Edit boxes", initial_value=view.edit_boxes,
+            self.drag = gui.add_checkbox("Drag starts", initial_value=options.drag_starts)
+            self.edit_boxes = gui.add_checkbox("Edit boxes", initial_value=options.edit_boxes,
                                                hint="TurtleBot3 world: move/rotate boxes with handles")
             self.add_box = gui.add_button("Add box", icon=viser.Icon.PLUS)
             self.box_index = gui.add_number("Box #", initial_value=0, min=0, step=1)
@@ -204,51 +197,50 @@ class Panels:
                                          scales={"x": uplot.Scale(time=False, auto=True)},
                                          legend=uplot.Legend(show=True), aspect=1.6)
 
-        self.team = AgentFolders(gui, snap, actions)  # the panel's last folders (rebuilt with the team)
+        self.team = AgentFolders(gui, snap, act, session)  # the panel's last folders (rebuilt with the team)
         self._wire()
 
-    # ----- callbacks: each widget calls one action with its value -----
+    # ----- callbacks: each widget calls one method with its value, through act -----
     def _wire(self) -> None:
-        act = self.actions
-        self.play.on_click(lambda e: act.play(e.client, True))
-        self.pause.on_click(lambda e: act.play(e.client, False))
-        self.step.on_click(lambda e: act.step(e.client))
-        self.reset.on_click(lambda e: act.reset(e.client))
-        self.new_arena.on_click(lambda e: act.new_arena(e.client))
-        self.all_comm.on_click(lambda e: act.all_communicate(e.client))
-        self.save.on_click(lambda e: act.save_arena(e.client, self.arena_path.value))
-        self.load.on_click(lambda e: act.load_arena(e.client, self.arena_path.value))
-        self.download_arena.on_click(lambda e: act.download_arena(e.client))
-        self.export.on_click(lambda e: act.export_recording(e.client))
-        self.add_box.on_click(lambda e: act.add_box(e.client))
-        self.delete_box.on_click(lambda e: act.delete_box(e.client, self.box_index.value))
-        self.resize_box.on_click(lambda e: act.resize_box(e.client, self.box_index.value, self.box_w.value,
-                                                          self.box_h.value))
-        self.upload.on_upload(lambda e: act.upload_arena(e.client, self.upload.value.name,
-                                                         self.upload.value.content))
+        act, s, ed, vs = self.act, self.session, self.session.editor, self.view_state
+        self.play.on_click(lambda e: act(e.client, s.set_playing, True))
+        self.pause.on_click(lambda e: act(e.client, s.set_playing, False))
+        self.step.on_click(lambda e: act(e.client, s.step_once))
+        self.reset.on_click(lambda e: act(e.client, s.reset))
+        self.new_arena.on_click(lambda e: act(e.client, s.new_random_arena))
+        self.all_comm.on_click(lambda e: act(e.client, s.all_communicate_now))
+        self.save.on_click(lambda e: act(e.client, saved, ed, self.arena_path.value))
+        self.load.on_click(lambda e: act(e.client, ed.load_arena_file, Path(self.arena_path.value).expanduser()))
+        self.download_arena.on_click(lambda e: act(e.client, lambda: Download("arena.json", ed.arena_json_bytes())))
+        self.export.on_click(lambda e: act(e.client, lambda: Download("explore-viz.rrd", s.recording.rrd_bytes())))
+        self.add_box.on_click(lambda e: act(e.client, ed.add_box))
+        self.delete_box.on_click(lambda e: act(e.client, ed.delete_box, self.box_index.value))
+        self.resize_box.on_click(lambda e: act(e.client, ed.resize_box, self.box_index.value, self.box_w.value,
+                                               self.box_h.value))
+        self.upload.on_upload(lambda e: act(e.client, ed.load_arena_bytes, self.upload.value.name,
+                                            self.upload.value.content))
 
         def user(fn: Any) -> Any:
             # Server-side assignments also fire on_update (client None): only act on people.
             return lambda e: None if e.client is None else fn(e)
 
-        self.speed.on_update(user(lambda e: act.set_speed(e.client, self.speed.value)))
-        self.scene_hz.on_update(user(lambda e: act.set_scene_hz(e.client, self.scene_hz.value)))
-        self.policy.on_update(user(lambda e: act.choose_policy(e.client, self.policy.value)))
-        self.world.on_update(user(lambda e: act.set_world(e.client, self.world.value)))
-        self.case.on_update(user(lambda e: act.set_study_case(e.client, int(self.case.value))))
-        self.seed.on_update(user(lambda e: act.new_arena(e.client, self.seed.value)))
+        self.speed.on_update(user(lambda e: act(e.client, s.set_speed, self.speed.value)))
+        self.scene_hz.on_update(user(lambda e: act(e.client, vs.set_scene_hz, self.scene_hz.value)))
+        self.policy.on_update(user(lambda e: act(e.client, s.set_policy, self.policy.value)))
+        self.world.on_update(user(lambda e: act(e.client, s.set_world, self.world.value)))
+        self.case.on_update(user(lambda e: act(e.client, s.set_study_case, int(self.case.value))))
+        self.seed.on_update(user(lambda e: act(e.client, s.new_random_arena, self.seed.value)))
         # A drag sends every notch; each knob restarts the episode: only the value a drag stops at is
-        # applied. The raw values go to the server, which checks them (a tab may send anything).
-        self.comm_apply = Debounced(lambda client: act.set_comm(
-            client, loss=self.comm_loss.value, latency=self.comm_latency.value,
-            bandwidth=self.comm_bandwidth.value))
+        # applied. The raw values go to the session, which checks them (a tab may send anything).
+        self.comm_apply = Debounced(lambda client: act(
+            client, comm_from_tab, s, self.comm_loss.value, self.comm_latency.value, self.comm_bandwidth.value))
         for h in (self.comm_loss, self.comm_latency, self.comm_bandwidth):
             h.on_update(user(lambda e: self.comm_apply.call(e.client)))
-        self.always.on_update(user(lambda e: act.set_always_comm(e.client, self.always.value)))
-        self.record.on_update(user(lambda e: act.set_recording(e.client, self.record.value)))
+        self.always.on_update(user(lambda e: act(e.client, s.steering.set_always_comm, self.always.value)))
+        self.record.on_update(user(lambda e: act(e.client, s.recording.switch, self.record.value)))
         for h in (self.overlay, self.overlay_agent, self.squares, self.drag, self.edit_boxes, self.click_edits,
                   self.brush, self.arena_drag):
-            h.on_update(user(lambda e: act.set_view(e.client, self.view_options())))
+            h.on_update(user(lambda e: act(e.client, vs.set_options, self.view_options(), len(self.agent_names))))
 
     def view_options(self) -> ViewOptions:
         return ViewOptions(overlay=self.overlay.value, overlay_agent=(self.agent_names.index(self.overlay_agent.value)
@@ -282,7 +274,7 @@ class Panels:
                      f"{HTML_BOX}<b>Step</b> {snap.step} · {status} · <span data-status>{self.status}</span><br>\n"
                      f"<b>Team coverage</b> {pct(snap.team_coverage)} · <b>J</b> {snap.jaccard:.3f} · "
                      f"<b>D_shared</b> {snap.d_shared}<br>\n"
-                     f"<b>Edits</b> {snap.edits} · seed {snap.seed} · case {snap.study_case}{forced}"
+                     f"<b>Edits</b> {snap.edits} · seed {snap.seed} · case {snap.config.study_case}{forced}"
                      f"{comm_readout(snap)}</div>")
         self._set_html("runs", self.runs_readout, runs_html(snap))
         self.lab.update(snap)
@@ -341,7 +333,8 @@ class Panels:
     def sync_view(self, view: ViewOptions) -> None:
         """The View / Edit widgets back to the options in effect (after a refused change)."""
         self.overlay.value = view.overlay
-        self.overlay_agent.value = self.agent_names[view.overlay_agent]
+        if view.overlay_agent < len(self.agent_names):
+            self.overlay_agent.value = self.agent_names[view.overlay_agent]
         self.brush.value = float(view.brush)
         self.arena_drag.value = view.arena_drag
 
@@ -351,10 +344,11 @@ class Panels:
         self.speed.value = _slider_speed(snap.speed)
         self.team.sync(snap)
         self.settings.sync(snap)
-        self.case.value = str(snap.study_case)
-        self.comm_loss.value = snap.comm_loss
-        self.comm_latency.value = float(snap.comm_latency)
-        self.comm_bandwidth.value = float(snap.comm_bandwidth)
+        self.case.value = str(snap.config.study_case)
+        self.comm_loss.value = snap.config.comm_loss
+        self.comm_latency.value = float(snap.config.comm_latency)
+        self.comm_bandwidth.value = float(snap.config.comm_bandwidth)
+        self.sync_view(self.view_state.options)
         self.always.value = snap.always_comm
         self.world.value = snap.world_choice
         if snap.policy not in self.policy.options:  # a watched training run, a folder typed in

@@ -4,14 +4,17 @@ agent folders show, watch a training run; and the overlaid plots (one curve per 
 from __future__ import annotations
 
 import html
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import viser
 import viser.uplot as uplot
 
+from explore_viz.app.replies import Act, Notice
 from explore_viz.app.runs import MAX_RUNS
+from explore_viz.app.session import Session
 from explore_viz.app.snapshot import Snapshot
+from explore_viz.app.watch import Watching
 
 RUN_STROKES = ("rgb(20,20,20)", "rgb(31,119,180)", "rgb(214,39,40)", "rgb(44,160,44)")  # run 0..3
 SAME_POLICY = "same policy"
@@ -19,21 +22,11 @@ TOP_ORDER = -1000.0  # viser shows smaller orders first: the Training run folder
 _BOX = '<div style="font-size:0.875em;line-height:1.45;padding:0 0.6em 0.4em">'
 
 
-class LabActions(Protocol):
-    """What the lab-bench widgets ask for (`client`: the tab that asked)."""
-
-    def compare(self, client: Any, specs: list[str]) -> None: ...
-    def fork(self, client: Any, policy: str | None) -> None: ...
-    def single_run(self, client: Any) -> None: ...
-    def select_run(self, client: Any, index: int) -> None: ...
-    def watch(self, client: Any, folder: str) -> None: ...
-
-
 def run_line(i: int, run: Snapshot) -> str:
     """One run's readout: step, coverage, J, D_shared, comm actions so far, lost links and late
     messages (comm knobs on), when it finished."""
     done = f" · <b>done at step {run.done_step}</b>" if run.done_step is not None else ""
-    if run.comm_loss or run.comm_latency or run.comm_bandwidth:  # the comm knobs (#19) are on
+    if run.comm_knobs_set:  # the comm knobs (#19) are on
         done = f" · lost links {run.lost_links} · late {run.late_sent}{done}"
     # a policy outside its training condition: a marker by its name, the note under the line
     marker = ' <span title="runs outside its training condition">&#9888;</span>' if run.trained_note else ""
@@ -76,9 +69,9 @@ def compare_series(names: list[str], what: str) -> tuple[uplot.Series, ...]:
 class LabPanel:
     """The "Lab bench" folder: Compare, Fork here, Single run, Maps of run, Watch training run."""
 
-    def __init__(self, gui: viser.GuiApi, snap: Snapshot, actions: LabActions, policies: list[str],
-                 watch: str | None = None) -> None:
-        self.actions = actions
+    def __init__(self, gui: viser.GuiApi, snap: Snapshot, act: Act, session: Session, watching: Watching,
+                 policies: list[str], watch: str | None = None) -> None:
+        self.watching = watching
         self._names: list[str] = []
         baselines = [p for p in policies if "/" not in p and p != "manual"]
         with gui.add_folder("Lab bench", expand_by_default=False) as self.folder:
@@ -105,13 +98,26 @@ class LabPanel:
                 title="training: episode coverage", scales={"x": uplot.Scale(time=False, auto=True),
                                                             "y": uplot.Scale(range=(0.0, 1.0))},
                 legend=uplot.Legend(show=True), aspect=2.4)
-        self.compare.on_click(lambda e: actions.compare(e.client, self.compare_text.value.split(",")))
-        self.fork.on_click(lambda e: actions.fork(
-            e.client, None if self.fork_policy.value == SAME_POLICY else self.fork_policy.value))
-        self.single.on_click(lambda e: actions.single_run(e.client))
-        self.watch.on_click(lambda e: actions.watch(e.client, self.watch_text.value))
+        runs = session.runs
+        self.compare.on_click(lambda e: act(e.client, runs.compare, self.compare_text.value.split(",")))
+        self.fork.on_click(lambda e: act(
+            e.client, runs.fork, None, None if self.fork_policy.value == SAME_POLICY else self.fork_policy.value))
+        self.single.on_click(lambda e: act(e.client, runs.single_run))
+        self.watch.on_click(lambda e: act(e.client, self.start_watch, self.watch_text.value))
         self.maps_of.on_update(lambda e: None if e.client is None or self.maps_of.value not in self._names else
-                               actions.select_run(e.client, self._names.index(self.maps_of.value)))
+                               act(e.client, runs.select, self._names.index(self.maps_of.value)))
+
+    def start_watch(self, folder: str) -> Notice:
+        """Watch training run: the folder's policy loaded, its curve shown above the panel."""
+        notice = self.watching.start(folder)
+        self.show_watch()
+        return notice
+
+    def show_watch(self) -> None:
+        """The watched run's line and curve, read anew (nothing while none is watched)."""
+        status = self.watching.status()
+        if status is not None:
+            self.show_training(*status)
 
     def update(self, snap: Snapshot) -> None:
         names = [r.run_name for r in snap.runs]

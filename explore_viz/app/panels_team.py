@@ -7,11 +7,13 @@ team changes size (they stay the panel's last folders, so a rebuild keeps the or
 
 from __future__ import annotations
 
-from typing import Any, Protocol
+from typing import Any
 
 import viser
 
 from explore_viz.app.images import MAP_LABELS, map_image, map_strip_html
+from explore_viz.app.replies import Act
+from explore_viz.app.session import Session
 from explore_viz.app.session_team import TeamSettings
 from explore_viz.app.settings import AGENTS_RANGE, GRID_RANGE
 from explore_viz.app.snapshot import Snapshot
@@ -19,15 +21,6 @@ from explore_viz.env.grid import ACTION_NAMES
 from explore_viz.palette import agent_color
 
 HTML_BOX = '<div style="font-size:0.875em;line-height:1.45;padding:0 0.6em 0.4em">'
-
-
-class TeamActions(Protocol):
-    """What the team widgets ask for (`client`: the tab that asked)."""
-
-    def set_team(self, client: Any, team: TeamSettings) -> None: ...
-    def force_comm(self, client: Any, agent: str) -> None: ...
-    def set_manual_action(self, client: Any, agent: str, action: int) -> None: ...
-    def set_start_text(self, client: Any, agent: str, text: str) -> None: ...
 
 
 def swatch(rgb: Any) -> str:
@@ -43,8 +36,8 @@ class SettingsFolder:
     """Agents, grid size, comm range and detection range, applied together by one button (a
     typed "80" would otherwise be applied as 8 first)."""
 
-    def __init__(self, gui: viser.GuiApi, snap: Snapshot, actions: TeamActions) -> None:
-        l = snap.cell_size
+    def __init__(self, gui: viser.GuiApi, snap: Snapshot, act: Act, session: Session) -> None:
+        l = snap.config.cell_size
         # No min / max on the inputs: the browser would clamp a bad value silently; the server
         # checks it and says why (one notification).
         with gui.add_folder("Settings", expand_by_default=False) as self.folder:
@@ -52,29 +45,29 @@ class SettingsFolder:
                                          hint=f"{AGENTS_RANGE[0]}-{AGENTS_RANGE[1]}")
             self.grid = gui.add_number("Grid size (cells)", initial_value=snap.n, step=1,
                                        hint=f"{GRID_RANGE[0]}-{GRID_RANGE[1]} cells of {l:g} m a side")
-            self.comm = gui.add_number("Comm range (m)", initial_value=snap.comm_pad * l, step=l,
+            self.comm = gui.add_number("Comm range (m)", initial_value=snap.config.comm_pad * l, step=l,
                                        hint=f"r_c: a whole number of {l:g} m cells")
-            self.detection = gui.add_number("Detection range (m)", initial_value=snap.detection_pad * l,
+            self.detection = gui.add_number("Detection range (m)", initial_value=snap.config.detection_pad * l,
                                             step=l, hint=f"r_d: a whole number of {l:g} m cells")
             self.apply = gui.add_button("Apply settings", icon=viser.Icon.CHECK,
                                         hint="a new episode on the seed's arena of that size")
-        self.apply.on_click(lambda e: actions.set_team(e.client, self.asked()))
+        self.apply.on_click(lambda e: act(e.client, session.set_team, self.asked()))
 
     def asked(self) -> TeamSettings:
         return TeamSettings(self.agents.value, self.grid.value, self.comm.value, self.detection.value)
 
     def sync(self, snap: Snapshot) -> None:
-        l = snap.cell_size
-        self.agents.value, self.grid.value = len(snap.agents), snap.n
-        self.comm.value, self.detection.value = snap.comm_pad * l, snap.detection_pad * l
+        c = snap.config
+        self.agents.value, self.grid.value = len(snap.agents), c.grid_size
+        self.comm.value, self.detection.value = c.comm_pad * c.cell_size, c.detection_pad * c.cell_size
 
 
 class AgentFolders:
     """One folder per agent of the selected run; `update` pushes its readout and maps."""
 
-    def __init__(self, gui: viser.GuiApi, snap: Snapshot, actions: TeamActions) -> None:
+    def __init__(self, gui: viser.GuiApi, snap: Snapshot, act: Act, session: Session) -> None:
         self.gui = gui
-        self.actions = actions
+        self.act, self.steering, self.editor = act, session.steering, session.editor
         self.action_names = list(ACTION_NAMES)
         self.map_changes: dict[str, int] = {}  # "agent_k/label" -> times its image was sent changed
         self.folders: list[Any] = []
@@ -116,16 +109,16 @@ class AgentFolders:
         self.build(snap)
 
     def _force_cb(self, agent: str) -> Any:
-        return lambda e: self.actions.force_comm(e.client, agent)
+        return lambda e: self.act(e.client, self.steering.force_comm, agent)
 
     def _manual_cb(self, agent: str, dd: Any) -> Any:
         def cb(e: Any) -> None:
             if e.client is not None:
-                self.actions.set_manual_action(e.client, agent, self.action_names.index(dd.value))
+                self.act(e.client, self.steering.set_manual_action, agent, self.action_names.index(dd.value))
         return cb
 
     def _start_cb(self, agent: str, text: Any) -> Any:
-        return lambda e: self.actions.set_start_text(e.client, agent, text.value)
+        return lambda e: self.act(e.client, self.editor.set_start_text, agent, text.value)
 
     def _set_html(self, key: str, handle: Any, text: str) -> None:
         if self._cache.get(key) != text:

@@ -8,7 +8,9 @@ into the chosen file at stop. A crash leaves every run's file complete up to its
 
 from __future__ import annotations
 
+import threading
 import uuid
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -22,10 +24,13 @@ def _entity_name(name: str) -> str:
 
 
 class SessionRecording:
-    """The live Recorders (one per recorded run); the last ones stay exportable. The caller holds
-    the session lock."""
+    """The live Recorders (one per recorded run) of the session's `runs`; the last ones stay
+    exportable. `start`, `stop`, `switch` and `rrd_bytes` take the session's `lock`; the
+    session logs resets and steps holding it."""
 
-    def __init__(self) -> None:
+    def __init__(self, lock: threading.RLock, runs: Iterable[Any]) -> None:
+        self.lock = lock
+        self.runs = runs  # the session's runs (runs.Runs: ``.name``, ``.env`` each)
         self.recorders: dict[str, Any] = {}  # run name -> live explore_viz.record.Recorder
         self.path: str | None = None  # where the current / last one writes (None: in memory)
         self.last: list[Any] = []  # the current or last Recorders (Export), run 0's first
@@ -41,20 +46,31 @@ class SessionRecording:
     def active(self) -> bool:
         return bool(self.recorders)
 
-    def start(self, runs: Any, path: str | None) -> None:
-        """Log every following step of every run to rerun; the recording starts at the current
-        state. ``runs``: the session's runs (``.name``, ``.env``), or one env (a single run)."""
-        if self.recorders:
-            return
+    def start(self, path: str | None = None) -> None:
+        """Log every following step of every run to rerun: into `path` (.rrd) or, without one, in
+        memory. The episode so far is not replayed: the recording starts at the current state."""
         from explore_viz.record import check_writable
 
-        if path is not None:
-            check_writable(path)  # bad path: UserError before anything
-        runs = list(runs) if isinstance(runs, (list, tuple)) else [_OneRun(runs)]
-        self.path, self.last, self.recorders = path, [], {}
-        self._per_run, self._rid = len(runs) > 1, str(uuid.uuid4())
-        for run in runs:
-            self._add(run)
+        with self.lock:
+            if self.recorders:
+                return
+            if path is not None:
+                check_writable(path)  # bad path: UserError before anything
+            runs = list(self.runs)
+            self.path, self.last, self.recorders = path, [], {}
+            self._per_run, self._rid = len(runs) > 1, str(uuid.uuid4())
+            for run in runs:
+                self._add(run)
+
+    def switch(self, on: bool) -> None:
+        """The Record checkbox: start in memory, or stop (the recording stays exportable)."""
+        if not on:
+            self.stop()
+            return
+        try:
+            self.start(None)
+        except ImportError as err:
+            raise UserError(f"recording is not available: {err}") from err
 
     def _add(self, run: Any) -> Any:
         from explore_viz.record import Recorder
@@ -73,6 +89,10 @@ class SessionRecording:
     def stop(self) -> None:
         """Finish the recording (file footers written; several runs merged into the chosen
         file); it stays exportable."""
+        with self.lock:
+            self._stop()
+
+    def _stop(self) -> None:
         if not self.recorders:
             return
         for rec in self.recorders.values():
@@ -110,6 +130,10 @@ class SessionRecording:
 
     def rrd_bytes(self) -> bytes:
         """The current (or last finished) recording as .rrd bytes for a download."""
+        with self.lock:
+            return self._rrd_bytes()
+
+    def _rrd_bytes(self) -> bytes:
         if not self.last:
             raise UserError("nothing recorded yet: switch Record on first")
         if len(self.last) == 1:

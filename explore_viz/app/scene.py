@@ -58,7 +58,7 @@ class ArenaEdits:
 
 def team_key(snap: Snapshot) -> tuple[Any, ...]:
     """What the scene's nodes are built for: agents, arena side, squares (Settings change it)."""
-    return tuple(snap.agents), snap.n, snap.cell_size, snap.detection_pad, snap.comm_pad
+    return tuple(snap.agents), snap.n, snap.config.cell_size, snap.config.detection_pad, snap.config.comm_pad
 
 
 class SceneView:
@@ -93,8 +93,8 @@ class SceneView:
 
     def _build(self, snap: Snapshot) -> None:
         """Run 0's layer, the start gizmos and the first camera, for `snap`'s team and arena."""
-        side = snap.n * snap.cell_size
-        self._n, self._cell = snap.n, snap.cell_size
+        side = snap.n * snap.config.cell_size
+        self._n, self._cell = snap.n, snap.config.cell_size
         # Looking down from the south, aimed right of centre so the panel does not hide the arena.
         self.server.initial_camera.position = (0.62 * side, -0.16 * side, 0.86 * side)
         self.server.initial_camera.look_at = (0.62 * side, 0.44 * side, 0.0)
@@ -263,8 +263,8 @@ class SceneView:
         self.options = options
 
     def update(self, snap: Snapshot, force: bool = False) -> None:
-        self._arena, self._cell, self._n = snap.arena, snap.cell_size, snap.n
-        l = snap.cell_size
+        self._arena, self._cell, self._n = snap.arena, snap.config.cell_size, snap.n
+        l = snap.config.cell_size
         with self.server.atomic():
             if force or snap.arena_version != self._arena_version:
                 self._sync_layers(snap)

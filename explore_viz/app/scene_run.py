@@ -39,7 +39,7 @@ def dashed_segments(a: np.ndarray, b: np.ndarray, dashes: int = DASHES) -> np.nd
 
 def failed_link_segments(snap: Snapshot, centres: np.ndarray) -> np.ndarray:
     """float32 [K, 2, 3]: the dashes of every link that failed this step (K = 0 when none)."""
-    if snap.failed_links is None or snap.comm_loss <= 0:
+    if snap.failed_links is None or snap.config.comm_loss <= 0:
         return np.zeros((0, 2, 3), np.float32)
     n = len(snap.agents)
     pieces = [dashed_segments(centres[i], centres[j]) for i in range(n) for j in range(i + 1, n)
@@ -76,7 +76,7 @@ class RunLayer:
         self.prefix = p = prefix
         self.offset_x = float(offset_x)
         self.overlay_scale = COPY_OVERLAY_SCALE if p else OVERLAY_SCALE
-        n, l = snap.n, snap.cell_size
+        n, l = snap.n, snap.config.cell_size
         side = n * l
         self.root = sc.add_frame(p, show_axes=False, position=(offset_x, 0.0, 0.0)) if p else None
         # The run's name above its arena's far edge (shown when runs are side by side).
@@ -95,7 +95,7 @@ class RunLayer:
         self.scan_clouds: list[Any] = []
         self.squares: list[tuple[Any, Any]] = []
         self.trajs: list[Any] = []
-        dpad, cpad = snap.detection_pad, snap.comm_pad
+        dpad, cpad = snap.config.detection_pad, snap.config.comm_pad
         for i, name in enumerate(snap.agents):
             col = agent_color(i)
             # Cell frame (squares, label: axis-aligned, at the agent's cell) and robot frame
@@ -160,7 +160,7 @@ class RunLayer:
                 wxyz[i] = (np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
                 v_scale[i] = (w, h, BLOCK_HEIGHT)
         else:
-            l = snap.cell_size
+            l = snap.config.cell_size
             occ = np.argwhere(snap.arena > 0)
             self.occ = occ
             v, f = box_mesh(l, l, BLOCK_HEIGHT)
@@ -205,7 +205,7 @@ class RunLayer:
             self._draw_agents(snap, show_squares)
 
     def _draw_agents(self, snap: Snapshot, show_squares: bool) -> None:
-        l = snap.cell_size
+        l = snap.config.cell_size
         for i, name in enumerate(snap.agents):
             y, x = snap.positions[i]
             cell = ((x + 0.5) * l, (y + 0.5) * l, 0.0)
@@ -249,7 +249,7 @@ class RunLayer:
         self._draw_edges(snap)
 
     def _draw_edges(self, snap: Snapshot) -> None:
-        l = snap.cell_size
+        l = snap.config.cell_size
         centres = np.zeros((len(snap.agents), 3), np.float32)
         centres[:, 0] = (snap.positions[:, 1] + 0.5) * l
         centres[:, 1] = (snap.positions[:, 0] + 0.5) * l

@@ -31,7 +31,7 @@ def _session(world: str):  # noqa: ANN202
         return Session(policy="frontier", seed=0, world="turtlebot"), 150
     first = default_policy()
     s = Session(policy=first, seed=3)
-    s.compare([first, "frontier" if first != "frontier" else "random"])
+    s.runs.compare([first, "frontier" if first != "frontier" else "random"])
     return s, 120
 
 

@@ -1,5 +1,7 @@
 """`explore-viz serve`: the live viser app (one shared session for every browser tab).
 
+The panel's widgets and the scene's pointer input call the session's methods (and the view
+state's) through `App.act`, which tells a refusal to the tab that asked and redraws.
 Threads: viser's event loop and its callback pool (GUI/scene events) and one simulation
 thread that steps while playing. Every session mutation happens under `session.lock`;
 drawing happens under `render_lock`, which takes a snapshot first so two redraws can
@@ -8,7 +10,6 @@ never show states out of order. Lock order is always render_lock -> session.lock
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import sys
 import threading
@@ -23,18 +24,19 @@ import explore_viz.app.arena_files as arena_files
 from explore_viz.app.camera import framing
 from explore_viz.app.geometry import BLOCK_HEIGHT
 from explore_viz.app.layout import EditRefused
-from explore_viz.app.panels import BRUSH_MAX, Panels
+from explore_viz.app.panels import Panels
 from explore_viz.app.policies import allow_command_line_code, policy_choices
-from explore_viz.app.scene import ARENA_DRAGS, OVERLAYS, ArenaEdits, SceneView, ViewOptions, team_key
+from explore_viz.app.replies import Download, Notice
+from explore_viz.app.scene import ArenaEdits, SceneView, team_key
 from explore_viz.app.serve_args import DEFAULT_SCENE_HZ, ServeArgs, check_listen
-from explore_viz.app.server_edit import EditActions
-from explore_viz.app.server_lab import LabBenchActions
 from explore_viz.app.session import Session
 from explore_viz.app.session_team import TeamSettings, team_config
-from explore_viz.app.settings import checked_choice, checked_fraction, checked_scene_hz, checked_whole
+from explore_viz.app.settings import checked_scene_hz
+from explore_viz.app.snapshot import WORLD_GRID
+from explore_viz.app.view_state import ViewState
 from explore_viz.app.viser_js import SLIDER_KEYS_JS, run_on_every_tab
 from explore_viz.app.warmup import warm_up
-from explore_viz.app.watch import TrainingWatch, checked_watch_folder
+from explore_viz.app.watch import Watching, checked_watch_folder
 from explore_viz.app.worlds import available_worlds
 from explore_viz.env import EnvConfig
 from explore_viz.env.config import check_study_case
@@ -43,20 +45,16 @@ from explore_viz.errors import UserError
 
 MAX_DRAW_HZ = 60.0  # at most this many drawn steps per second while playing faster
 SPLIT_WAIT_S = 0.004  # viser's window generator needs a moment to take the GUI window alone
-EPISODE_OVER = "the episode is over: press Reset or New random arena"
 
 
-class App(LabBenchActions, EditActions):
-    """The viser server, scene, panels and simulation thread around one `Session`.
-
-    Its public methods taking `client` first are the panel's `PanelActions`: each runs through
-    `act`, so a refusal is told to that tab and changes nothing.
-    """
+class App:
+    """The viser server, scene, panels and simulation thread around one `Session`; it holds the
+    view state (`view_state`) and the watched training run (`watching`)."""
 
     def __init__(self, session: Session, host: str = "127.0.0.1", port: int = 8080,
                  record: str | None = None, scene_hz: float = DEFAULT_SCENE_HZ, watch: str | None = None,
                  prepare: bool = True) -> None:
-        self.scene_hz = checked_scene_hz(scene_hz)
+        self.view_state = ViewState(scene_hz)
         check_listen(host, port)
         self.session = session
         self.server = viser.ViserServer(host=host, port=port, label="explore-viz", verbose=False)
@@ -67,23 +65,27 @@ class App(LabBenchActions, EditActions):
         self.steps_drawn = 0
         self.scenes_drawn = 0
         self._last_scene = 0.0
-        self.view_options = ViewOptions()
-        self.watcher: TrainingWatch | None = None
+        self.watching = Watching(session.reload_policy)
         self._n_runs = 1
         if record is not None:
-            session.start_recording(record)
+            session.recording.start(record)
         snap = session.snapshot()
-        self.view = SceneView(self.server, snap, ArenaEdits(self.click_cell, self.drag_start, self.drag_box,
-                                                           self.move_block, self.paint_cells))
-        self.view.set_options(self.view_options)
-        self.panels = Panels(self.server.gui, snap, self, available_worlds(), policy_choices(), self.scene_hz,
-                             self.view_options, watch)
+        ed = session.editor
+        self.view = SceneView(self.server, snap, ArenaEdits(
+            self.click_cell, lambda c, agent, x, y: self.act(c, ed.set_start_at, agent, x, y),
+            lambda c, i, x, y, yaw: self.act(c, ed.set_box, i, x, y, yaw),
+            lambda c, y, x, dy, dx: self.act(c, ed.move_block, y, x, dy, dx),
+            lambda c, cells, value: self.act(c, ed.paint_cells, cells, value)))
+        self._view_version = self.view_state.version
+        self.view.set_options(self.view_state.options)
+        self.panels = Panels(self.server.gui, snap, self.act, session, self.view_state, self.watching,
+                             available_worlds(), policy_choices(), watch)
         run_on_every_tab(self.server, SLIDER_KEYS_JS)  # arrow keys on a focused slider leave the camera be
         self.server.on_client_connect(self._on_connect)
         self.ready = threading.Event()  # the kernels are compiled: Play answers at once
         self.prepare_s: float | None = None  # how long the start-up compilation took
         if watch is not None:
-            self.watch(None, watch)
+            self.act(None, self.panels.lab.start_watch, watch)
         if prepare:
             self.panels.status = "preparing… (compiling the simulation; the first launch only)"
             threading.Thread(target=self._prepare, name="explore-viz-prepare", daemon=True).start()
@@ -129,12 +131,16 @@ class App(LabBenchActions, EditActions):
         with self.render_lock:
             snap = self.session.snapshot()
             now = time.perf_counter()
+            if self.view_state.version != self._view_version:  # the View / Edit folders changed
+                self._view_version = self.view_state.version
+                self.view.set_options(self.view_state.options)
+                force_agents = True
             if team_key(snap) != self.view.team_key:  # Settings: another team or arena size
                 self.view.rebuild(snap)
                 self._n_runs = 0  # frame the cameras anew below
                 sync_inputs = True
             scene_due = (force_agents or sync_inputs or not snap.playing
-                         or now - self._last_scene >= 1.0 / self.scene_hz)
+                         or now - self._last_scene >= 1.0 / self.view_state.scene_hz)
             with self.server.atomic():  # edits, Step, paused: scene and readouts in one window
                 self.panels.update(snap, sync_inputs=sync_inputs)
                 if scene_due and not snap.playing:
@@ -186,7 +192,9 @@ class App(LabBenchActions, EditActions):
         self._wake.set()
 
     def act(self, client: Any, fn: Callable[..., Any], *args: Any) -> Any:
-        """Run a session action; on UserError tell that client why (nothing changed)."""
+        """Run `fn(*args)` for the tab `client` (None: no tab) and redraw every tab. A refusal
+        (UserError) is told to that tab and changed nothing; a returned Notice is shown, a
+        Download sent. Returns what `fn` returned (None when refused)."""
         try:
             out = fn(*args)
         except EditRefused as err:
@@ -199,6 +207,10 @@ class App(LabBenchActions, EditActions):
             return None
         self.wake()
         self.refresh(sync_inputs=True)  # every tab's inputs show the shared state
+        if isinstance(out, Notice):
+            self.notify(None if out.everyone else client, out.title, out.body, color=out.color)
+        elif isinstance(out, Download):
+            self.server.send_file_download(out.filename, out.data, save_immediately=True)
         return out
 
     def notify(self, client: Any, title: str, body: str, color: str = "red") -> None:
@@ -206,110 +218,22 @@ class App(LabBenchActions, EditActions):
         for c in clients:
             c.add_notification(title, body, auto_close_seconds=8.0, color=color)
 
-    # ----- PanelActions (viser's callback threads) -----
-    def play(self, client: Any, on: bool) -> None:
-        self.act(client, self.session.set_playing, on)
+    def click_cell(self, client: Any, y: int, x: int) -> None:
+        """A click on run 0's arena: toggles cells when the Edit folder says so (grid world)."""
+        options = self.view_state.options
+        if options.click_edits and self.session.world == WORLD_GRID:
+            self.act(client, self.session.editor.toggle_cell, y, x, options.brush)
 
-    def step(self, client: Any) -> None:
-        def step_once() -> None:
-            with self.session.lock:
-                self.session.playing = False
-                if not self.session.step():
-                    raise UserError(EPISODE_OVER)
-        self.act(client, step_once)
-
-    def reset(self, client: Any) -> None:
-        self.act(client, self.session.reset)
-
-    def new_arena(self, client: Any, seed: Any = None) -> None:
-        self.act(client, self.session.new_random_arena, seed)
-
-    def set_speed(self, client: Any, steps_per_s: Any) -> None:
-        self.act(client, self.session.set_speed, steps_per_s)
-
-    def choose_policy(self, client: Any, spec: str) -> None:
-        """The policy dropdown: say so when the policy brings its own study case (the episode restarts)."""
-        before = self.session.config.study_case
-        self.act(client, self.session.set_policy, spec)
-        after = self.session.config.study_case
-        if after != before:
-            self.notify(client, f"Study case {after}",
-                        f"{spec} was trained under study case {after}: its rewards are shown and the "
-                        "episode restarted. Pick another case to compare.", color="blue")
-
-    def set_world(self, client: Any, world: str) -> None:
-        self.act(client, self.session.set_world, world)
-
-    def set_study_case(self, client: Any, case: int) -> None:
-        self.act(client, self.session.set_study_case, case)
-
-    def set_comm(self, client: Any, loss: Any = None, latency: Any = None, bandwidth: Any = None) -> None:
-        def change() -> None:  # whatever a tab sent: NaN, 2.5 steps, 1e12 cells are refused with a notification
-            cfg = self.session.config
-            self.session.set_comm(
-                None if loss is None else checked_fraction(loss, "comm loss"),
-                None if latency is None else checked_whole(latency, "comm latency (steps)", 0, cfg.max_steps),
-                None if bandwidth is None else checked_whole(bandwidth, "comm bandwidth (cells, 0 = all)", 0,
-                                                             cfg.grid_size**2))
-        self.act(client, change)
-
-    def set_team(self, client: Any, team: TeamSettings) -> None:
-        """Settings' Apply: a new episode for that team and arena, or one notification why not."""
-        was_recording = self.session.recording.active
-        if self.act(client, self.session.set_team, team) and was_recording:
-            self.notify(client, "Recording stopped", "a recording keeps one team and arena: it ends "
-                            "here and can be exported; switch Record on for a new one", color="blue")
-
-    def all_communicate(self, client: Any) -> None:
-        def now() -> None:
-            if not self.session.all_communicate_now():
-                raise UserError(EPISODE_OVER)
-        self.act(client, now)
-
-    def set_always_comm(self, client: Any, on: bool) -> None:
-        self.act(client, self.session.set_always_comm, on)
-
-    def force_comm(self, client: Any, agent: str) -> None:
-        self.act(client, self.session.force_comm, agent)
-
-    def set_manual_action(self, client: Any, agent: str, action: int) -> None:
-        self.act(client, self.session.set_manual_action, agent, action)
-
-    def set_view(self, client: Any, options: ViewOptions) -> None:
-        try:  # a tab may send anything: an unknown overlay, a brush of 1e6
-            checked_choice(options.overlay, "overlay", OVERLAYS)
-            checked_choice(options.arena_drag, "drag on arena", ARENA_DRAGS)
-            checked_whole(options.brush, "brush size", 1, BRUSH_MAX)
-            checked_whole(options.overlay_agent, "overlay agent", 0, len(self.session.agents) - 1)
-        except UserError as err:
-            self.notify(client, "Not possible", str(err))
-            self.panels.sync_view(self.view_options)  # the widgets back to what is in effect
+    def poll_watch(self) -> None:
+        """The simulation thread, every POLL_S: a new checkpoint -> reload it, restart, notify."""
+        if not self.watching.due():
             return
-        options = dataclasses.replace(options, brush=int(options.brush))
-        self.view_options = options
-        self.view.set_options(options)
-        self.refresh(force_agents=True)
-
-    def set_scene_hz(self, client: Any, hz: Any) -> None:
-        def set_hz() -> None:
-            self.scene_hz = checked_scene_hz(hz, "3-D updates/s")
-        self.act(client, set_hz)
-
-    def set_recording(self, client: Any, on: bool) -> None:
-        def switch() -> None:
-            if not on:
-                self.session.stop_recording()
-                return
-            try:
-                self.session.start_recording(None)
-            except ImportError as err:
-                raise UserError(f"recording is not available: {err}") from err
-        self.act(client, switch)
-
-    def export_recording(self, client: Any) -> None:
-        data = self.act(client, self.session.recording_bytes)
-        if data is not None:
-            self.server.send_file_download("explore-viz.rrd", data, save_immediately=True)
+        notice = self.watching.poll()
+        if notice is not None:
+            self.notify(None, notice.title, notice.body, color=notice.color)
+            self.refresh(sync_inputs=True)
+        with self.render_lock:
+            self.panels.lab.show_watch()
 
     # ----- simulation thread -----
     def _loop(self) -> None:
@@ -376,9 +300,9 @@ def run_serve(args: ServeArgs) -> int:
     session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case, n_agents=args.agents,
                       grid_size=grid_size, comm_range=args.comm_range, detection_range=args.detection_range)
     if args.arena is not None:
-        session.load_arena_file(args.arena)
+        session.editor.load_arena_file(args.arena)
     if args.compare is not None:
-        session.compare(args.compare.split(","))
+        session.runs.compare(args.compare.split(","))
     app = App(session, host=args.host, port=args.port, record=args.record, scene_hz=args.scene_hz,
               watch=args.watch)
     print(f"explore-viz: open {app.url}  (policy {session.policy_spec}, study case {session.config.study_case}; "

@@ -1,23 +1,18 @@
 """The live session behind `explore-viz serve`, without any viser code.
 
-One `Session` owns the environment, the policy, the edited arena and the per-step history.
-Every public method takes `self.lock`, so the simulation thread and the GUI request threads
-can call it concurrently. The view reads a `Snapshot` (copied arrays) and never touches the env.
-Edits are computed by `layout` and applied by `session_edit`, files read by `arena_files`, the
-recording kept by `recording`, compare / fork by `runs`.
+One `Session` owns the configuration, the world and the life cycle of its runs; every public
+method takes `self.lock` (the simulation thread and the GUI threads call it concurrently). The
+view reads a `Snapshot` (copied arrays). Its parts, each holding its own state: `runs`
+(runs.Runs: the runs, the selected one, compare / fork), `editor` (session_edit.LayoutEditor:
+edits and arena files, applied by `apply_layout`), `steering` (steering.Steering: forced comm,
+manual actions) and `recording` (recording.SessionRecording).
 
 Design decisions (where the issue is silent):
-- An arena or start edit restarts the episode at step 0 with the edited arena: maps learned
-  on the old arena would contradict the new one.
+- An edit restarts every run at step 0 with the edited arena (old maps would contradict it).
 - The seed picks the random arena (seed N -> arena N) and seeds the policy; "New random arena"
   moves to seed + 1. Reset replays the same arena and starts.
 - The app's episodes run up to 1000 steps (the paper's evaluation length), not the training 200.
 - A bad setting (seed, speed, case, world) is refused with a UserError before anything changes.
-- Compare / fork: `runs[0]` is the single run of before; runs 1..3 step in lockstep with it on
-  the same arena, starts, seed and study case (run 0's). Reset and edits restart every run at
-  step 0 with its own policy (a fork then replays from the start). A finished run waits.
-  Force comm acts on the selected run ("maps of run"); All communicate and Always communicate
-  on every run; manual actions drive every run whose policy is manual.
 """
 
 from __future__ import annotations
@@ -33,23 +28,26 @@ import explore_viz.app.arena_files as arena_files
 from explore_viz.app.episode import Episode
 from explore_viz.app.policies import default_policy, make_policy
 from explore_viz.app.recording import SessionRecording
-from explore_viz.app.runs import Run, RunsControl, run_name
-from explore_viz.app.session_edit import LayoutEditing
-from explore_viz.app.session_team import TeamControl
-from explore_viz.app.settings import APP_BASE_STEPS, app_max_steps, checked_seed, checked_speed
-from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT, Snapshot, env_fields
+from explore_viz.app.layout import EditRefused
+from explore_viz.app.replies import Notice
+from explore_viz.app.runs import Run, Runs, run_name
+from explore_viz.app.session_edit import Layout, LayoutEditor, layout_options
+from explore_viz.app.session_team import TeamSettings, first_config, team_config
+from explore_viz.app.settings import APP_BASE_STEPS, checked_seed, checked_speed
+from explore_viz.app.steering import Steering
+from explore_viz.app.snapshot import WORLD_GRID, WORLD_TURTLEBOT, Snapshot, run_fields
 from explore_viz.app.worlds import parse_world_choice, world_choice
-from explore_viz.env import EnvConfig, ExplorationEnv
+from explore_viz.env import ExplorationEnv
 from explore_viz.env.config import check_study_case
-from explore_viz.env.grid import COMM, N_ACTIONS, STAY
 from explore_viz.env.interface import ExplorationWorld
 from explore_viz.errors import UserError
 from explore_viz.learn.env_resolution import running_note
 
 APP_MAX_STEPS = APP_BASE_STEPS  # at the paper's configuration (settings.app_max_steps: more per agent area)
+EPISODE_OVER = "the episode is over: press Reset or New random arena"
 
 
-class Session(LayoutEditing, RunsControl, TeamControl):
+class Session:
     """Shared, thread-safe live session (grid world; TurtleBot3 world when robots exists)."""
 
     def __init__(
@@ -65,26 +63,15 @@ class Session(LayoutEditing, RunsControl, TeamControl):
     ) -> None:
         self.lock = threading.RLock()
         self.seed = checked_seed(seed)
-        if study_case is not None:
-            check_study_case(study_case)
-        ranges = {k: v for k, v in (("comm_range", comm_range), ("detection_range", detection_range)) if v is not None}
-        try:  # any size EnvConfig takes (the Settings folder and serve's flags keep to settings' ranges)
-            self.config = EnvConfig(grid_size=grid_size, n_agents=n_agents, study_case=study_case or 4,
-                                    max_steps=app_max_steps(grid_size, n_agents), **ranges)
-        except ValueError as err:
-            raise UserError(str(err)) from err
+        self.config = first_config(n_agents, grid_size, study_case, comm_range, detection_range)
         self.agents = list(self.config.agent_names)
         self.world, self.world_name = parse_world_choice(world)  # kind, and the shipped world chosen
         self.playing = False
         self.speed = 10.0
-        self.always_comm = False
-        self.selected = 0  # the run whose agents the per-agent panels show
-        self.manual_actions: dict[str, int] = {a: STAY for a in self.agents}
         self.edits = 0
         self.arena_version = 0
         self.step_version = 0
         self.episodes = 0  # episodes started (every restart: reset, edit, knob, Settings)
-        self.recording = SessionRecording()
         spec = policy or default_policy(self.config)
         first = make_policy(spec, self.config, self.seed)
         from explore_viz.learn.policy import run_study_case
@@ -94,22 +81,18 @@ class Session(LayoutEditing, RunsControl, TeamControl):
         if self.world == WORLD_TURTLEBOT:
             self.world_data = arena_files.read_world(self.world_name)
         env = self.make_env()
-        self.runs: list[Run] = [Run(run_name(spec, []), spec, first, env, {}, Episode(env, self.agents))]
+        self.runs = Runs(Run(run_name(spec, []), spec, first, env, {}, Episode(env, self.agents)), self.lock,
+                         lambda s: make_policy(s, self.config, self.seed), self.fork_env, self.replay, self.changed)
+        self.recording = SessionRecording(self.lock, self.runs)
+        self.steering = Steering(self.lock, self.runs, self.agents)
         self.reset_env(env, options={})
         self.starts = self.env_starts()
+        self.editor = LayoutEditor(self.lock, self.layout, self.apply_layout)
 
     # ----- run 0, the single run of a plain session -----
     @property
     def env(self) -> ExplorationWorld:
         return self.runs[0].env
-
-    @property
-    def obs(self) -> dict:
-        return self.runs[0].obs
-
-    @property
-    def episode(self) -> Episode:
-        return self.runs[0].episode
 
     @property
     def policy(self) -> Any:
@@ -123,16 +106,6 @@ class Session(LayoutEditing, RunsControl, TeamControl):
     def policy_spec(self) -> str:
         return self.runs[0].policy_spec
 
-    @property
-    def forced(self) -> set[str]:
-        """Agents of the selected run that take comm at the next step."""
-        return self.runs[min(self.selected, len(self.runs) - 1)].forced
-
-    @property
-    def recorder(self) -> Any:
-        """The live Recorder, or None when not recording."""
-        return self.recording.recorder
-
     # ----- internals (caller holds the lock) -----
     def make_env(self) -> ExplorationWorld:
         return self.env_for(self.world_data)
@@ -143,6 +116,17 @@ class Session(LayoutEditing, RunsControl, TeamControl):
 
             return TurtleBotEnv(world_data, self.config, setup=1, seed=self.seed)
         return ExplorationEnv(self.config)
+
+    def fork_env(self) -> ExplorationWorld:
+        """A fresh env for a fork: forks copy the grid world's state."""
+        if self.world != WORLD_GRID:
+            raise UserError("forks copy the grid world's state; switch World to grid")
+        return self.make_env()
+
+    def changed(self, arena: bool) -> None:
+        """What the view shows changed (`arena`: the scene's arenas too)."""
+        self.step_version += 1
+        self.arena_version += arena
 
     def env_starts(self) -> list[tuple[int, int]]:
         return [tuple(map(int, self.env.positions[a])) for a in self.agents]
@@ -158,7 +142,7 @@ class Session(LayoutEditing, RunsControl, TeamControl):
             policy = make_policy(r.policy_spec, self.config, self.seed) if fresh_policies else r.policy
             others.append(Run(r.name, r.policy_spec, policy, e, o, Episode(e, self.agents)))
         r0 = self.runs[0]
-        self.runs = [Run(r0.name, r0.policy_spec, r0.policy, env, obs, Episode(env, self.agents)), *others]
+        self.runs.items = [Run(r0.name, r0.policy_spec, r0.policy, env, obs, Episode(env, self.agents)), *others]
         for r in self.runs:
             if r.policy is not None:
                 r.policy.reset()
@@ -167,21 +151,33 @@ class Session(LayoutEditing, RunsControl, TeamControl):
         self.arena_version += 1
         self.step_version += 1
 
+    def layout(self) -> Layout:
+        """What the editor edits (caller holds the lock)."""
+        return Layout(self.world, self.env.arena, self.world_data, list(self.starts), list(self.agents), self.seed,
+                      self.config.cell_size, self.config.grid_size)
+
+    def apply_layout(self, arena: np.ndarray | None, starts: list[tuple[int, int]], world_data: Any = None) -> None:
+        """Validate, then restart the episode on a fresh env; on any error nothing changes.
+
+        Grid world: `arena` is the new grid (None: the current one). TurtleBot3 world:
+        `world_data` the new boxes (rasterized and checked by robots.validate_world).
+        """
+        with self.lock:
+            world_data = self.world_data if world_data is None else world_data
+            try:
+                options = layout_options(self.world, self.env.arena if arena is None else arena, world_data, starts,
+                                         self.agents)
+                self.reset_env(self.env_for(world_data), options, world_data)  # assigns nothing unless it resets
+            except (ValueError, UserError) as err:
+                raise EditRefused(str(err)) from err
+            self.world_data = world_data
+            self.starts = [tuple(map(int, s)) for s in starts]
+            self.edits += 1
+
     @property
     def done(self) -> bool:
         """Every run has finished."""
         return all(r.episode.done for r in self.runs)
-
-    def _actions(self, run: Run) -> dict[str, int]:
-        if run.policy is None:
-            actions = dict(self.manual_actions)
-        else:
-            obs = {a: run.obs[a] for a in self.agents if a in run.obs}
-            actions = {a: int(v) for a, v in run.policy.act(obs).items()}
-        for a in self.agents:
-            if self.always_comm or a in run.forced:
-                actions[a] = int(COMM)
-        return actions
 
     # ----- stepping -----
     def step(self) -> bool:
@@ -192,7 +188,7 @@ class Session(LayoutEditing, RunsControl, TeamControl):
                 return False
             # A finished run waits for the others. Every policy acts first: one that fails (a user's
             # code) leaves every run where it was.
-            joint = [(run, self._actions(run)) for run in self.runs if not run.episode.done]
+            joint = [(run, self.steering.actions(run)) for run in self.runs if not run.episode.done]
             for run, actions in joint:
                 obs, rewards, terms, truncs, infos = run.env.step(actions)
                 run.obs = obs
@@ -203,6 +199,13 @@ class Session(LayoutEditing, RunsControl, TeamControl):
                 self.playing = False
             self.step_version += 1
             return True
+
+    def step_once(self) -> None:
+        """Step: pause and take one step, or UserError when the episode is over."""
+        with self.lock:
+            self.playing = False
+            if not self.step():
+                raise UserError(EPISODE_OVER)
 
     def reset(self) -> None:
         """Replay: same arena, same starts, policy reseeded."""
@@ -233,21 +236,19 @@ class Session(LayoutEditing, RunsControl, TeamControl):
             self.reset_env(self.make_env(), options={}, fresh_policies=True)
             self.starts = self.env_starts()
 
-    def set_policy(self, spec: str) -> None:
+    def set_policy(self, spec: str) -> Notice | None:
         """Switch policy mid-episode; a trained policy brings its study case (the episode then
-        restarts on the same layout, since the rewards change)."""
+        restarts on the same layout, since the rewards change: the Notice says so)."""
         with self.lock:
-            policy = make_policy(spec, self.config, self.seed)
-            r0 = self.runs[0]
-            r0.policy, r0.policy_spec = policy, spec
-            if len(self.runs) == 1:
-                r0.name = run_name(spec, [])
-            case = getattr(policy, "study_case", None)
-            if case is not None and case != self.config.study_case:
-                self.config = dataclasses.replace(self.config, study_case=int(case))
+            policy, case = self._take_policy(spec)
+            self.policy = policy
+            if case is not None:
                 self.replay(policy)  # just loaded, its RNG at the start: no second load
-            elif policy is not None:
+                return Notice(f"Study case {case}", f"{spec} was trained under study case {case}: its rewards "
+                              "are shown and the episode restarted. Pick another case to compare.")
+            if policy is not None:
                 policy.reset()
+            return None
 
     def reload_policy(self, spec: str) -> None:
         """Run 0 takes policy `spec` afresh (a watched training run's new checkpoint) and every
@@ -255,16 +256,23 @@ class Session(LayoutEditing, RunsControl, TeamControl):
         load changes nothing."""
         with self.lock:
             playing = self.playing
-            policy = make_policy(spec, self.config, self.seed)
-            r0 = self.runs[0]
-            r0.policy_spec = spec
-            if len(self.runs) == 1:
-                r0.name = run_name(spec, [])
-            case = getattr(policy, "study_case", None)
-            if case is not None and case != self.config.study_case:
-                self.config = dataclasses.replace(self.config, study_case=int(case))
+            policy, _ = self._take_policy(spec)
             self.replay(policy, fresh_policies=True)
             self.playing = playing
+
+    def _take_policy(self, spec: str) -> tuple[Any, int | None]:
+        """Run 0's policy loaded from `spec` (it runs under that name from now on), and the study
+        case it brings when that is another than the session's (the session takes it)."""
+        policy = make_policy(spec, self.config, self.seed)
+        r0 = self.runs[0]
+        r0.policy_spec = spec
+        if len(self.runs) == 1:
+            r0.name = run_name(spec, [])
+        case = getattr(policy, "study_case", None)
+        if case is None or case == self.config.study_case:
+            return policy, None
+        self.config = dataclasses.replace(self.config, study_case=int(case))
+        return policy, int(case)
 
     def set_study_case(self, case: Any) -> None:
         case = check_study_case(case)
@@ -274,7 +282,7 @@ class Session(LayoutEditing, RunsControl, TeamControl):
 
     def set_comm(self, loss: Any = None, latency: Any = None, bandwidth: Any = None) -> None:
         """Change the communication knobs (None: keep) and restart the episode on the same arena
-        and starts; a bad value is refused (UserError) and nothing changes."""
+        and starts; a bad value is refused (UserError, EnvConfig's words) and nothing changes."""
         changes = {k: v for k, v in (("comm_loss", loss), ("comm_latency", latency),
                                      ("comm_bandwidth", bandwidth)) if v is not None}
         with self.lock:
@@ -316,93 +324,74 @@ class Session(LayoutEditing, RunsControl, TeamControl):
         with self.lock:
             self.speed = speed
 
-    # ----- communication overrides -----
-    def force_comm(self, agent: str) -> None:
-        with self.lock:
-            self.check_agent(agent)
-            self.forced.add(agent)
-
     def all_communicate_now(self) -> bool:
-        """Every agent of every run takes comm in one immediate step."""
+        """Every agent of every run takes comm in one immediate step (UserError when the episode
+        is over)."""
         with self.lock:
             for r in self.runs:
                 r.forced.update(self.agents)
-            return self.step()
+            if not self.step():
+                raise UserError(EPISODE_OVER)
+            return True
 
-    def set_always_comm(self, on: bool) -> None:
+    def set_team(self, team: TeamSettings) -> Notice | None:
+        """Take `team`'s configuration and start a new episode on the seed's arena of that size
+        (the configuration already running: nothing restarts). A Notice when it ended a recording."""
         with self.lock:
-            self.always_comm = bool(on)
-
-    def set_manual_action(self, agent: str, action: int) -> None:
-        with self.lock:
-            self.check_agent(agent)
-            if not 0 <= int(action) < N_ACTIONS:
-                raise UserError(f"action {action} is not in 0..{N_ACTIONS - 1}")
-            self.manual_actions[agent] = int(action)
-
-    def check_agent(self, agent: str) -> None:
-        if agent not in self.agents:
-            raise UserError(f"unknown agent {agent!r}")
-
-    # ----- recording -----
-    def start_recording(self, path: str | None = None) -> None:
-        """Log every following step to rerun: into `path` (.rrd) or, without one, in memory.
-
-        The episode so far is not replayed: the recording starts at the current state.
-        """
-        with self.lock:
-            self.recording.start(self.runs, path)
-
-    def stop_recording(self) -> None:
-        """Finish the recording (file footer written); it stays exportable."""
-        with self.lock:
-            self.recording.stop()
-
-    def recording_bytes(self) -> bytes:
-        """The current (or last finished) recording as .rrd bytes for a download."""
-        with self.lock:
-            return self.recording.rrd_bytes()
+            if self.world != WORLD_GRID:
+                raise UserError("agents, grid size and ranges apply to the grid world: switch World to grid")
+            config = team_config(self.config, team)
+            if config == self.config:
+                return None
+            policies = [make_policy(r.policy_spec, config, self.seed) for r in self.runs]  # says why not
+            was_recording = self.recording.active
+            if was_recording:
+                self.recording.stop()  # a recording keeps one team and arena: it ends here, exportable
+            old = (self.config, self.agents, self.steering.manual_actions, [r.policy for r in self.runs])
+            self.config, self.agents = config, list(config.agent_names)
+            self.steering.new_team(self.agents)
+            for run, policy in zip(self.runs, policies):
+                run.policy = policy
+                run.forced.clear()
+            try:
+                self.playing = False
+                self.reset_env(self.make_env(), options={})
+            except (UserError, ValueError) as err:  # put everything back
+                self.config, self.agents = old[:2]
+                self.steering.new_team(self.agents, old[2])
+                for run, policy in zip(self.runs, old[3]):
+                    run.policy = policy
+                raise UserError(str(err)) from err
+            self.starts = self.env_starts()
+            return None if not was_recording else Notice(
+                "Recording stopped", "a recording keeps one team and arena: it ends here and can be exported; "
+                "switch Record on for a new one")
 
     def close(self) -> None:
         with self.lock:
             self.playing = False
             self.recording.stop()
 
-    # ----- reading -----
     def snapshot(self) -> Snapshot:
         """Run 0's state and, in `others`, every other run's."""
         with self.lock:
             first = self._run_snapshot(self.runs[0])
             first.others = [self._run_snapshot(r) for r in self.runs[1:]]
-            first.selected = min(self.selected, len(self.runs) - 1)
+            first.selected = min(self.runs.selected, len(self.runs) - 1)
             first.done = self.done  # the session's: every run finished
             return first
 
     def _run_snapshot(self, run: Run) -> Snapshot:
-        with self.lock:
-            ep, rec = run.episode, self.recording
-            return Snapshot(
-                **env_fields(run.env, self.agents),
-                world=self.world, world_choice=world_choice(self.world, self.world_name),
-                n=self.config.grid_size, cell_size=self.config.cell_size,
-                agents=list(self.agents), done=ep.done,
-                arena_version=self.arena_version, step_version=self.step_version,
-                starts=list(self.starts), merge_pairs=list(ep.merge_pairs),
-                coverage=np.array([ep.history[a][-1] for a in self.agents]),
-                rewards=ep.rewards.copy(), returns=ep.returns.copy(), last_actions=list(ep.last_actions),
-                history={k: np.asarray(v, dtype=np.float64) for k, v in ep.history.items()},
-                playing=self.playing, speed=self.speed, policy=run.policy_spec,
-                study_case=int(self.config.study_case), seed=self.seed,
-                always_comm=self.always_comm, forced=sorted(run.forced),
-                manual_actions=[self.manual_actions[a] for a in self.agents], edits=self.edits,
-                detection_pad=int(self.config.detection_pad), comm_pad=int(self.config.comm_pad),
-                pose_trails=None if ep.pose_trails is None else
-                [np.asarray(ep.pose_trails[a], dtype=np.float64) for a in self.agents],
-                boxes=[] if self.world != WORLD_TURTLEBOT else
-                [(b.x, b.y, b.w, b.h, b.yaw) for b in self.world_data.boxes],
-                recording=rec.active, record_path=rec.path, recorded=rec.last is not None,
-                run_name=run.name, comm_actions=ep.comm_actions, done_step=ep.done_step,
-                lost_links=ep.lost_links, late_sent=ep.late_sent,
-                trained_note=(running_note(getattr(run.policy, "meta", None), self.config)
-                              if len(self.runs) > 1 else ""),  # compare: against the session's environment
-            )
+        rec = self.recording
+        return Snapshot(
+            **run_fields(run, self.agents), config=self.config, agents=list(self.agents),
+            world=self.world, world_choice=world_choice(self.world, self.world_name),
+            arena_version=self.arena_version, step_version=self.step_version, starts=list(self.starts),
+            playing=self.playing, speed=self.speed, seed=self.seed, edits=self.edits,
+            always_comm=self.steering.always_comm,
+            manual_actions=[self.steering.manual_actions[a] for a in self.agents],
+            boxes=[] if self.world != WORLD_TURTLEBOT else [(b.x, b.y, b.w, b.h, b.yaw) for b in self.world_data.boxes],
+            recording=rec.active, record_path=rec.path, recorded=rec.last is not None,
+            trained_note=(running_note(getattr(run.policy, "meta", None), self.config)
+                          if len(self.runs) > 1 else ""),  # compare: against the session's environment
+        )

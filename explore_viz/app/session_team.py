@@ -1,4 +1,4 @@
-"""The Settings half of the live `Session` (a mixin): team size, grid size and the two ranges.
+"""The Settings of the live `Session` (`Session.set_team`): team size, grid size and the two ranges.
 
 A change is checked whole before anything moves: the values (settings.py's ranges; a range a
 whole number of cells), then every run's policy loaded at the new configuration (a policy
@@ -12,11 +12,10 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from explore_viz.app.policies import make_policy
 from explore_viz.app.settings import (AGENTS_RANGE, GRID_RANGE, app_max_steps, checked_range_m,
                                       checked_whole)
-from explore_viz.app.snapshot import WORLD_GRID
-from explore_viz.env.grid import STAY
+from explore_viz.env import EnvConfig
+from explore_viz.env.config import check_study_case
 from explore_viz.errors import UserError
 
 
@@ -46,36 +45,15 @@ def team_config(cfg: Any, team: TeamSettings) -> Any:
         raise UserError(str(err)) from err
 
 
-class TeamControl:
-    """`set_team`. The host provides `lock`, `world`, `config`, `runs`, `seed`, `agents`,
-    `manual_actions`, `selected`, `playing`, `recording`, `starts`, `make_env()`,
-    `reset_env(env, options)` and `env_starts()`."""
-
-    def set_team(self, team: TeamSettings) -> bool:
-        """Take `team`'s configuration and start a new episode on the seed's arena of that size.
-        False when it is the configuration already running (nothing restarts)."""
-        with self.lock:
-            if self.world != WORLD_GRID:
-                raise UserError("agents, grid size and ranges apply to the grid world: switch World to grid")
-            config = team_config(self.config, team)
-            if config == self.config:
-                return False
-            policies = [make_policy(r.policy_spec, config, self.seed) for r in self.runs]  # says why not
-            if self.recording.active:
-                self.recording.stop()  # a recording keeps one team and arena: it ends here, exportable
-            old = (self.config, self.agents, self.manual_actions, [r.policy for r in self.runs])
-            self.config, self.agents = config, list(config.agent_names)
-            self.manual_actions = {a: STAY for a in self.agents}
-            for run, policy in zip(self.runs, policies):
-                run.policy = policy
-                run.forced.clear()
-            try:
-                self.playing = False
-                self.reset_env(self.make_env(), options={})
-            except (UserError, ValueError) as err:  # put everything back
-                self.config, self.agents, self.manual_actions = old[:3]
-                for run, policy in zip(self.runs, old[3]):
-                    run.policy = policy
-                raise UserError(str(err)) from err
-            self.starts = self.env_starts()
-            return True
+def first_config(n_agents: int, grid_size: int, study_case: int | None, comm_range: float | None,
+                 detection_range: float | None) -> EnvConfig:
+    """A session's configuration before its policy is known (study case None: 4): any size
+    EnvConfig takes (the Settings folder and serve's flags keep to settings' ranges), or UserError."""
+    if study_case is not None:
+        check_study_case(study_case)
+    ranges = {k: v for k, v in (("comm_range", comm_range), ("detection_range", detection_range)) if v is not None}
+    try:
+        return EnvConfig(grid_size=grid_size, n_agents=n_agents, study_case=study_case or 4,
+                         max_steps=app_max_steps(grid_size, n_agents), **ranges)
+    except ValueError as err:
+        raise UserError(str(err)) from err

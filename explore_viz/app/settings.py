@@ -12,6 +12,7 @@ from explore_viz.errors import UserError
 SPEED_RANGE = (0.5, 240.0)  # steps per second while playing (the slider offers 1-60)
 SCENE_HZ_RANGE = (1.0, 60.0)  # 3-D scene redraws per second while playing (slider and --scene-hz)
 SEED_LIMIT = 2**32  # seeds are 0 .. SEED_LIMIT - 1 (numpy needs >= 0, torch < 2**64)
+BRUSH_MAX = 7  # the brush slider's largest square (cells)
 
 
 def _in_range(value: Any, lo: float, hi: float) -> float | None:
@@ -64,6 +65,15 @@ def checked_choice(value: Any, what: str, choices: tuple[str, ...]) -> str:
     if value not in choices:
         raise UserError(f"{what} must be one of {', '.join(choices)}, got {value!r}")
     return str(value)
+
+
+def checked_comm(cfg: Any, loss: Any, latency: Any, bandwidth: Any) -> tuple[Any, Any, Any]:
+    """The comm knobs a tab sent (None: keep), checked for `cfg`: NaN, 2.5 steps or 1e12 cells
+    are refused (UserError naming the knob)."""
+    return (None if loss is None else checked_fraction(loss, "comm loss"),
+            None if latency is None else checked_whole(latency, "comm latency (steps)", 0, cfg.max_steps),
+            None if bandwidth is None else checked_whole(bandwidth, "comm bandwidth (cells, 0 = all)", 0,
+                                                         cfg.grid_size**2))
 
 
 def checked_length(value: Any, what: str, lo: float, hi: float) -> float:

@@ -10,7 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from explore_viz.env import metrics
+from explore_viz.app.runs import Run
+from explore_viz.env import EnvConfig, metrics
 from explore_viz.env.grid import network_ids
 from explore_viz.env.interface import ExplorationWorld
 
@@ -26,8 +27,7 @@ class Snapshot:
     """Everything the view draws, copied under the lock."""
 
     world: str
-    n: int
-    cell_size: float
+    config: EnvConfig  # the session's: grid size, cell size, study case, ranges, comm knobs
     agents: list[str]
     step: int
     done: bool
@@ -52,14 +52,11 @@ class Snapshot:
     playing: bool
     speed: float
     policy: str
-    study_case: int
     seed: int
     always_comm: bool
     forced: list[str]
     manual_actions: list[int]  # per agent, used when the policy is 'manual'
     edits: int
-    detection_pad: int
-    comm_pad: int
     robot_poses: dict[str, tuple[float, float, float]] | None
     pose_trails: list[np.ndarray] | None  # per agent float [T, 3] (x, y, yaw), TurtleBot3 world
     boxes: list[tuple[float, float, float, float, float]]  # (x, y, w, h, yaw), TurtleBot3 world
@@ -73,10 +70,7 @@ class Snapshot:
     done_step: int | None = None  # the step this run finished at
     # compare: where its policy runs outside its training ("trained with comm_loss 0.2, running at 0")
     trained_note: str = ""
-    # Communication that can fail (EnvConfig comm_loss / comm_latency / comm_bandwidth).
-    comm_loss: float = 0.0
-    comm_latency: int = 0
-    comm_bandwidth: int = 0
+    # Communication that can fail (config.comm_loss / comm_latency / comm_bandwidth).
     failed_links: np.ndarray | None = None  # bool [N, N]: links in range that failed this step
     in_flight: np.ndarray | None = None  # int [N]: messages on their way to each receiver
     lost_links: int = 0  # failed links summed over this episode's steps
@@ -85,6 +79,17 @@ class Snapshot:
     selected: int = 0  # the run whose agents the per-agent panels show
     world_choice: str = WORLD_GRID  # the World dropdown entry ("turtlebot:rooms"; see worlds)
     comm_knobs: bool = True  # the env honours comm_loss / latency / bandwidth (ExplorationWorld.honours_comm_knobs)
+
+    @property
+    def n(self) -> int:
+        """Arena side in cells."""
+        return self.config.grid_size
+
+    @property
+    def comm_knobs_set(self) -> bool:
+        """A comm knob is off the paper's instant, lossless exchange."""
+        c = self.config
+        return bool(c.comm_loss or c.comm_latency or c.comm_bandwidth)
 
     @property
     def runs(self) -> list[Snapshot]:
@@ -111,8 +116,23 @@ def env_fields(env: ExplorationWorld, agents: list[str]) -> dict[str, Any]:
         "estimated_poses": None if env.estimated_poses is None else dict(env.estimated_poses),
         "scans": None if scans is None else np.stack([np.asarray(scans[a], dtype=np.float32) for a in agents]),
         "failed_links": failed_links_of(env), "in_flight": in_flight_of(env),
-        "comm_loss": float(env.config.comm_loss), "comm_latency": int(env.config.comm_latency),
-        "comm_bandwidth": int(env.config.comm_bandwidth), "comm_knobs": bool(env.honours_comm_knobs),
+        "comm_knobs": bool(env.honours_comm_knobs),
+    }
+
+
+def run_fields(run: Run, agents: list[str]) -> dict[str, Any]:
+    """The Snapshot fields of one run (its env's and its episode's, copies), by name."""
+    ep = run.episode
+    return {
+        **env_fields(run.env, agents), "done": ep.done, "merge_pairs": list(ep.merge_pairs),
+        "coverage": np.array([ep.history[a][-1] for a in agents]),
+        "rewards": ep.rewards.copy(), "returns": ep.returns.copy(), "last_actions": list(ep.last_actions),
+        "history": {k: np.asarray(v, dtype=np.float64) for k, v in ep.history.items()},
+        "policy": run.policy_spec, "forced": sorted(run.forced), "run_name": run.name,
+        "pose_trails": None if ep.pose_trails is None else
+        [np.asarray(ep.pose_trails[a], dtype=np.float64) for a in agents],
+        "comm_actions": ep.comm_actions, "done_step": ep.done_step, "lost_links": ep.lost_links,
+        "late_sent": ep.late_sent,
     }
 
 

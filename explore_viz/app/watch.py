@@ -10,11 +10,14 @@ watcher keeps the old policy and tries again at the next poll.
 from __future__ import annotations
 
 import csv
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from explore_viz.app.replies import Notice
 from explore_viz.errors import UserError
 from explore_viz.fileio import read_json
 
@@ -82,3 +85,49 @@ class TrainingWatch:
         """The key of a checkpoint newer than the loaded one, else None."""
         key = checkpoint_key(self.folder)
         return key if key is not None and key != self.loaded else None
+
+
+class Watching:
+    """The app's watched training run (None until Watch): `reload(folder)` gives run 0 the
+    folder's newest policy (the session's `reload_policy`; UserError when it cannot load)."""
+
+    def __init__(self, reload: Callable[[str], None]) -> None:
+        self.reload = reload
+        self.current: TrainingWatch | None = None
+
+    def start(self, folder: str) -> Notice:
+        """Watch `folder`: its newest policy now, and again at each new checkpoint."""
+        w = TrainingWatch(folder)
+        self.reload(str(w.folder))
+        self.current = w
+        return Notice("Watching", f"{w.folder}: {describe(w.loaded)} loaded")
+
+    def due(self) -> bool:
+        """A folder is watched and POLL_S have passed since the last look (the next is scheduled)."""
+        w = self.current
+        if w is None or time.perf_counter() < w.next_poll:
+            return False
+        w.next_poll = time.perf_counter() + POLL_S
+        return True
+
+    def poll(self) -> Notice | None:
+        """A new checkpoint: reload it (the episode restarts) and say so; a folder mid-write is
+        tried again at the next poll."""
+        w = self.current
+        key = None if w is None else w.new_checkpoint()
+        if w is None or key is None:
+            return None
+        try:
+            self.reload(str(w.folder))
+        except UserError:
+            return None
+        w.loaded = key
+        return Notice("Policy updated", f"{w.folder.name}: {describe(key)} loaded; the episode restarted on the "
+                      "same arena", everyone=True)
+
+    def status(self) -> tuple[str, tuple[np.ndarray, np.ndarray]] | None:
+        """What the Training run folder shows: a line and the training curve (None: nothing watched)."""
+        w = self.current
+        if w is None:
+            return None
+        return f"watching <code>{w.folder}</code> · running {describe(w.loaded)}", training_curve(w.folder)
