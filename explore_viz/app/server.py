@@ -21,6 +21,7 @@ import numpy as np
 import viser
 
 import explore_viz.app.arena_files as arena_files
+import explore_viz.app.viser_inbound as viser_inbound
 from explore_viz.app.camera import framing
 from explore_viz.app.geometry import BLOCK_HEIGHT
 from explore_viz.app.layout import EditRefused
@@ -56,6 +57,7 @@ class App:
                  prepare: bool = True) -> None:
         self.view_state = ViewState(scene_hz)
         check_listen(host, port)
+        viser_inbound.install()  # junk from a tab: one log line each, not a traceback
         self.session = session
         self.server = viser.ViserServer(host=host, port=port, label="explore-viz", verbose=False)
         self.server.gui.configure_theme(control_width="large", dark_mode=False, show_share_button=False)
