@@ -4,7 +4,6 @@ agent folders show, watch a training run; and the overlaid plots (one curve per 
 from __future__ import annotations
 
 import html
-from typing import Any
 
 import numpy as np
 import viser

@@ -23,8 +23,10 @@ import viser
 import explore_viz.app.arena_files as arena_files
 import explore_viz.app.viser_inbound as viser_inbound
 from explore_viz.app.camera import framing
+from explore_viz.app.debounce import Debounced
 from explore_viz.app.geometry import BLOCK_HEIGHT
 from explore_viz.app.layout import EditRefused
+from explore_viz.app.memory import release_freed_memory
 from explore_viz.app.panels import Panels
 from explore_viz.app.policies import allow_command_line_code, policy_choices
 from explore_viz.app.replies import Download, Notice
@@ -46,6 +48,7 @@ from explore_viz.errors import UserError
 
 MAX_DRAW_HZ = 60.0  # at most this many drawn steps per second while playing faster
 SPLIT_WAIT_S = 0.004  # viser's window generator needs a moment to take the GUI window alone
+TRIM_QUIET_S = 1.0  # s after the last disconnect of a burst before the freed heap is given back
 
 
 class App:
@@ -84,6 +87,8 @@ class App:
                              available_worlds(), policy_choices(), watch)
         run_on_every_tab(self.server, SLIDER_KEYS_JS)  # arrow keys on a focused slider leave the camera be
         self.server.on_client_connect(self._on_connect)
+        self._trim = Debounced(release_freed_memory, TRIM_QUIET_S)  # off the event loop, once per burst
+        viser_inbound.on_every_disconnect(self.server, self._on_disconnect)
         self.ready = threading.Event()  # the kernels are compiled: Play answers at once
         self.prepare_s: float | None = None  # how long the start-up compilation took
         if watch is not None:
@@ -113,6 +118,12 @@ class App:
         """A new tab: side-by-side runs framed for its canvas (one run: the initial camera)."""
         if self._n_runs > 1:
             self.frame_client(client)
+
+    def _on_disconnect(self) -> None:
+        """A tab went: viser has dropped its state (the app holds none); a quiet second after the
+        last of a burst, the freed heap goes back, so RSS does not stay at the most tabs ever
+        served at once (memory.py)."""
+        self._trim.call()
 
     @property
     def url(self) -> str:
@@ -273,6 +284,7 @@ class App:
                             f"step {snap.step}, team coverage {100 * snap.team_coverage:.1f} %", color="blue")
 
     def stop(self) -> None:
+        self._trim.cancel()
         self._stop.set()
         self._wake.set()
         self._thread.join(timeout=2.0)

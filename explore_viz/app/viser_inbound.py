@@ -8,6 +8,7 @@ handler (a GUI update of a property the widget lacks, a slider value "abc") rais
 of viser's event loop: another traceback. `install()` replaces the consumer with one that checks
 each frame first and drops junk with one log line (what was dropped and why, the connection
 stays open), and wraps the handlers so that a failing one logs one line too.
+`on_every_disconnect` hooks the end of every connection (memory.py's release after it).
 tests/test_app_junk_input.py pins the version: a new viser must be checked against this module;
 until then `install()` leaves viser as it is.
 """
@@ -141,6 +142,17 @@ def _guarded(handle: Callable[..., Any]) -> Callable[..., Any]:
             dropped(f"client {client_id}", f"a {type(message).__name__} its handler refused ({why})")
     guarded.explore_viz_guarded = True  # type: ignore[attr-defined]
     return guarded
+
+
+def on_every_disconnect(server: viser.ViserServer, callback: Callable[[], None]) -> bool:
+    """`callback()` on the event loop each time a websocket connection ends, a tab's or not
+    (viser's public on_client_disconnect fires only for tabs that sent their camera). False,
+    and nothing registered, on a viser other than the pinned one."""
+    ws = server._websock_server
+    if viser.__version__ != PINNED_VISER:
+        return False
+    ws.on_client_disconnect(lambda connection: callback())
+    return True
 
 
 def install() -> bool:
