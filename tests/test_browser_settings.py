@@ -191,7 +191,7 @@ def test_watch_keeps_playing_across_a_reload_and_shows_the_run_and_its_curve(liv
     _restart(live)
     page = live.page
     folder = _policy_folder(live.tmp / "training", updates=3)
-    live.app.act(None, app.panels.lab.start_watch, str(folder))
+    live.app.act(None, live.app.panels.lab.start_watch, str(folder))
     _wait_text(page, r"running update 3")
     dropdown = page.get_by_role("textbox", name="Policy", exact=True)
     if dropdown.count():
