@@ -248,11 +248,17 @@ class ScanMatcher:
 
     def predict(self, ds: np.ndarray, dth: np.ndarray, moved: np.ndarray) -> None:
         """Move each estimate by its measured odometry increment (the odometry's own rule)."""
-        p = self.poses
-        mid = p[:, 2] + dth / 2
-        p[:, 0] += np.where(moved, ds * np.cos(mid), 0.0)
-        p[:, 1] += np.where(moved, ds * np.sin(mid), 0.0)
-        p[:, 2] = (p[:, 2] + np.where(moved, dth, 0.0) + math.pi) % (2 * math.pi) - math.pi
+        # Python floats (bit-identical to the numpy form it replaced; numpy's per-call cost
+        # dominated on 4 robots every tick)
+        two_pi = 2 * math.pi
+        poses = self.poses.tolist()
+        for k, (x, y, yaw), s, t, m in zip(range(len(poses)), poses, ds.tolist(), dth.tolist(), moved.tolist()):
+            if m:
+                mid = yaw + t / 2
+                poses[k] = [x + s * math.cos(mid), y + s * math.sin(mid), (yaw + t + math.pi) % two_pi - math.pi]
+            else:  # -0.0 + 0.0 is 0.0, as before
+                poses[k] = [x + 0.0, y + 0.0, (yaw + 0.0 + math.pi) % two_pi - math.pi]
+        self.poses[:] = poses
 
     def correct(self, which: np.ndarray, points: list[tuple[np.ndarray, ...]]) -> None:
         """Register robot ``which[i]``'s scan points (robot frame, ``points[i] = (px, py, nx,
@@ -292,6 +298,7 @@ class Localizer:
         self.other_robot = robot_radius + filter_margin  # hits this close to another robot: ignored
         self.max_gap, self.trim = config.max_gap, config.trim
         self.moved = np.zeros(n_robots, dtype=bool)
+        self.others_of = [np.array([m for m in range(n_robots) if m != k], dtype=np.int64) for k in range(n_robots)]
 
     @property
     def poses(self) -> np.ndarray:
@@ -308,7 +315,7 @@ class Localizer:
 
     def _surface(self, k: int, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         poses = self.matcher.poses
-        others = np.ascontiguousarray(np.delete(poses, k, axis=0)[:, :2])
+        others = poses[self.others_of[k], :2]  # (fancy indexing copies: contiguous)
         return scan_surface(ranges, self.angles, self.mount_x, self.range_min, poses[k], others,
                             self.other_robot, self.max_gap, self.trim)
 

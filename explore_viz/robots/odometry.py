@@ -37,19 +37,27 @@ class Odometry:
         """Add one tick's measured motion (true poses before and after it); returns the measured
         ``(ds, dθ, moved)`` per robot (for a localizer to move its estimates alike), None when
         no robot moved."""
-        b, a = np.asarray(before, dtype=np.float64), np.asarray(after, dtype=np.float64)
-        d = a[:, :2] - b[:, :2]
-        ds = d[:, 0] * np.cos(b[:, 2]) + d[:, 1] * np.sin(b[:, 2])
-        dth = (a[:, 2] - b[:, 2] + math.pi) % (2 * math.pi) - math.pi
-        moved = (ds != 0) | (dth != 0)
-        if not moved.any():
+        # Python floats, not numpy: with R = 4 robots at 25 Hz numpy's per-call cost dominated
+        # (math's cos/sin/sqrt/% give the same bits as numpy's here; the digests check it).
+        two_pi = 2 * math.pi
+        ds, dth = [], []
+        for (bx, by, byaw), (ax, ay, ayaw) in zip(before, after):
+            ds.append((ax - bx) * math.cos(byaw) + (ay - by) * math.sin(byaw))
+            dth.append((ayaw - byaw + math.pi) % two_pi - math.pi)
+        moved = [s != 0 or t != 0 for s, t in zip(ds, dth)]
+        if not any(moved):
             return None
-        noise = self.rng.standard_normal((2, len(b)))
-        ds_m = ds + self.translation * np.sqrt(np.abs(ds)) * noise[0]
-        dth_m = dth + self.rotation * np.sqrt(np.abs(dth) + np.abs(ds)) * noise[1]
-        p = self.poses
-        mid = p[:, 2] + dth_m / 2
-        p[:, 0] += np.where(moved, ds_m * np.cos(mid), 0.0)
-        p[:, 1] += np.where(moved, ds_m * np.sin(mid), 0.0)
-        p[:, 2] = (p[:, 2] + np.where(moved, dth_m, 0.0) + math.pi) % (2 * math.pi) - math.pi
-        return ds_m, dth_m, moved
+        noise = self.rng.standard_normal((2, len(ds))).tolist()
+        tr, rot = self.translation, self.rotation
+        ds_m = [s + tr * math.sqrt(abs(s)) * e for s, e in zip(ds, noise[0])]
+        dth_m = [t + rot * math.sqrt(abs(t) + abs(s)) * e for s, t, e in zip(ds, dth, noise[1])]
+        poses = self.poses.tolist()
+        for k, (x, y, yaw) in enumerate(poses):
+            if moved[k]:
+                mid = yaw + dth_m[k] / 2
+                poses[k] = [x + ds_m[k] * math.cos(mid), y + ds_m[k] * math.sin(mid),
+                            (yaw + dth_m[k] + math.pi) % two_pi - math.pi]
+            else:  # as numpy's where(moved, ..., 0.0) did: -0.0 + 0.0 is 0.0
+                poses[k] = [x + 0.0, y + 0.0, (yaw + 0.0 + math.pi) % two_pi - math.pi]
+        self.poses[:] = poses
+        return np.array(ds_m), np.array(dth_m), np.array(moved)
