@@ -121,16 +121,17 @@ def _sample(field: np.ndarray, res: float, x: float, y: float) -> tuple[float, f
 
 @numba.njit(cache=True, nogil=True)
 def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, pose: np.ndarray,
-                  prior_pose: np.ndarray, prior: float, iterations: int, basis: np.ndarray) -> int:
+                  prior_pose: np.ndarray, prior: float, iterations: int) -> int:
     """Refine ``pose`` (in place) to maximize the field under the points ``(px, py)`` (robot
-    frame), moving only within the span of ``basis``'s columns (``float[3, m]``); returns how
-    many points lay on the field's support at the end."""
+    frame); returns how many points lay on the field's support at the end."""
     n_on = 0
+    H = np.empty((3, 3))
+    g = np.empty(3)
     for _ in range(iterations):
         c = math.cos(pose[2])
         s = math.sin(pose[2])
-        H = np.zeros((3, 3))
-        g = np.zeros(3)
+        H[:] = 0.0
+        g[:] = 0.0
         n_on = 0
         for i in range(px.shape[0]):
             wx = pose[0] + c * px[i] - s * py[i]
@@ -163,7 +164,7 @@ def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray,
         H[1, 0] = H[0, 1]
         H[2, 0] = H[0, 2]
         H[2, 1] = H[1, 2]
-        step = basis @ np.linalg.solve(basis.T @ H @ basis, basis.T @ g)
+        step = np.linalg.solve(H, g)
         pose[0] += step[0]
         pose[1] += step[1]
         pose[2] += step[2]
@@ -186,9 +187,8 @@ def match_scan(coarse: np.ndarray, coarse_res: float, fine: np.ndarray, fine_res
     Zhang et al., ICRA 2016). Without it a long wall's mapped end pulls a moving estimate back."""
     guess = pose.copy()
     trial = pose.copy()
-    every = np.eye(3)
-    _gauss_newton(coarse, coarse_res, px, py, trial, guess, prior, max(iterations // 2, 1), every)
-    n_on = _gauss_newton(fine, fine_res, px, py, trial, guess, prior, iterations, every)
+    _gauss_newton(coarse, coarse_res, px, py, trial, guess, prior, max(iterations // 2, 1))
+    n_on = _gauss_newton(fine, fine_res, px, py, trial, guess, prior, iterations)
     if n_on < min_points:
         return False
     basis = constrained_directions(fine, fine_res, px, py, nx, ny, trial, min_information)

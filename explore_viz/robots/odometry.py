@@ -39,25 +39,30 @@ class Odometry:
         no robot moved."""
         # Python floats, not numpy: with R = 4 robots at 25 Hz numpy's per-call cost dominated
         # (math's cos/sin/sqrt/% give the same bits as numpy's here; the digests check it).
-        two_pi = 2 * math.pi
-        ds, dth = [], []
+        two_pi, pi = 2 * math.pi, math.pi
+        ds, dth, moved = [], [], []
         for (bx, by, byaw), (ax, ay, ayaw) in zip(before, after):
-            ds.append((ax - bx) * math.cos(byaw) + (ay - by) * math.sin(byaw))
-            dth.append((ayaw - byaw + math.pi) % two_pi - math.pi)
-        moved = [s != 0 or t != 0 for s, t in zip(ds, dth)]
+            s = (ax - bx) * math.cos(byaw) + (ay - by) * math.sin(byaw)
+            t = (ayaw - byaw + pi) % two_pi - pi
+            ds.append(s)
+            dth.append(t)
+            moved.append(s != 0 or t != 0)
         if not any(moved):
             return None
-        noise = self.rng.standard_normal((2, len(ds))).tolist()
+        e_s, e_t = self.rng.standard_normal((2, len(ds))).tolist()
         tr, rot = self.translation, self.rotation
-        ds_m = [s + tr * math.sqrt(abs(s)) * e for s, e in zip(ds, noise[0])]
-        dth_m = [t + rot * math.sqrt(abs(t) + abs(s)) * e for s, t, e in zip(ds, dth, noise[1])]
+        ds_m, dth_m = [], []
         poses = self.poses.tolist()
         for k, (x, y, yaw) in enumerate(poses):
+            s, t = ds[k], dth[k]
+            s_m = s + tr * math.sqrt(abs(s)) * e_s[k]
+            t_m = t + rot * math.sqrt(abs(t) + abs(s)) * e_t[k]
+            ds_m.append(s_m)
+            dth_m.append(t_m)
             if moved[k]:
-                mid = yaw + dth_m[k] / 2
-                poses[k] = [x + ds_m[k] * math.cos(mid), y + ds_m[k] * math.sin(mid),
-                            (yaw + dth_m[k] + math.pi) % two_pi - math.pi]
+                mid = yaw + t_m / 2
+                poses[k] = [x + s_m * math.cos(mid), y + s_m * math.sin(mid), (yaw + t_m + pi) % two_pi - pi]
             else:  # as numpy's where(moved, ..., 0.0) did: -0.0 + 0.0 is 0.0
-                poses[k] = [x + 0.0, y + 0.0, (yaw + 0.0 + math.pi) % two_pi - math.pi]
+                poses[k] = [x + 0.0, y + 0.0, (yaw + 0.0 + pi) % two_pi - pi]
         self.poses[:] = poses
         return np.array(ds_m), np.array(dth_m), np.array(moved)
