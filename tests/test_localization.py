@@ -122,6 +122,13 @@ def test_option_off_is_bit_identical_to_before(world: str, expected: str) -> Non
     assert _digest(world, 4) == expected
 
 
+def test_scan_matching_run_is_bit_identical_to_before_the_speed_work() -> None:
+    # Digest of 4 frontier steps on paper-slam (odometry noise + scan matching) taken at commit
+    # 3f71949, before the per-tick odometry and the matcher were made cheaper; a change meant to
+    # alter the estimates must say so and update it.
+    assert _digest("paper-slam", 4) == "b6195d6d0a35e8df"
+
+
 def test_realism_localization_is_checked() -> None:
     d = featureless_room()
     assert world_from_dict(d).realism["localization"] == "scan_matching"
@@ -159,3 +166,14 @@ def test_driving_along_a_long_wall_the_estimate_does_not_stick() -> None:
     assert abs(err[0]) < 0.002  # along the wall: the odometry's (exact) distance (before: 2.7 cm behind)
     assert abs(err[1]) < 0.01 and abs(math.degrees(err[2])) < 0.5
     assert loc.matcher.matched[0] > 0
+
+
+def test_bench_robots_measures_the_world_it_is_given() -> None:
+    from explore_viz.bench.robots import bench_robots
+
+    on = bench_robots(steps=1, world="paper-slam")
+    off = bench_robots(steps=1)
+    assert (on["world"], off["world"]) == ("paper-slam", "paper")
+    assert on["profile_shares"]["localization (scan matching)"] > 0
+    assert on["profile_shares"]["odometry noise"] > 0
+    assert "localization (scan matching)" not in off["profile_shares"]
