@@ -121,16 +121,17 @@ def _sample(field: np.ndarray, res: float, x: float, y: float) -> tuple[float, f
 
 @numba.njit(cache=True, nogil=True)
 def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, pose: np.ndarray,
-                  prior_pose: np.ndarray, prior: float, iterations: int, basis: np.ndarray) -> int:
+                  prior_pose: np.ndarray, prior: float, iterations: int) -> int:
     """Refine ``pose`` (in place) to maximize the field under the points ``(px, py)`` (robot
-    frame), moving only within the span of ``basis``'s columns (``float[3, m]``); returns how
-    many points lay on the field's support at the end."""
+    frame); returns how many points lay on the field's support at the end."""
     n_on = 0
+    H = np.empty((3, 3))
+    g = np.empty(3)
     for _ in range(iterations):
         c = math.cos(pose[2])
         s = math.sin(pose[2])
-        H = np.zeros((3, 3))
-        g = np.zeros(3)
+        H[:] = 0.0
+        g[:] = 0.0
         n_on = 0
         for i in range(px.shape[0]):
             wx = pose[0] + c * px[i] - s * py[i]
@@ -163,7 +164,7 @@ def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray,
         H[1, 0] = H[0, 1]
         H[2, 0] = H[0, 2]
         H[2, 1] = H[1, 2]
-        step = basis @ np.linalg.solve(basis.T @ H @ basis, basis.T @ g)
+        step = np.linalg.solve(H, g)
         pose[0] += step[0]
         pose[1] += step[1]
         pose[2] += step[2]
@@ -186,9 +187,8 @@ def match_scan(coarse: np.ndarray, coarse_res: float, fine: np.ndarray, fine_res
     Zhang et al., ICRA 2016). Without it a long wall's mapped end pulls a moving estimate back."""
     guess = pose.copy()
     trial = pose.copy()
-    every = np.eye(3)
-    _gauss_newton(coarse, coarse_res, px, py, trial, guess, prior, max(iterations // 2, 1), every)
-    n_on = _gauss_newton(fine, fine_res, px, py, trial, guess, prior, iterations, every)
+    _gauss_newton(coarse, coarse_res, px, py, trial, guess, prior, max(iterations // 2, 1))
+    n_on = _gauss_newton(fine, fine_res, px, py, trial, guess, prior, iterations)
     if n_on < min_points:
         return False
     basis = constrained_directions(fine, fine_res, px, py, nx, ny, trial, min_information)
@@ -248,11 +248,17 @@ class ScanMatcher:
 
     def predict(self, ds: np.ndarray, dth: np.ndarray, moved: np.ndarray) -> None:
         """Move each estimate by its measured odometry increment (the odometry's own rule)."""
-        p = self.poses
-        mid = p[:, 2] + dth / 2
-        p[:, 0] += np.where(moved, ds * np.cos(mid), 0.0)
-        p[:, 1] += np.where(moved, ds * np.sin(mid), 0.0)
-        p[:, 2] = (p[:, 2] + np.where(moved, dth, 0.0) + math.pi) % (2 * math.pi) - math.pi
+        # Python floats (bit-identical to the numpy form it replaced; numpy's per-call cost
+        # dominated on 4 robots every tick)
+        two_pi = 2 * math.pi
+        poses = self.poses.tolist()
+        for k, (x, y, yaw), s, t, m in zip(range(len(poses)), poses, ds.tolist(), dth.tolist(), moved.tolist()):
+            if m:
+                mid = yaw + t / 2
+                poses[k] = [x + s * math.cos(mid), y + s * math.sin(mid), (yaw + t + math.pi) % two_pi - math.pi]
+            else:  # -0.0 + 0.0 is 0.0, as before
+                poses[k] = [x + 0.0, y + 0.0, (yaw + 0.0 + math.pi) % two_pi - math.pi]
+        self.poses[:] = poses
 
     def correct(self, which: np.ndarray, points: list[tuple[np.ndarray, ...]]) -> None:
         """Register robot ``which[i]``'s scan points (robot frame, ``points[i] = (px, py, nx,
@@ -292,6 +298,7 @@ class Localizer:
         self.other_robot = robot_radius + filter_margin  # hits this close to another robot: ignored
         self.max_gap, self.trim = config.max_gap, config.trim
         self.moved = np.zeros(n_robots, dtype=bool)
+        self.others_of = [np.array([m for m in range(n_robots) if m != k], dtype=np.int64) for k in range(n_robots)]
 
     @property
     def poses(self) -> np.ndarray:
@@ -308,7 +315,7 @@ class Localizer:
 
     def _surface(self, k: int, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         poses = self.matcher.poses
-        others = np.ascontiguousarray(np.delete(poses, k, axis=0)[:, :2])
+        others = poses[self.others_of[k], :2]  # (fancy indexing copies: contiguous)
         return scan_surface(ranges, self.angles, self.mount_x, self.range_min, poses[k], others,
                             self.other_robot, self.max_gap, self.trim)
 

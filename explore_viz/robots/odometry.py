@@ -37,19 +37,32 @@ class Odometry:
         """Add one tick's measured motion (true poses before and after it); returns the measured
         ``(ds, dθ, moved)`` per robot (for a localizer to move its estimates alike), None when
         no robot moved."""
-        b, a = np.asarray(before, dtype=np.float64), np.asarray(after, dtype=np.float64)
-        d = a[:, :2] - b[:, :2]
-        ds = d[:, 0] * np.cos(b[:, 2]) + d[:, 1] * np.sin(b[:, 2])
-        dth = (a[:, 2] - b[:, 2] + math.pi) % (2 * math.pi) - math.pi
-        moved = (ds != 0) | (dth != 0)
-        if not moved.any():
+        # Python floats, not numpy: with R = 4 robots at 25 Hz numpy's per-call cost dominated
+        # (math's cos/sin/sqrt/% give the same bits as numpy's here; the digests check it).
+        two_pi, pi = 2 * math.pi, math.pi
+        ds, dth, moved = [], [], []
+        for (bx, by, byaw), (ax, ay, ayaw) in zip(before, after):
+            s = (ax - bx) * math.cos(byaw) + (ay - by) * math.sin(byaw)
+            t = (ayaw - byaw + pi) % two_pi - pi
+            ds.append(s)
+            dth.append(t)
+            moved.append(s != 0 or t != 0)
+        if not any(moved):
             return None
-        noise = self.rng.standard_normal((2, len(b)))
-        ds_m = ds + self.translation * np.sqrt(np.abs(ds)) * noise[0]
-        dth_m = dth + self.rotation * np.sqrt(np.abs(dth) + np.abs(ds)) * noise[1]
-        p = self.poses
-        mid = p[:, 2] + dth_m / 2
-        p[:, 0] += np.where(moved, ds_m * np.cos(mid), 0.0)
-        p[:, 1] += np.where(moved, ds_m * np.sin(mid), 0.0)
-        p[:, 2] = (p[:, 2] + np.where(moved, dth_m, 0.0) + math.pi) % (2 * math.pi) - math.pi
-        return ds_m, dth_m, moved
+        e_s, e_t = self.rng.standard_normal((2, len(ds))).tolist()
+        tr, rot = self.translation, self.rotation
+        ds_m, dth_m = [], []
+        poses = self.poses.tolist()
+        for k, (x, y, yaw) in enumerate(poses):
+            s, t = ds[k], dth[k]
+            s_m = s + tr * math.sqrt(abs(s)) * e_s[k]
+            t_m = t + rot * math.sqrt(abs(t) + abs(s)) * e_t[k]
+            ds_m.append(s_m)
+            dth_m.append(t_m)
+            if moved[k]:
+                mid = yaw + t_m / 2
+                poses[k] = [x + s_m * math.cos(mid), y + s_m * math.sin(mid), (yaw + t_m + pi) % two_pi - pi]
+            else:  # as numpy's where(moved, ..., 0.0) did: -0.0 + 0.0 is 0.0
+                poses[k] = [x + 0.0, y + 0.0, (yaw + 0.0 + pi) % two_pi - pi]
+        self.poses[:] = poses
+        return np.array(ds_m), np.array(dth_m), np.array(moved)
