@@ -94,12 +94,14 @@ def read_bounded(path: str | os.PathLike, kind: str = "file", limit: int = MAX_R
     the file otherwise. A FIFO, a device (``/dev/zero``) or a socket is refused without reading
     (opened non-blocking, so a FIFO nobody writes to cannot hang the caller)."""
     p = Path(path)
+    what = "file" if kind == "file" else f"{kind} file"  # "arena file", not "file file"
+    a_what = ("an " if what[0] in "aeiou" else "a ") + what  # "an arena file"
     try:
         fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
-        raise ValueError(f"{p}: no such {kind} file") from None
+        raise ValueError(f"{p}: no such {what}") from None
     except IsADirectoryError:
-        raise ValueError(f"{p}: is a folder, expected a {kind} file") from None
+        raise ValueError(f"{p}: is a folder, expected {a_what}") from None
     except OSError as e:
         if e.errno == errno.ENXIO:  # a FIFO (or socket) nobody holds open for writing
             raise ValueError(f"{p}: not a regular file (a FIFO or socket)") from None
@@ -107,11 +109,11 @@ def read_bounded(path: str | os.PathLike, kind: str = "file", limit: int = MAX_R
     try:
         st = os.fstat(fd)
         if stat.S_ISDIR(st.st_mode):
-            raise ValueError(f"{p}: is a folder, expected a {kind} file")
+            raise ValueError(f"{p}: is a folder, expected {a_what}")
         if not stat.S_ISREG(st.st_mode):
             raise ValueError(f"{p}: not a regular file ({_file_type(st.st_mode)})")
         if st.st_size > limit:
-            raise ValueError(f"{p}: {st.st_size} bytes, more than the {limit} a {kind} file may have")
+            raise ValueError(f"{p}: {st.st_size} bytes, more than the {limit} {a_what} may have")
         chunks: list[bytes] = []
         size = 0
         while size <= limit:  # a file that grows while read is still cut at the limit
@@ -121,7 +123,7 @@ def read_bounded(path: str | os.PathLike, kind: str = "file", limit: int = MAX_R
             chunks.append(chunk)
             size += len(chunk)
         if size > limit:
-            raise ValueError(f"{p}: more than the {limit} bytes a {kind} file may have")
+            raise ValueError(f"{p}: more than the {limit} bytes {a_what} may have")
         return b"".join(chunks)
     except OSError as e:
         raise ValueError(f"{p}: cannot read ({e.strerror})") from None

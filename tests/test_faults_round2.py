@@ -399,8 +399,11 @@ def _notifications(app, monkeypatch) -> list[tuple[str, str]]:
 ])
 def test_a_bad_comm_field_from_a_tab_is_one_notification_and_changes_nothing(app, monkeypatch, kw, message) -> None:
     said = _notifications(app, monkeypatch)
+    from explore_viz.app.panels import comm_from_tab
+
     before = app.session.config
-    app.set_comm(None, **kw)
+    values = {"loss": 0.0, "latency": 0, "bandwidth": 0, **kw}
+    app.act(None, comm_from_tab, app.session, values["loss"], values["latency"], values["bandwidth"])
     assert len(said) == 1 and message in said[0][1], said
     assert app.session.config == before
 
@@ -415,20 +418,21 @@ def test_a_bad_view_option_from_a_tab_is_one_notification_and_changes_nothing(ap
     import dataclasses
 
     said = _notifications(app, monkeypatch)
-    before = app.view_options
-    app.set_view(None, dataclasses.replace(before, **{field: value}))
+    before = app.view_state.options
+    app.act(None, app.view_state.set_options, dataclasses.replace(before, **{field: value}),
+            app.session.snapshot().n)
     assert len(said) == 1 and message in said[0][1], said
-    assert app.view_options == before
+    assert app.view_state.options == before
 
 
 @pytest.mark.parametrize("w, h, message", [(-3.0, 1.0, "box width must be"), (float("nan"), 1.0, "box width must be"),
                                            (1.0, 1e12, "box depth must be")])
 def test_a_bad_box_size_from_a_tab_is_one_notification_and_changes_nothing(app, monkeypatch, w, h, message) -> None:
     app.session.set_world("turtlebot")
-    app.add_box(None)
+    app.act(None, app.session.editor.add_box)
     said = _notifications(app, monkeypatch)
     boxes = lambda: [(b.x, b.y, b.w, b.h, b.yaw) for b in app.session.world_data.boxes]  # noqa: E731
     before = boxes()
-    app.resize_box(None, 0, w, h)
+    app.act(None, app.session.editor.resize_box, 0, w, h)
     assert len(said) == 1 and message in said[0][1], said
     assert boxes() == before and before
