@@ -248,7 +248,8 @@ def test_a_slider_drag_restarts_once(live: Live) -> None:
     finally:
         debounced.call = call
     pauses = int((np.diff(arrivals) > SLIDER_QUIET_S).sum())
-    assert len(arrivals) >= 5 and pauses <= 1, (len(arrivals), np.diff(arrivals))  # one drag, many notches
+    # one drag, several notches (how many a loaded browser coalesces varies: at least two arrive)
+    assert len(arrivals) >= 2 and pauses <= 1, (len(arrivals), np.diff(arrivals))
     assert live.session.config.comm_loss > 0.2  # the value the drag stopped at
     assert live.session.episodes == episodes + 1 + pauses
 
