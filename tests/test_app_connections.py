@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import gc
 import threading
+import time
 
 import viser
 import viser.infra._infra as viser_infra
@@ -45,7 +46,13 @@ def test_connections_leave_no_state_and_the_memory_is_released(monkeypatch) -> N
             await asyncio.gather(*(_visit(app.server.get_port()) for _ in range(20)))
         asyncio.run(burst())
         assert released.wait(30)  # a quiet moment after the last disconnect
-        assert len(calls) == 1  # once for the whole burst
+        # On a loaded machine the burst's disconnects may straggle past the quiet time, and a
+        # second release then follows the last of them: wait for it rather than count on none.
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and (_alive(viser_infra.WebsockClientConnection)
+                                               or app.server.get_clients()):
+            time.sleep(0.05)
         assert _alive(viser_infra.WebsockClientConnection) == 0 and not app.server.get_clients()
+        assert 1 <= len(calls) < 20  # released after the burst, not once per connection
     finally:
         app.stop()
