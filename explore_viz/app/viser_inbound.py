@@ -76,6 +76,7 @@ def _fits(value: Any, annotation: Any) -> bool:
 
 
 @functools.lru_cache(maxsize=None)
+@functools.lru_cache(maxsize=None)  # per message type, not per frame: get_type_hints is slow
 def _fields(message_type: type) -> tuple[dict[str, Any], frozenset[str]]:
     """(field name -> annotation, the fields a message must carry) of a viser message type."""
     hints = typing.get_type_hints(message_type)
