@@ -21,11 +21,9 @@ import numpy as np
 from numba import njit
 
 from explore_viz.env.comm_kernels import compose_messages, land_messages, mark_failed_links
+from explore_viz.env.grid import COMM, UNKNOWN
 from explore_viz.env.kernels import (action_masks, detect, link_networks, link_networks_lossy, merge,
                                      resolve_moves, rewards_received, write_transmission)
-
-_UNK = 2  # grid.UNKNOWN
-_COMM = 9  # grid.COMM
 
 
 @njit(cache=True)
@@ -80,7 +78,7 @@ def communicate(s):
     for b in range(B):
         for k in range(N):
             n_unknown[b, k] = n * n - known[b, k]
-            comm[k] = actions[b, k] == _COMM
+            comm[k] = actions[b, k] == COMM
         # links, with failures
         if lossy:
             link_networks_lossy(positions[b], comm_pad, fails[b], links[b], failed[b], reach[b])
@@ -119,7 +117,7 @@ def communicate(s):
 def reset_env_maps(s, b):
     """Env b at a reset (arena and positions placed): blank maps, the first detection (no step's
     discovery: it seeds the known-cell counters), then :func:`first_views`."""
-    s.maps[b, :, 0:2, :, :] = _UNK
+    s.maps[b, :, 0:2, :, :] = UNKNOWN
     detect(s.arena[b], s.maps[b], s.positions[b], s.detection_pad, s.known[b], s.known_free[b])
     first_views(s, b)
 
