@@ -146,31 +146,53 @@ def _camera(live: Live, page_index: int = -1) -> Any:
     return clients[page_index].camera
 
 
-@pytest.mark.parametrize("width, height", [(1600, 1000), (1920, 1080)])
-def test_compare_frames_every_arena_inside_the_viewport(live: Live, width: int, height: int) -> None:
-    """`serve --compare A,B`: the runs exist before the tab connects; every arena's corners and
-    labels project inside the canvas, left of the control panel."""
+def _framed_inside(live: Live, page: Any) -> tuple[bool, Any, np.ndarray, float]:
+    """(every arena's corners and labels project inside the canvas left of the panel, the camera,
+    their pixel x, y, the panel's left edge) for the newest tab."""
     from explore_viz.app.camera import project
 
+    panel_left = page.get_by_text("Simulation", exact=True).first.bounding_box()["x"]
+    cam = _camera(live)
+    ndc = project(live.app.scene_corners(), cam.position, cam.look_at, cam.fov, cam.aspect)
+    width, height = cam.image_width, cam.image_height
+    px, py = (ndc[:, 0] + 1) / 2 * width, (1 - ndc[:, 1]) / 2 * height
+    inside = bool(np.isfinite(ndc).all() and (px >= 0).all() and (px <= panel_left).all()
+                  and (py >= 0).all() and (py <= height).all())
+    return inside, cam, np.stack([px, py]), panel_left
+
+
+def _until_framed(live: Live, page: Any, width: int) -> None:
+    for _ in range(80):  # hang guard: the tab takes the camera and reports it back
+        page.wait_for_timeout(250)
+        inside, cam, pixels, panel_left = _framed_inside(live, page)
+        if inside and cam.image_width == width:
+            return
+    assert cam.image_width == width
+    assert inside, (pixels, panel_left)
+
+
+def test_compare_frames_every_arena_inside_the_viewport_and_again_after_a_resize_or_reset(live: Live) -> None:
+    """`serve --compare A,B`: the runs exist before the tab connects; every arena's corners and
+    labels project inside the canvas, left of the control panel; so again after the window is
+    resized, and after the camera comes back at the one-run view (a reset, or a first report
+    that crossed the framing); a camera the user moved stays."""
     _restart(live)
     live.session.runs.compare(["manual", "random"])
     live.app.refresh(sync_inputs=True)
-    page = live.browser.new_page(viewport={"width": width, "height": height})
+    page = live.browser.new_page(viewport={"width": 1600, "height": 1000})
     try:
         page.goto(live.app.url)
         _wait_text(page, r"random · step 0")
-        panel_left = page.get_by_text("Simulation", exact=True).first.bounding_box()["x"]
-        for _ in range(40):  # hang guard: the tab takes the camera and reports it back
-            page.wait_for_timeout(250)
-            cam = _camera(live)
-            ndc = project(live.app.scene_corners(), cam.position, cam.look_at, cam.fov, cam.aspect)
-            px, py = (ndc[:, 0] + 1) / 2 * width, (1 - ndc[:, 1]) / 2 * height
-            if np.isfinite(ndc).all() and (px >= 0).all() and (px <= panel_left).all():
-                break
-        assert cam.image_width == width
-        assert np.isfinite(ndc).all()
-        assert (px >= 0).all() and (px <= panel_left).all(), (px, panel_left)
-        assert (py >= 0).all() and (py <= height).all(), py
+        _until_framed(live, page, 1600)
+        page.set_viewport_size({"width": 1920, "height": 1080})
+        _until_framed(live, page, 1920)
+        cam, initial = _camera(live), live.app.server.initial_camera
+        cam.position, cam.look_at = initial.position, initial.look_at  # the one-run view
+        _until_framed(live, page, 1920)
+        moved = np.asarray(cam.position) + np.array([3.0, 0.0, 0.0])
+        cam.position = tuple(moved)  # as if the user moved it (a view the framing never picks)
+        page.wait_for_timeout(1500)
+        assert np.allclose(_camera(live).position, moved, atol=1e-2)
     finally:
         page.close()
         live.session.runs.single_run()

@@ -72,6 +72,7 @@ class App:
         self._last_scene = 0.0
         self.watching = Watching(session.reload_policy)
         self._n_runs = 1
+        self._framed: dict[int, tuple[int, int, np.ndarray]] = {}  # tab -> canvas size, camera position framed
         if record is not None:
             session.recording.start(record)
         snap = session.snapshot()
@@ -87,6 +88,7 @@ class App:
                              available_worlds(), policy_choices(), watch)
         run_on_every_tab(self.server, SLIDER_KEYS_JS)  # arrow keys on a focused slider leave the camera be
         self.server.on_client_connect(self._on_connect)
+        self.server.on_client_disconnect(lambda client: self._framed.pop(client.client_id, None))
         self._trim = Debounced(release_freed_memory, TRIM_QUIET_S)  # off the event loop, once per burst
         viser_inbound.on_every_disconnect(self.server, self._on_disconnect)
         self.ready = threading.Event()  # the kernels are compiled: Play answers at once
@@ -116,7 +118,23 @@ class App:
 
     def _on_connect(self, client: Any) -> None:
         """A new tab: side-by-side runs framed for its canvas (one run: the initial camera)."""
+        client.camera.on_update(lambda _camera: self._on_camera(client))
         if self._n_runs > 1:
+            self.frame_client(client)
+
+    def _on_camera(self, client: Any) -> None:
+        """Side by side, a tab's camera that comes back at the one-run view (its first reports can
+        cross the framing on a loaded machine; a reset) or on a canvas of another size than it was
+        framed for (a window resize) is framed again; a camera the user moved stays where it is."""
+        if self._n_runs <= 1:
+            return
+        cam, initial = client.camera, self.server.initial_camera
+        at_initial = (np.allclose(cam.position, initial.position, atol=1e-3)
+                      and np.allclose(cam.look_at, initial.look_at, atol=1e-3))
+        framed = self._framed.get(client.client_id)
+        resized = (framed is not None and framed[:2] != (cam.image_width, cam.image_height)
+                   and np.allclose(cam.position, framed[2], atol=1e-2))
+        if at_initial or resized:
             self.frame_client(client)
 
     def _on_disconnect(self) -> None:
@@ -195,6 +213,7 @@ class App:
     def frame_client(self, c: Any) -> None:
         """One tab's camera: every run's arena and label inside its canvas, left of the panel."""
         position, look = framing(self.scene_corners(), c.camera.fov, c.camera.aspect, c.camera.image_width)
+        self._framed[c.client_id] = (c.camera.image_width, c.camera.image_height, np.asarray(position, float))
         with self.server.atomic():  # one message: no half-moved camera
             c.camera.up_direction = (0.0, 0.0, 1.0)
             c.camera.position = tuple(position)
