@@ -71,6 +71,27 @@ def test_distribution_parsing_and_membership() -> None:
     assert FieldRange("n_agents", low=2, high=3).values() == [2, 3]
 
 
+def test_base_share_trains_that_share_of_updates_at_the_base_configuration() -> None:
+    items = ["n_agents=2:8", "grid_size=32:80"]
+    plain = parse_distribution(items, EnvConfig())
+    assert parse_distribution(items, EnvConfig(), 0.0) == plain  # 0: the draws of a run without it
+    always = parse_distribution(items, EnvConfig(), 1.0)
+    assert all(always.for_update(0, u) == EnvConfig() for u in range(20))
+    half = parse_distribution(items, EnvConfig(), 0.5)
+    drawn = [half.for_update(7, u) for u in range(400)]
+    at_base = sum(c == EnvConfig() for c in drawn)
+    # the base itself is 1 of 7 x 49 draws of the distribution: about 200 of 400, not ~1
+    assert 150 <= at_base <= 250 and len({(c.n_agents, c.grid_size) for c in drawn}) > 50
+    assert half.to_dict()["base_share"] == 0.5 and "base_share" not in plain.to_dict()
+    assert ConfigDistribution.from_dict(EnvConfig(), half.to_dict()) == half
+    with pytest.raises(UserError, match=r"--base-share must be in \[0, 1\]"):
+        parse_distribution(items, EnvConfig(), 1.5)
+    with pytest.raises(UserError, match="--base-share needs a distribution"):
+        parse_distribution(["comm_loss=0.1"], EnvConfig(), 0.5)
+    with pytest.raises(ValueError, match="base_share must be a number"):
+        ConfigDistribution.from_dict(EnvConfig(), {"base_share": "half"})
+
+
 @pytest.mark.parametrize("items, message", [
     (["n_agents=8:2"], "low must not exceed high"),
     (["n_agents=a:b"], "expected low:high"),

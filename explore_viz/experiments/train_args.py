@@ -27,12 +27,12 @@ HAPPO_FIELDS = tuple(f.name for f in dataclasses.fields(HappoConfig))
 # policies' commands), then the other HAPPO hyper-parameters.
 _COMMAND_ORDER = ("num_envs", "minutes", "grid_size", "agents", "max_steps", "arch", "advantage", "actor_minibatches",
                   "entropy_coef", "actor_lr", "critic_lr", "init_from", "imitate_frontier", "imitate_coordinated",
-                  "critic_warmup")
+                  "critic_warmup", "base_share")
 COMMAND_FLAGS = _COMMAND_ORDER + tuple(k for k in HAPPO_FIELDS if k not in _COMMAND_ORDER)  # --env: added last
 # Arguments that must match to resume a run: everything that shapes the result (``chunk`` only
 # batches no-grad passes).
 RUN_IDENTITY = ("case", "seed", "grid_size", "agents", "max_steps", *(k for k in HAPPO_FIELDS if k != "chunk"),
-                "init_from", "imitate_frontier", "imitate_coordinated", "critic_warmup", "env")
+                "init_from", "imitate_frontier", "imitate_coordinated", "critic_warmup", "env", "base_share")
 
 
 @dataclass
@@ -75,6 +75,9 @@ class TrainRunArgs:
     # e.g. --env n_agents=2:8 --env grid_size=32:80 --env comm_range=2.5,5,10; each update draws one.
     env: Annotated[list[str], tyro.conf.arg(metavar="KEY=VALUE", help_behavior_hint="(default: none)")] = field(
         default_factory=list)
+    # share (0..1) of the updates that train at the base configuration (--agents, --grid-size and
+    # --env's fixed values) instead of a draw from --env's distribution
+    base_share: float = 0.0
 
 
 @dataclass
@@ -102,7 +105,7 @@ def distribution_of(args: TrainArgs) -> ConfigDistribution:
     """The configurations to train on: --grid-size/--agents/--case/--max-steps with --env's fixed
     values, and --env's ranges and lists as the varied fields (configs.parse_distribution)."""
     base = env_config_of(args, [])
-    distribution = parse_distribution(args.env, base)
+    distribution = parse_distribution(args.env, base, args.base_share)
     if distribution.varied and args.arch not in SHARED_ARCHS:
         fields = ", ".join(f.name for f in distribution.fields)
         raise UserError(f"--env {fields}: several configurations in one run need a shared architecture "

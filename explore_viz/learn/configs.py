@@ -6,6 +6,10 @@ distribution: an integer field takes ``low:high`` (every whole value in between,
 equally likely), any field takes ``v1,v2,...`` (one of them, equally likely), and a single value
 fixes the field as before. Each training update draws one configuration from the distribution
 (seeded by the run's seed and the update index, so ``--resume`` draws the same ones).
+``--base-share p`` trains a share p of the updates at the base configuration itself (``--agents``,
+``--grid-size`` and ``--env``'s fixed values: the paper's 4 agents on 50 × 50 at 5 m unless changed)
+and draws the others from the distribution: a policy for every configuration that also keeps up at
+the one the paper measures.
 
 Episode budget (``scaled_max_steps``): the paper evaluates 4 agents on 50 × 50 cells with 1000
 steps, 625 cells per agent. Elsewhere the budget scales with the cells per agent,
@@ -83,6 +87,11 @@ class ConfigDistribution:
 
     base: EnvConfig
     fields: tuple[FieldRange, ...] = ()
+    base_share: float = 0.0  # share of the updates at ``base`` itself (--base-share)
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.base_share <= 1.0:
+            raise ValueError(f"base_share must be in [0, 1], got {self.base_share}")
 
     @property
     def varied(self) -> bool:
@@ -102,7 +111,10 @@ class ConfigDistribution:
         """The configuration of training update ``update`` (the same on --resume)."""
         if not self.fields:
             return self.base
-        return self.sample(np.random.default_rng([int(seed), int(update), 0xC0F1]))
+        rng = np.random.default_rng([int(seed), int(update), 0xC0F1])
+        if self.base_share > 0.0 and rng.random() < self.base_share:  # no extra draw at 0: old runs resume alike
+            return self.base
+        return self.sample(rng)
 
     def contains(self, config: EnvConfig) -> bool:
         """Whether ``config`` lies in the distribution (the fields it varies; the others as the base)."""
@@ -130,12 +142,19 @@ class ConfigDistribution:
         return out
 
     def to_dict(self) -> dict[str, Any]:
-        return {f.name: f.to_dict() for f in self.fields}
+        out: dict[str, Any] = {f.name: f.to_dict() for f in self.fields}
+        if self.base_share > 0.0:
+            out["base_share"] = self.base_share
+        return out
 
     @classmethod
     def from_dict(cls, base: EnvConfig, d: dict[str, Any] | None) -> "ConfigDistribution":
         fields = []
-        for name, spec in (d or {}).items():
+        d = dict(d or {})
+        base_share = d.pop("base_share", 0.0)
+        if isinstance(base_share, bool) or not isinstance(base_share, (int, float)):
+            raise ValueError(f"base_share must be a number, got {base_share!r}")
+        for name, spec in d.items():
             if name not in VARIABLE_FIELDS or not isinstance(spec, dict):
                 raise ValueError(f"train_configs: cannot vary {name!r}")
             if "choices" in spec:
@@ -143,10 +162,10 @@ class ConfigDistribution:
             else:
                 low, high = spec["range"]
                 fields.append(FieldRange(name, low=int(low), high=int(high)))
-        return cls(base, tuple(fields))
+        return cls(base, tuple(fields), float(base_share))
 
 
-def parse_distribution(items: Sequence[str], base: EnvConfig) -> ConfigDistribution:
+def parse_distribution(items: Sequence[str], base: EnvConfig, base_share: float = 0.0) -> ConfigDistribution:
     """``--env`` items, each ``key=value``, ``key=low:high`` (integer fields) or ``key=v1,v2,...``,
     over ``base``. Fixed values replace the base's; varied ones become FieldRanges (checked by
     building an EnvConfig at each end / choice). UserError naming the key on bad input."""
@@ -188,7 +207,11 @@ def parse_distribution(items: Sequence[str], base: EnvConfig) -> ConfigDistribut
                 base.replace(**{f.name: value})
             except ValueError as e:
                 raise UserError(f"--env {f.name}={f.describe()}: {e}") from None
-    return ConfigDistribution(base, tuple(varied))
+    if not (math.isfinite(base_share) and 0.0 <= base_share <= 1.0):
+        raise UserError(f"--base-share must be in [0, 1], got {base_share}")
+    if base_share > 0.0 and not varied:
+        raise UserError("--base-share needs a distribution to share with (--env key=low:high or key=v1,v2,...)")
+    return ConfigDistribution(base, tuple(varied), float(base_share))
 
 
 TRAIN_STEPS_FLOOR = 100  # shortest training episode (a small arena with a large team)
