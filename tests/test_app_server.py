@@ -220,6 +220,12 @@ def test_serve_args_refused() -> None:
     for bad in (0.0, 61.0):
         with pytest.raises(UserError, match="--scene-hz"):
             run_serve(ServeArgs(port=0, scene_hz=bad))
+    for kw, message in ((dict(agents=40), r"^--agents must be a whole number 1\.\.16, got 40$"),
+                        (dict(grid_size=8), r"^--grid-size must be a whole number 16\.\.128, got 8$"),
+                        (dict(comm_range=-1.0), r"^--comm-range must be a whole number of 0\.5 m cells"),
+                        (dict(detection_range=99.0), r"^--detection-range must be .*0\.5\.\.25 m, got 99\.0$")):
+        with pytest.raises(UserError, match=message):  # the flag the user typed, not the Settings' label
+            run_serve(ServeArgs(port=0, **kw))
 
 
 def test_scene_redraws_at_most_scene_hz_while_playing_maps_every_step() -> None:

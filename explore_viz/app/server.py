@@ -33,7 +33,7 @@ from explore_viz.app.replies import Download, Notice
 from explore_viz.app.scene import ArenaEdits, SceneView, team_key
 from explore_viz.app.serve_args import DEFAULT_SCENE_HZ, ServeArgs, check_listen
 from explore_viz.app.session import Session
-from explore_viz.app.session_team import TeamSettings, team_config
+from explore_viz.app.session_team import FLAG_LABELS, TeamSettings, team_config
 from explore_viz.app.settings import checked_scene_hz
 from explore_viz.app.snapshot import WORLD_GRID
 from explore_viz.app.view_state import ViewState
@@ -329,7 +329,8 @@ def run_serve(args: ServeArgs) -> int:
     grid_size = args.grid_size
     if args.arena is not None:  # the app takes the arena's size
         grid_size = int(arena_files.map_arena(args.arena).grid.shape[0])
-    team_config(EnvConfig(), TeamSettings(args.agents, grid_size, args.comm_range, args.detection_range))
+    labels = FLAG_LABELS if args.arena is None else {**FLAG_LABELS, "grid_size": f"--arena {args.arena}: its side"}
+    team_config(EnvConfig(), TeamSettings(args.agents, grid_size, args.comm_range, args.detection_range), labels)
     session = Session(policy=args.policy, seed=args.seed, study_case=args.study_case, n_agents=args.agents,
                       grid_size=grid_size, comm_range=args.comm_range, detection_range=args.detection_range)
     if args.arena is not None:

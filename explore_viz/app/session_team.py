@@ -29,15 +29,21 @@ class TeamSettings:
     detection_range: Any = None  # metres
 
 
-def team_config(cfg: Any, team: TeamSettings) -> Any:
+SETTINGS_LABELS = {"n_agents": "agents", "grid_size": "grid size", "comm_range": "comm range (m)",
+                   "detection_range": "detection range (m)"}  # the Settings folder's names
+FLAG_LABELS = {"n_agents": "--agents", "grid_size": "--grid-size", "comm_range": "--comm-range",
+               "detection_range": "--detection-range"}  # serve's flags
+
+
+def team_config(cfg: Any, team: TeamSettings, labels: dict[str, str] = SETTINGS_LABELS) -> Any:
     """`cfg` (an EnvConfig) with `team`'s values, checked against the Settings' ranges, or
-    UserError saying why not."""
-    n_agents = cfg.n_agents if team.n_agents is None else checked_whole(team.n_agents, "agents", *AGENTS_RANGE)
-    grid = cfg.grid_size if team.grid_size is None else checked_whole(team.grid_size, "grid size", *GRID_RANGE)
+    UserError saying why not, naming each value by `labels` (the Settings' names, or FLAG_LABELS)."""
+    n_agents = cfg.n_agents if team.n_agents is None else checked_whole(team.n_agents, labels["n_agents"], *AGENTS_RANGE)
+    grid = cfg.grid_size if team.grid_size is None else checked_whole(team.grid_size, labels["grid_size"], *GRID_RANGE)
     comm = cfg.comm_range if team.comm_range is None else team.comm_range
     det = cfg.detection_range if team.detection_range is None else team.detection_range
-    comm = checked_range_m(comm, cfg.cell_size, grid, "comm range (m)")
-    det = checked_range_m(det, cfg.cell_size, grid, "detection range (m)")
+    comm = checked_range_m(comm, cfg.cell_size, grid, labels["comm_range"])
+    det = checked_range_m(det, cfg.cell_size, grid, labels["detection_range"])
     try:  # EnvConfig's own checks (e.g. the agents fit the arena)
         return dataclasses.replace(cfg, n_agents=n_agents, grid_size=grid, comm_range=comm,
                                    detection_range=det, max_steps=app_max_steps(grid, n_agents))
