@@ -7,6 +7,8 @@ from dataclasses import asdict
 import pytest
 import torch
 
+from ray_helpers import ray_temp_dir, stale_cluster_file  # noqa: F401 (a fixture)
+
 from explore_viz.env import EnvConfig
 from explore_viz.learn.evaluate import EVAL_BLOCK, block_seed, evaluate_policy, make_tasks
 from explore_viz.learn.networks import build_actor
@@ -44,10 +46,12 @@ def test_result_does_not_depend_on_workers_num_envs_or_episode_count(spec, netwo
     assert len({(r["steps_run"], r["final_coverage"], r["d_shared"]) for r in one}) > 1
 
 
-def test_evaluate_ray_equals_workers_2(network_folder) -> None:
+def test_evaluate_ray_equals_workers_2(network_folder, ray_temp_dir) -> None:
+    """Also: a stale cluster file (an earlier `ray start`'s) is not joined (evaluate --ray's connect)."""
     pytest.importorskip("ray")
     from explore_viz.learn import ray_cluster
 
+    stale_cluster_file(ray_temp_dir)
     tasks = make_tasks(EVAL_BLOCK + 2, 1, None)
     two = rows(evaluate_policy(network_folder, CFG, tasks, seed=1, workers=2, show_progress=False))
     ray_cluster.connect(None, num_cpus=2)

@@ -218,7 +218,7 @@ def test_streams_while_running(tmp_path):
                 shutil.copyfile(path, snapshot)
                 try:
                     data = read_recording(snapshot)
-                except RuntimeError:  # copied in the middle of a message: read it again
+                except (RuntimeError, ValueError):  # copied mid-message or before the first: read again
                     data = {}
                 if "/metrics/team_coverage" in data:
                     steps = [s for s, _ in data["/metrics/team_coverage"].rows_with(SCALARS)]

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from ray_helpers import ray_temp_dir, stale_cluster_file  # noqa: F401 (a fixture)
+
 from explore_viz.cli import main
 from explore_viz.learn.sweep import SweepArgs, parse_sets, plan
 
@@ -81,7 +83,9 @@ def test_unreachable_address_and_taken_out(tmp_path, capsys) -> None:
 
 
 @pytest.mark.slow
-def test_tiny_sweep_table_folders_and_a_crashing_trial(tmp_path) -> None:
+def test_tiny_sweep_table_folders_and_a_crashing_trial(tmp_path, ray_temp_dir) -> None:
+    """Also: a stale cluster file (an earlier `ray start`'s) is not joined; the sweep starts its own Ray."""
+    stale_cluster_file(ray_temp_dir)
     out = tmp_path / "sw"
     missing = tmp_path / "missing"
     text = finish(sweep_cli("--case", "4", "--seed", "0", "--out", str(out), "--set", "episodes=2",
@@ -105,6 +109,7 @@ def test_tiny_sweep_table_folders_and_a_crashing_trial(tmp_path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(900)  # a hang guard: two sweeps, each a Ray start, minutes on a loaded 2-core machine
 def test_resume_after_interruption_reaches_the_uninterrupted_weights(tmp_path) -> None:
     from explore_viz.learn.train import TrainArgs, run_train
 

@@ -1,50 +1,24 @@
 """Ray faults on real local Ray: a stale ``ray_current_cluster`` file (what an earlier ``ray start``
-leaves) is not joined by embedded Ray, and a sweep on a two-node cluster that loses its worker node
+leaves) is not joined by embedded Ray (here; `sweep` and `evaluate --ray` meet one in
+test_sweep.py and test_evaluate_ray.py), and a sweep on a two-node cluster that loses its worker node
 mid-trial finishes every trial in the same command, Ray's own output in OUT/ray.log."""
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
-import socket
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import pytest
 
+from ray_helpers import ray_temp_dir, stale_cluster_file  # noqa: F401 (a fixture)
+
 pytest.importorskip("ray")
 ROOT = Path(__file__).resolve().parents[1]
 TINY = ["--set", "grid_size=12", "--set", "agents=2", "--set", "num_envs=2", "--set", "max_steps=20"]
-
-
-@pytest.fixture
-def ray_temp_dir(monkeypatch):
-    """A Ray temp folder of the test's own (RAY_TMPDIR; a short path: Ray puts sockets there),
-    so that no Ray of another process on the machine is seen and none is disturbed."""
-    folder = Path(tempfile.mkdtemp(prefix="rt", dir="/tmp"))
-    monkeypatch.setenv("RAY_TMPDIR", str(folder))
-    monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    yield folder
-    shutil.rmtree(folder, ignore_errors=True)
-
-
-def dead_address() -> str:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"127.0.0.1:{s.getsockname()[1]}"  # nothing listens once the socket is closed
-
-
-def stale_cluster_file(temp_dir: Path) -> Path:
-    """What `ray start` leaves: the file a bare ray.init() reads to join "the" cluster (Ray 2.x
-    reads it at $RAY_TMPDIR/ray/ray_current_cluster)."""
-    path = temp_dir / "ray" / "ray_current_cluster"
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(dead_address())
-    return path
 
 
 def cli(*args: str) -> subprocess.Popen:
@@ -86,24 +60,6 @@ def test_embedded_ray_does_not_join_a_stale_cluster_file(ray_temp_dir) -> None:
         assert ray.cluster_resources().get("CPU") == 1.0  # its own Ray: the CPUs it was given
     finally:
         ray_cluster.disconnect()
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(900)  # two Ray starts; on a loaded 2-core machine each takes minutes
-def test_sweep_and_evaluate_ray_with_a_stale_cluster_file_start_their_own_ray(ray_temp_dir, tmp_path) -> None:
-    stale_cluster_file(ray_temp_dir)
-    out = tmp_path / "sw"
-    p = cli("sweep", "--case", "4", "--seed", "0", "--out", str(out), "--set", "episodes=2", *TINY,
-            "--val-episodes", "0", "--num-cpus", "1")
-    text, _ = p.communicate(timeout=400)
-    assert p.returncode == 0, text
-    assert "1/1 trials done" in text
-    assert [r["status"] for r in json.loads((out / "sweep.json").read_text())["trials"]] == ["done"]
-    p = cli("evaluate", "--policy", "frontier", "--episodes", "2", "--grid-size", "12", "--agents", "2",
-            "--max-steps", "20", "--ray", "--workers", "1")
-    text, _ = p.communicate(timeout=400)
-    assert p.returncode == 0, text
-    assert "frontier" in text
 
 
 @pytest.mark.slow
