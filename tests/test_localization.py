@@ -95,10 +95,10 @@ def test_scan_matching_on_the_paper_world_tracks_the_truth() -> None:
     assert est < odo
 
 
-def _digest(world: str, steps: int) -> str:
+def _digest(world: str, steps: int, sim: SimConfig | None = None) -> str:
     from explore_viz.learn.policy import load_policy
 
-    env = TurtleBotEnv(world, EnvConfig(max_steps=100), setup=1, seed=3)
+    env = TurtleBotEnv(world, EnvConfig(max_steps=100), setup=1, seed=3, sim=sim)
     policy = load_policy("frontier", env.config, seed=3)
     obs, _ = env.reset(seed=3)
     policy.reset()
@@ -125,8 +125,11 @@ def test_option_off_is_bit_identical_to_before(world: str, expected: str) -> Non
 def test_scan_matching_run_is_bit_identical_to_before_the_speed_work() -> None:
     # Digest of 4 frontier steps on paper-slam (odometry noise + scan matching) taken at commit
     # 3f71949, before the per-tick odometry and the matcher were made cheaper; a change meant to
-    # alter the estimates must say so and update it.
-    assert _digest("paper-slam", 4) == "b6195d6d0a35e8df"
+    # alter the estimates must say so and update it. Without the odometry prior's gate (gate=0)
+    # the matcher is still that one; with it (the default since session 35) the estimates differ.
+    ungated = SimConfig(scan_match=ScanMatchConfig(gate=0.0))
+    assert _digest("paper-slam", 4, ungated) == "b6195d6d0a35e8df"
+    assert _digest("paper-slam", 4) == "efe1dc3af6db1d03"
 
 
 def test_realism_localization_is_checked() -> None:

@@ -43,8 +43,8 @@ class TurtleBotCore(BatchedExplorationEnv):
                                       sim.laser.range_max, sim.spec.radius)
         self.odometry = Odometry(N, *sim.odometry_noise)
         self.localizer = Localizer(sim.scan_match, N, world.size, sim.laser.beam_angles, sim.laser.mount_x,
-                                   sim.laser.range_min, sim.spec.radius, sim.mapper.robot_filter_margin
-                                   ) if sim.localization == "scan_matching" else None
+                                   sim.laser.range_min, sim.spec.radius, sim.mapper.robot_filter_margin,
+                                   sim.odometry_noise) if sim.localization == "scan_matching" else None
         self.pose_errors = PoseErrors(N)
         self.scans = np.full((N, sim.laser.n_beams), np.inf, dtype=np.float32)
         self.ticks = 0

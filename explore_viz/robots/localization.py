@@ -31,10 +31,11 @@ import numba
 import numpy as np
 
 from explore_viz.robots.pose_errors import PoseErrors
+from explore_viz.robots.prediction_gate import PredictionGate
 from explore_viz.robots.scan_surface import scan_surface, surface_normals
 
 __all__ = ["Localizer", "PoseErrors", "ScanMatchConfig", "ScanMatcher", "match_scan", "scan_surface",
-           "splat_scan", "surface_normals", "constrained_directions"]
+           "splat_scan", "surface_information", "surface_normals", "constrained_directions"]
 
 
 @dataclass(frozen=True)
@@ -50,12 +51,23 @@ class ScanMatchConfig:
     prior: float = 50.0  # pull towards odometry, per m² / rad² (a beam on a fine-field slope weighs ~150)
     # points' worth of surface a direction needs to be corrected (else: it stays at odometry)
     min_information: float = 10.0
+    # chi² bound on a match's Mahalanobis distance from the odometry prediction; 0: no gate, the
+    # match replaces the prediction; else the two are fused by their information (Kalman, with
+    # the odometry's noise model: prediction_gate.py), point_sigma a matched point's misfit (m)
+    gate: float = 30.0
+    point_sigma: float = 0.02
+    # with the gate: after odometry alone, also match from headings heading_step apart within
+    # 3 σ of the prediction, at most heading_search either side (rad; 0: off)
+    heading_search: float = math.radians(8.0)
+    heading_step: float = math.radians(1.0)
 
     def __post_init__(self) -> None:
         if min(self.fine_resolution, self.fine_sigma, self.coarse_resolution, self.coarse_sigma) <= 0:
             raise ValueError("scan matching needs positive resolutions and sigmas")
         if self.iterations < 1 or self.min_points < 1 or self.prior < 0:
             raise ValueError("scan matching needs iterations >= 1, min_points >= 1 and prior >= 0")
+        if self.gate < 0 or self.point_sigma <= 0:
+            raise ValueError("scan matching needs gate >= 0 and point_sigma > 0")
 
 
 @numba.njit(cache=True, nogil=True)
@@ -202,12 +214,21 @@ def match_scan(coarse: np.ndarray, coarse_res: float, fine: np.ndarray, fine_res
 
 
 @numba.njit(cache=True, nogil=True)
-def constrained_directions(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, nx: np.ndarray,
-                           ny: np.ndarray, pose: np.ndarray, min_information: float) -> np.ndarray:
-    """``float[3, m]``: the pose directions (x, y, θ) that the points near mapped surfaces
-    (``field`` > 0.1 at ``pose``) constrain: eigenvectors of their point-to-line information
-    ``Σ J Jᵀ``, ``J = (n, p × n)`` with ``n`` the surface normal, of eigenvalue at least
-    ``min_information`` (points' worth of surface facing that way)."""
+def field_score(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, pose: np.ndarray) -> float:
+    """Sum of the field's values under the points (robot frame) at ``pose``."""
+    c = math.cos(pose[2])
+    s = math.sin(pose[2])
+    total = 0.0
+    for i in range(px.shape[0]):
+        total += _sample(field, res, pose[0] + c * px[i] - s * py[i], pose[1] + s * px[i] + c * py[i])[0]
+    return total
+
+
+@numba.njit(cache=True, nogil=True)
+def surface_information(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, nx: np.ndarray,
+                        ny: np.ndarray, pose: np.ndarray) -> np.ndarray:
+    """``float[3, 3]``: the point-to-line information ``Σ J Jᵀ``, ``J = (n, p × n)`` with ``n``
+    the surface normal, of the points near mapped surfaces (``field`` > 0.1 at ``pose``)."""
     c = math.cos(pose[2])
     s = math.sin(pose[2])
     info = np.zeros((3, 3))
@@ -217,7 +238,16 @@ def constrained_directions(field: np.ndarray, res: float, px: np.ndarray, py: np
             continue
         j = np.array([c * nx[i] - s * ny[i], s * nx[i] + c * ny[i], px[i] * ny[i] - py[i] * nx[i]])
         info += np.outer(j, j)
-    lam, V = np.linalg.eigh(info)
+    return info
+
+
+@numba.njit(cache=True, nogil=True)
+def constrained_directions(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, nx: np.ndarray,
+                           ny: np.ndarray, pose: np.ndarray, min_information: float) -> np.ndarray:
+    """``float[3, m]``: the pose directions (x, y, θ) that the points near mapped surfaces
+    constrain: eigenvectors of their :func:`surface_information` of eigenvalue at least
+    ``min_information`` (points' worth of surface facing that way)."""
+    lam, V = np.linalg.eigh(surface_information(field, res, px, py, nx, ny, pose))
     keep = lam >= min_information
     return np.ascontiguousarray(V[:, keep])
 
@@ -228,8 +258,12 @@ class ScanMatcher:
 
     MARGIN = 1.0  # m of field beyond each edge of the arena
 
-    def __init__(self, config: ScanMatchConfig, n_robots: int, size: float) -> None:
+    def __init__(self, config: ScanMatchConfig, n_robots: int, size: float,
+                 odometry_noise: tuple[float, float] | None = None) -> None:
         self.config = config
+        # the odometry prior's gate on corrections: only with a noise model to size it by
+        self.gate = PredictionGate(n_robots, *odometry_noise, config.point_sigma, config.gate
+                                   ) if config.gate > 0 and odometry_noise is not None else None
         c = config
         nf = int(math.ceil((size + 2 * self.MARGIN) / c.fine_resolution))
         nc = int(math.ceil((size + 2 * self.MARGIN) / c.coarse_resolution))
@@ -245,6 +279,8 @@ class ScanMatcher:
         self.coarse[:] = 0.0
         self.matched[:] = 0
         self.unmatched[:] = 0
+        if self.gate is not None:
+            self.gate.reset()
 
     def predict(self, ds: np.ndarray, dth: np.ndarray, moved: np.ndarray) -> None:
         """Move each estimate by its measured odometry increment (the odometry's own rule)."""
@@ -252,9 +288,12 @@ class ScanMatcher:
         # dominated on 4 robots every tick)
         two_pi = 2 * math.pi
         poses = self.poses.tolist()
+        gate = self.gate
         for k, (x, y, yaw), s, t, m in zip(range(len(poses)), poses, ds.tolist(), dth.tolist(), moved.tolist()):
             if m:
                 mid = yaw + t / 2
+                if gate is not None:
+                    gate.grow(k, mid, s, t)
                 poses[k] = [x + s * math.cos(mid), y + s * math.sin(mid), (yaw + t + math.pi) % two_pi - math.pi]
             else:  # -0.0 + 0.0 is 0.0, as before
                 poses[k] = [x + 0.0, y + 0.0, (yaw + 0.0 + math.pi) % two_pi - math.pi]
@@ -269,12 +308,51 @@ class ScanMatcher:
             pose[:2] += self.MARGIN  # field coordinates
             ok = match_scan(self.coarse[k], c.coarse_resolution, self.fine[k], c.fine_resolution,
                             px, py, nx, ny, pose, c.prior, c.iterations, c.min_points, c.min_information)
+            if self.gate is not None and c.heading_search > 0:
+                pose, ok = self._search_heading(k, px, py, nx, ny, pose, ok)
             if ok:
                 pose[:2] -= self.MARGIN
+                if self.gate is not None:
+                    delta = pose - self.poses[k]
+                    delta[2] = (delta[2] + math.pi) % (2 * math.pi) - math.pi
+                    field_pose = np.array([pose[0] + self.MARGIN, pose[1] + self.MARGIN, pose[2]])
+                    info = surface_information(self.fine[k], c.fine_resolution, px, py, nx, ny, field_pose)
+                    kept = self.gate.fuse(k, delta, info, c.min_information)
+                    if kept is None:
+                        self.unmatched[k] += 1  # a jump the odometry cannot explain: stay at the prediction
+                        continue
+                    pose = self.poses[k] + kept
+                    pose[2] = (pose[2] + math.pi) % (2 * math.pi) - math.pi
                 self.poses[k] = pose
                 self.matched[k] += 1
             else:
                 self.unmatched[k] += 1
+
+    def _search_heading(self, k: int, px: np.ndarray, py: np.ndarray, nx: np.ndarray, ny: np.ndarray,
+                        pose: np.ndarray, ok: bool) -> tuple[np.ndarray, bool]:
+        """After a stretch the odometry went alone (its heading σ beyond ``heading_step``), match
+        from headings a step apart within 3 σ (at most ``heading_search``) of the prediction too,
+        and keep the one whose points lie best on the fine field: a heading off by a few degrees
+        puts far points outside the Gauss-Newton basin."""
+        c = self.config
+        sd = 3.0 * math.sqrt(self.gate.covariance(k)[2, 2])
+        n = int(min(sd, c.heading_search) / c.heading_step)
+        if n < 1:
+            return pose, ok
+        best = field_score(self.fine[k], c.fine_resolution, px, py, pose) if ok else -1.0
+        start = self.poses[k].copy()
+        start[:2] += self.MARGIN
+        for i in range(-n, n + 1):
+            if i == 0:
+                continue
+            trial = start.copy()
+            trial[2] += i * c.heading_step
+            if match_scan(self.coarse[k], c.coarse_resolution, self.fine[k], c.fine_resolution, px, py, nx, ny,
+                          trial, c.prior, c.iterations, c.min_points, c.min_information):
+                score = field_score(self.fine[k], c.fine_resolution, px, py, trial)
+                if score > best:
+                    best, pose, ok = score, trial, True
+        return pose, ok
 
     def add_hits(self, k: int, xs: np.ndarray, ys: np.ndarray, joined: np.ndarray) -> None:
         """Add a scan's hit points (world frame, from the estimated pose, in beam order;
@@ -291,8 +369,9 @@ class Localizer:
     the scans the mapper integrates added to the robot's fields (from the corrected pose)."""
 
     def __init__(self, config: ScanMatchConfig, n_robots: int, size: float, angles: np.ndarray,
-                 mount_x: float, range_min: float, robot_radius: float, filter_margin: float) -> None:
-        self.matcher = ScanMatcher(config, n_robots, size)
+                 mount_x: float, range_min: float, robot_radius: float, filter_margin: float,
+                 odometry_noise: tuple[float, float] | None = None) -> None:
+        self.matcher = ScanMatcher(config, n_robots, size, odometry_noise)
         self.angles = np.asarray(angles, dtype=np.float64)
         self.mount_x, self.range_min = mount_x, range_min
         self.other_robot = robot_radius + filter_margin  # hits this close to another robot: ignored
