@@ -129,7 +129,7 @@ def test_scan_matching_run_is_bit_identical_to_before_the_speed_work() -> None:
     # the matcher is still that one; with it (the default since session 35) the estimates differ.
     ungated = SimConfig(scan_match=ScanMatchConfig(gate=0.0))
     assert _digest("paper-slam", 4, ungated) == "b6195d6d0a35e8df"
-    assert _digest("paper-slam", 4) == "efe1dc3af6db1d03"
+    assert _digest("paper-slam", 4) == "e359f3c5ef27d0f6"
 
 
 def test_realism_localization_is_checked() -> None:

@@ -17,7 +17,10 @@ coarse (σ 0.15 m on a 0.1 m field, a basin of some 0.4 m) then fine (σ 5 cm), 
 towards the odometry so that directions the scan cannot see (a corridor's axis) stay at odometry.
 A scan with too few beams near mapped surfaces (a featureless room) leaves the odometry as it is,
 and a match's correction is kept only along the pose directions the scan's surfaces constrain
-(:func:`constrained_directions`): along a lone wall's axis the estimate stays at odometry.
+(:func:`constrained_directions`): along a lone wall's axis the estimate stays at odometry. Given
+the odometry's noise model, the match is then fused with the prediction by their information, and
+a match the prediction cannot explain (a wrong 3° jump) is turned down
+(:class:`explore_viz.robots.prediction_gate.PredictionGate`).
 KISS-ICP and small_gicp were measured against it on recorded scans (docs/localization.md,
 Measured): as accurate over short replays but 25-140x slower per scan.
 """
@@ -30,6 +33,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from explore_viz.robots.likelihood_field import field_score, sample_field, splat_scan, surface_information
 from explore_viz.robots.pose_errors import PoseErrors
 from explore_viz.robots.prediction_gate import PredictionGate
 from explore_viz.robots.scan_surface import scan_surface, surface_normals
@@ -71,67 +75,6 @@ class ScanMatchConfig:
 
 
 @numba.njit(cache=True, nogil=True)
-def splat_scan(field: np.ndarray, res: float, sigma: float, xs: np.ndarray, ys: np.ndarray,
-               joined: np.ndarray) -> None:
-    """``field[y, x] = max(field, exp(-d²/2σ²))`` within 3σ of a scan's surface: ``d`` is the
-    distance to hit ``i``, or to the segment from hit ``i`` to hit ``i + 1`` where
-    ``joined[i]`` (neighbouring beams on one surface; points alone would leave ripples along
-    a wall that hold a sliding estimate back). Coordinates: metres from the field's corner."""
-    H, W = field.shape
-    pad = 3.0 * sigma
-    inv2s2 = 1.0 / (2.0 * sigma * sigma)
-    n = xs.shape[0]
-    for i in range(n):
-        ax, ay = xs[i], ys[i]
-        j = i + 1 if i + 1 < n else 0
-        bx, by = (xs[j], ys[j]) if joined[i] else (ax, ay)
-        ex, ey = bx - ax, by - ay
-        ee = ex * ex + ey * ey
-        x0 = max(int(math.floor((min(ax, bx) - pad) / res)), 0)
-        x1 = min(int(math.floor((max(ax, bx) + pad) / res)), W - 1)
-        y0 = max(int(math.floor((min(ay, by) - pad) / res)), 0)
-        y1 = min(int(math.floor((max(ay, by) + pad) / res)), H - 1)
-        for iy in range(y0, y1 + 1):
-            cy = (iy + 0.5) * res
-            for ix in range(x0, x1 + 1):
-                cx = (ix + 0.5) * res
-                t = 0.0
-                if ee > 0.0:
-                    t = min(max(((cx - ax) * ex + (cy - ay) * ey) / ee, 0.0), 1.0)
-                dx = cx - ax - t * ex
-                dy = cy - ay - t * ey
-                d2 = dx * dx + dy * dy
-                if d2 > pad * pad:
-                    continue
-                v = math.exp(-d2 * inv2s2)
-                if v > field[iy, ix]:
-                    field[iy, ix] = v
-
-
-@numba.njit(cache=True, nogil=True)
-def _sample(field: np.ndarray, res: float, x: float, y: float) -> tuple[float, float, float]:
-    """Bilinear value and gradient (per metre) of the field at ``(x, y)`` (metres from its
-    corner); 0 outside."""
-    H, W = field.shape
-    gx = x / res - 0.5
-    gy = y / res - 0.5
-    ix = int(math.floor(gx))
-    iy = int(math.floor(gy))
-    if ix < 0 or iy < 0 or ix + 1 >= W or iy + 1 >= H:
-        return 0.0, 0.0, 0.0
-    fx = gx - ix
-    fy = gy - iy
-    v00 = field[iy, ix]
-    v10 = field[iy, ix + 1]
-    v01 = field[iy + 1, ix]
-    v11 = field[iy + 1, ix + 1]
-    v = (v00 * (1 - fx) + v10 * fx) * (1 - fy) + (v01 * (1 - fx) + v11 * fx) * fy
-    dvx = ((v10 - v00) * (1 - fy) + (v11 - v01) * fy) / res
-    dvy = ((v01 - v00) * (1 - fx) + (v11 - v10) * fx) / res
-    return v, dvx, dvy
-
-
-@numba.njit(cache=True, nogil=True)
 def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, pose: np.ndarray,
                   prior_pose: np.ndarray, prior: float, iterations: int) -> int:
     """Refine ``pose`` (in place) to maximize the field under the points ``(px, py)`` (robot
@@ -148,7 +91,7 @@ def _gauss_newton(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray,
         for i in range(px.shape[0]):
             wx = pose[0] + c * px[i] - s * py[i]
             wy = pose[1] + s * px[i] + c * py[i]
-            v, dvx, dvy = _sample(field, res, wx, wy)
+            v, dvx, dvy = sample_field(field, res, wx, wy)
             if v <= 1e-3 and dvx == 0.0 and dvy == 0.0:
                 continue
             if v > 0.1:
@@ -211,34 +154,6 @@ def match_scan(coarse: np.ndarray, coarse_res: float, fine: np.ndarray, fine_res
     pose[1] = guess[1] + kept[1]
     pose[2] = (guess[2] + kept[2] + math.pi) % (2 * math.pi) - math.pi
     return True
-
-
-@numba.njit(cache=True, nogil=True)
-def field_score(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, pose: np.ndarray) -> float:
-    """Sum of the field's values under the points (robot frame) at ``pose``."""
-    c = math.cos(pose[2])
-    s = math.sin(pose[2])
-    total = 0.0
-    for i in range(px.shape[0]):
-        total += _sample(field, res, pose[0] + c * px[i] - s * py[i], pose[1] + s * px[i] + c * py[i])[0]
-    return total
-
-
-@numba.njit(cache=True, nogil=True)
-def surface_information(field: np.ndarray, res: float, px: np.ndarray, py: np.ndarray, nx: np.ndarray,
-                        ny: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """``float[3, 3]``: the point-to-line information ``Σ J Jᵀ``, ``J = (n, p × n)`` with ``n``
-    the surface normal, of the points near mapped surfaces (``field`` > 0.1 at ``pose``)."""
-    c = math.cos(pose[2])
-    s = math.sin(pose[2])
-    info = np.zeros((3, 3))
-    for i in range(px.shape[0]):
-        v, _, _ = _sample(field, res, pose[0] + c * px[i] - s * py[i], pose[1] + s * px[i] + c * py[i])
-        if v <= 0.1:
-            continue
-        j = np.array([c * nx[i] - s * ny[i], s * nx[i] + c * ny[i], px[i] * ny[i] - py[i] * nx[i]])
-        info += np.outer(j, j)
-    return info
 
 
 @numba.njit(cache=True, nogil=True)

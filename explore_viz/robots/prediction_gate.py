@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 
@@ -65,20 +66,43 @@ class PredictionGate:
         points constrain (eigenvectors of their point-to-line ``information`` of eigenvalue
         ``λ >= min_information``), each with variance ``point_sigma² / λ``; it is fused with the
         prediction by their information (a Kalman update), which also shrinks the covariance."""
-        lam, vec = np.linalg.eigh(information)
-        keep = lam >= min_information
-        if not keep.any():
-            return np.zeros(3)
-        b = vec[:, keep]
         p = self.covariance(k)
-        z = b.T @ delta
-        innovation = b.T @ p @ b + np.diag(self.point_var / lam[keep])
-        gain_z = np.linalg.solve(innovation, z)
-        if float(z @ gain_z) > self.bound:
+        correction = np.zeros(3)
+        if not kalman_update(p, delta, information, min_information, self.point_var, self.bound, correction):
             self.refused[k] += 1
             return None
-        pb = p @ b
-        p = p - pb @ np.linalg.solve(innovation, pb.T)
         self.cov[k] = [p[0, 0], p[0, 1], p[0, 2], p[1, 1], p[1, 2], p[2, 2]]
         self.admitted[k] += 1
-        return pb @ gain_z
+        return correction
+
+
+@numba.njit(cache=True, nogil=True)
+def kalman_update(p: np.ndarray, delta: np.ndarray, information: np.ndarray, min_information: float,
+                  point_var: float, bound: float, correction: np.ndarray) -> bool:
+    """:meth:`PredictionGate.fuse`'s arithmetic (numpy's per-call cost on 3 × 3 matrices was
+    ~70 µs a scan): False when ``zᵀ S⁻¹ z > bound``; else ``correction`` and ``p`` (in place)
+    become the update's."""
+    lam, vec = np.linalg.eigh(information)
+    m = 0
+    for i in range(3):
+        if lam[i] >= min_information:
+            m += 1
+    if m == 0:
+        return True  # nothing measured: no correction, the covariance as it was
+    b = np.empty((3, m))
+    r = np.zeros((m, m))
+    j = 0
+    for i in range(3):
+        if lam[i] >= min_information:
+            b[:, j] = vec[:, i]
+            r[j, j] = point_var / lam[i]
+            j += 1
+    z = b.T @ delta
+    pb = p @ b
+    innovation = b.T @ pb + r
+    gain_z = np.linalg.solve(innovation, z)
+    if z @ gain_z > bound:
+        return False
+    correction[:] = pb @ gain_z
+    p -= pb @ np.linalg.solve(innovation, pb.T)
+    return True
