@@ -193,6 +193,8 @@ class TurtleBotCore(BatchedExplorationEnv):
         timeout_ticks = int(math.ceil(c.controller.timeout / c.dt))
         ticks = 0
         started = [0] * N
+        # the true poses before a tick are those after the last one (nothing else moves a body here)
+        last_poses = sim.pose_list() if odometry else None
         while True:
             if any_moving:
                 poses = self.control_poses()
@@ -216,10 +218,11 @@ class TurtleBotCore(BatchedExplorationEnv):
                             sim.set_command(k, 0.0, 0.0)
                         moving[k] = False
                 any_moving = any(moving)
-            before = sim.pose_list() if odometry else None
             sim.tick()
-            if before is not None:
-                increments = self.odometry.update(before, sim.pose_list())
+            if last_poses is not None:
+                poses_now = sim.pose_list()
+                increments = self.odometry.update(last_poses, poses_now)
+                last_poses = poses_now
                 if localizer is not None:
                     localizer.predict(increments)
             ticks += 1

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 
@@ -80,20 +81,21 @@ def cast_rays(origins: np.ndarray, angles: np.ndarray, segments: np.ndarray,
         padded = np.concatenate([segments, np.full((1, 2, 2), 1e9)])
         idx = np.where(np.take_along_axis(near, order, axis=1), order, len(segments))
         seg = padded[idx]  # [R, width, 2, 2]
-        a = seg[:, None, :, 0, :]  # [R,1,S',2]
-        e = seg[:, None, :, 1, :] - a
+        best = np.empty(angles.shape)
+        first_segment_hits(origins, np.ascontiguousarray(d[:, :, 0, 0]), np.ascontiguousarray(d[:, :, 0, 1]),
+                           np.ascontiguousarray(seg), best)
     else:
         a = segments[None, None, :, 0, :]  # [1,1,S,2]
         e = segments[None, None, :, 1, :] - a
-    ao = a - o  # [R,1,S,2]
-    denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]  # [R,B,S]
-    num_t = ao[..., 0] * e[..., 1] - ao[..., 1] * e[..., 0]  # [R,1,S]
-    num_u = ao[..., 0] * d[..., 1] - ao[..., 1] * d[..., 0]  # [R,B,S]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        t = num_t / denom
-        u = num_u / denom
-    hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (u >= 0.0) & (u <= 1.0)
-    best = np.where(hit, t, np.inf).min(axis=-1)  # [R,B]
+        ao = a - o  # [R,1,S,2]
+        denom = d[..., 0] * e[..., 1] - d[..., 1] * e[..., 0]  # [R,B,S]
+        num_t = ao[..., 0] * e[..., 1] - ao[..., 1] * e[..., 0]  # [R,1,S]
+        num_u = ao[..., 0] * d[..., 1] - ao[..., 1] * d[..., 0]  # [R,B,S]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = num_t / denom
+            u = num_u / denom
+        hit = (np.abs(denom) > 1e-12) & (t > 1e-9) & (u >= 0.0) & (u <= 1.0)
+        best = np.where(hit, t, np.inf).min(axis=-1)  # [R,B]
     if circles is not None and len(circles) and max_range is not None:
         # Only circles that some origin (other than its own) can reach.
         cc = np.asarray(circles, dtype=np.float64)
@@ -116,6 +118,31 @@ def cast_rays(origins: np.ndarray, angles: np.ndarray, segments: np.ndarray,
             ok &= ~own
         best = np.minimum(best, np.where(ok, tc, np.inf).min(axis=-1))
     return best
+
+
+@numba.njit(cache=True, nogil=True)
+def first_segment_hits(origins: np.ndarray, dx: np.ndarray, dy: np.ndarray, segments: np.ndarray,
+                       out: np.ndarray) -> None:
+    """``out[r, b]``: distance along ray (origin r, direction (dx, dy)[r, b]) to the first of
+    origin r's ``segments[r]`` it crosses, inf for none: the [R, B, S] numpy form's arithmetic,
+    operation for operation (the same bits), without its R·B·S temporaries."""
+    n_origins, n_beams = dx.shape
+    for r in range(n_origins):
+        ox, oy = origins[r, 0], origins[r, 1]
+        for b in range(n_beams):
+            ddx, ddy = dx[r, b], dy[r, b]
+            best = np.inf
+            for s in range(segments.shape[1]):
+                ax, ay = segments[r, s, 0, 0], segments[r, s, 0, 1]
+                ex, ey = segments[r, s, 1, 0] - ax, segments[r, s, 1, 1] - ay
+                aox, aoy = ax - ox, ay - oy
+                denom = ddx * ey - ddy * ex
+                if abs(denom) > 1e-12:
+                    t = (aox * ey - aoy * ex) / denom
+                    u = (aox * ddy - aoy * ddx) / denom
+                    if t > 1e-9 and u >= 0.0 and u <= 1.0 and t < best:
+                        best = t
+            out[r, b] = best
 
 
 class Laser:
