@@ -57,6 +57,8 @@ def test_plan_types_and_names() -> None:
     (["--set", "max_steps=400,lots"], "--set max_steps: 'lots' is not an integer"),
     (["--set", "arch=compact,bogus"], "arch"),
     (["--set", "out=a"], "--set out: not a sweep key"),
+    (["--set", "arch=general", "--set", "base_share=1.5"], "--base-share must be in [0, 1], got 1.5"),
+    (["--set", "base_share=0.5"], "--base-share needs a distribution"),
 ])
 def test_bad_set_is_one_line_and_starts_nothing(tmp_path, capsys, argv, message) -> None:
     out = tmp_path / "sw"

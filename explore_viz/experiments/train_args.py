@@ -175,7 +175,7 @@ def check_args(args: TrainArgs) -> None:
     ``sweep`` for every trial of its plan before Ray starts. One-line UserErrors naming the flag.
     (--device is not among them: a sweep's trial may run on a node with the GPU its driver lacks.)"""
     check_numbers(args)
-    env_config_of(args)
+    distribution_of(args)  # the flags' EnvConfig, --env's fixed values and distribution, --base-share
     happo_config_of(args)
 
 

@@ -23,7 +23,7 @@ class PredictionGate:
     ``translation² |s|`` to the distance's variance and ``rotation² (|t| + |s|)`` to the turn's
     (:class:`explore_viz.robots.odometry.Odometry`'s model), carried through the motion (the
     heading's uncertainty spreads sideways as the robot drives). A correction ``δ`` is admitted
-    when ``δᵀ (P + R)⁻¹ δ <= bound``, ``R`` the match's own noise (``match_sigma``)."""
+    when ``δᵀ (P + R)⁻¹ δ <= bound``, ``R`` the match's own noise (``point_sigma`` per point)."""
 
     def __init__(self, n_robots: int, translation: float, rotation: float, point_sigma: float,
                  bound: float) -> None:
