@@ -19,6 +19,7 @@ from explore_viz.robots.bridge import detection_update
 from explore_viz.robots.controller import control
 from explore_viz.robots.laser import Laser
 from explore_viz.robots.localization import Localizer, PoseErrors
+from explore_viz.robots.loop_closure import LoopCloser
 from explore_viz.robots.mapper import OccupancyMapper
 from explore_viz.robots.motion import Lockstep, plan_moves
 from explore_viz.robots.odometry import Odometry
@@ -45,6 +46,8 @@ class TurtleBotCore(BatchedExplorationEnv):
         self.localizer = Localizer(sim.scan_match, N, world.size, sim.laser.beam_angles, sim.laser.mount_x,
                                    sim.laser.range_min, sim.spec.radius, sim.mapper.robot_filter_margin,
                                    sim.odometry_noise) if sim.localization == "scan_matching" else None
+        self.loop_closer = LoopCloser(self.localizer, sim.odometry_noise
+                                      ) if self.localizer is not None and sim.scan_match.loop_closure else None
         self.pose_errors = PoseErrors(N)
         self.scans = np.full((N, sim.laser.n_beams), np.inf, dtype=np.float32)
         self.ticks = 0
@@ -94,6 +97,26 @@ class TurtleBotCore(BatchedExplorationEnv):
             self._occupancy = None
             if self.localizer is not None:
                 self.localizer.add_scans(which, self.scans)
+            if self.loop_closer is not None:
+                for k in self.loop_closer.add_keyframes(which, self.scans, self.sim.time):
+                    self._rebuild_map(k)
+
+    def _rebuild_map(self, k: int) -> None:
+        """After a loop closure moved robot k's keyframes: its occupancy map re-integrated from
+        them, and the cells its RL maps already know rewritten from it (the detections were
+        drawn from the map before; coverage is unchanged, only values move)."""
+        c = self.sim_config
+        self.mapper.reset_robot(k)
+        for pose, ranges, everyone in self.loop_closer.history(k):
+            self.mapper.integrate(self.laser.origins(pose[None]), c.laser.beam_angles, ranges[None],
+                                  c.laser.range_min, which=np.array([k]), all_poses=everyone)
+        self._last_integrated[k] = self.localizer.poses[k]
+        self._occupancy = None
+        pos = self.positions[0]
+        _, values, known = detection_update(self.occupancy(k), tuple(pos[k]), self.n, np.delete(pos, k, axis=0))
+        for m in (self.maps[0, k, COLLABORATIVE], self.maps[0, k, SPECIFIC]):
+            rewrite = known & (m != UNKNOWN)
+            m[rewrite] = values[rewrite]
 
     def occupancy(self, k: int) -> np.ndarray:
         """Robot k's occupancy grid at the RL resolution (ROS values), cached until the next scan."""
@@ -117,6 +140,8 @@ class TurtleBotCore(BatchedExplorationEnv):
         self.odometry.reset(self.sim.poses, np.random.default_rng(None if seed is None else [seed, 1]))
         if self.localizer is not None:
             self.localizer.reset(self.sim.poses)
+        if self.loop_closer is not None:
+            self.loop_closer.reset()
         self.pose_errors.reset()
         self.mapper.reset()
         self.ticks = 0

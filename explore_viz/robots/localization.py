@@ -64,6 +64,8 @@ class ScanMatchConfig:
     # 3 σ of the prediction, at most heading_search either side (rad; 0: off)
     heading_search: float = math.radians(8.0)
     heading_step: float = math.radians(1.0)
+    # keyframes, loop search and a pose graph that rebuilds the maps (loop_closure.py); off: none
+    loop_closure: bool = False
 
     def __post_init__(self) -> None:
         if min(self.fine_resolution, self.fine_sigma, self.coarse_resolution, self.coarse_sigma) <= 0:

@@ -77,6 +77,11 @@ class OccupancyMapper:
         self.logodds[:] = 0.0
         self.seen[:] = False
 
+    def reset_robot(self, k: int) -> None:
+        """Robot k's map back to unknown (a loop closure re-integrates its scans)."""
+        self.logodds[k] = 0.0
+        self.seen[k] = False
+
     def integrate(self, poses: np.ndarray, angles_rel: np.ndarray, ranges: np.ndarray,
                   range_min: float, which: np.ndarray | None = None,
                   all_poses: np.ndarray | None = None) -> None:

@@ -47,10 +47,13 @@ class SimConfig:
     def with_realism(self, realism: dict[str, Any]) -> "SimConfig":
         """This config with a world file's ``realism`` block applied (``odometry_noise``:
         ``[translation, rotation]``, ``laser_dropout``: a share of beams, ``localization``:
-        ``"scan_matching"``); {} changes nothing."""
+        ``"scan_matching"``, ``loop_closure``: true or false); {} changes nothing."""
         out = self
         if "localization" in realism:
             out = dataclasses.replace(out, localization=str(realism["localization"]))
+        if "loop_closure" in realism:
+            out = dataclasses.replace(out, scan_match=dataclasses.replace(
+                out.scan_match, loop_closure=bool(realism["loop_closure"])))
         if "odometry_noise" in realism:
             t, r = realism["odometry_noise"]
             out = dataclasses.replace(out, odometry_noise=(float(t), float(r)))

@@ -242,13 +242,14 @@ def validate_world(world: World, inflation: float = ROBOT_RADIUS, source: str | 
 
 def _realism(r: object, source: str) -> dict[str, Any]:
     """The optional ``realism`` block, checked: ``odometry_noise`` two numbers >= 0,
-    ``laser_dropout`` a number in [0, 1), ``localization`` ``"scan_matching"``."""
+    ``laser_dropout`` a number in [0, 1), ``localization`` ``"scan_matching"``, ``loop_closure``
+    a bool (true only with ``localization``)."""
     if not isinstance(r, dict):
         raise UserError(f"{source}: 'realism' must be an object")
-    unknown = set(r) - {"odometry_noise", "laser_dropout", "localization"}
+    unknown = set(r) - {"odometry_noise", "laser_dropout", "localization", "loop_closure"}
     if unknown:
         raise UserError(f"{source}: unknown realism key(s) {sorted(unknown)} "
-                        "(odometry_noise, laser_dropout, localization)")
+                        "(odometry_noise, laser_dropout, localization, loop_closure)")
     out: dict[str, Any] = {}
     if "odometry_noise" in r:
         v = r["odometry_noise"]
@@ -265,6 +266,12 @@ def _realism(r: object, source: str) -> dict[str, Any]:
         if r["localization"] != "scan_matching":
             raise UserError(f"{source}: realism 'localization' must be \"scan_matching\", got {r['localization']!r}")
         out["localization"] = "scan_matching"
+    if "loop_closure" in r:
+        if not isinstance(r["loop_closure"], bool):
+            raise UserError(f"{source}: realism 'loop_closure' must be true or false, got {r['loop_closure']!r}")
+        if r["loop_closure"] and "localization" not in r:
+            raise UserError(f"{source}: realism 'loop_closure' needs \"localization\": \"scan_matching\"")
+        out["loop_closure"] = r["loop_closure"]
     return out
 
 
