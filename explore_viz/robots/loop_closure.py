@@ -33,7 +33,8 @@ from explore_viz.robots.scan_surface import scan_surface, surface_normals
 class LoopClosureConfig:
     radius: float = 2.5  # m: old keyframes this near the current estimate are candidates
     min_age: float = 30.0  # s of simulated time a keyframe must be older than
-    submap_keyframes: int = 12  # old keyframes (the nearest) drawn into the submap
+    min_travel: float = 4.0  # m driven since a keyframe for it to close a loop (not the recent chain)
+    submap_keyframes: int = 24  # old keyframes near (spread over time) drawn into the submap
     submap_half: float = 4.5  # m: half the side of the submap's field, centred on the estimate
     try_every: float = 2.0  # s between two loop searches of one robot
     search_xy: float = 0.8  # m either side, coarse search
@@ -41,12 +42,15 @@ class LoopClosureConfig:
     search_heading: float = math.radians(6.0)
     search_heading_step: float = math.radians(1.5)
     min_points: int = 80  # points on the submap's surfaces a loop match needs
-    min_information: float = 40.0  # points' worth of surface in every direction
+    min_information: float = 40.0  # points' worth of surface a direction needs to be constrained
+    min_directions: int = 3  # directions a loop match must constrain (2: a lone wall would do)
     min_score: float = 0.6  # mean fine-field value under the matched points
+    search_margin: float = 0.1  # mean field value a searched start must fit better by than the estimate
     min_correction: float = 0.02  # m (or its heading equivalent, 0.3°) below which nothing changes
-    loop_weight: float = 0.25  # a loop match's information, relative to the point model's
+    loop_weight: float = 0.05  # a loop match's information, relative to the point model's
     floor_sigma: tuple[float, float] = (0.002, 0.0005)  # m, rad: a consecutive edge's least σ
     matched_share: float = 0.1  # a matched stretch's variance, relative to odometry alone
+    gate: float = 9.0  # chi² bound on a loop correction against the chain's drift since its anchor
 
 
 @dataclass
@@ -54,6 +58,7 @@ class Keyframes:
     """One robot's keyframes: graph poses, the poses they were taken at (for the robot filter),
     ranges, the others' poses then, and the consecutive edges' measurement and information."""
     time: list[float] = field(default_factory=list)
+    travel: list[float] = field(default_factory=list)  # m driven (estimate) up to the keyframe
     poses: list[np.ndarray] = field(default_factory=list)
     taken_at: list[np.ndarray] = field(default_factory=list)
     ranges: list[np.ndarray] = field(default_factory=list)
@@ -110,6 +115,10 @@ class LoopCloser:
         self.previous: list[np.ndarray | None] = [None] * self.n  # the chain's last keyframe pose
         self.closures = np.zeros(self.n, dtype=np.int64)  # loop edges that moved the graph
         self.loop_edges = np.zeros(self.n, dtype=np.int64)
+        # loop searches by outcome, all robots: no candidate near, too few points, not matched,
+        # weakly constrained, a poor fit, an edge that needed no correction, a closure
+        self.outcomes = dict.fromkeys(("none near", "few points", "no match", "weak", "poor fit", "small",
+                                       "implausible", "closed"), 0)
 
     def history(self, k: int) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """Robot k's keyframes in order: (corrected pose, ranges, every robot's pose then with
@@ -146,11 +155,14 @@ class LoopCloser:
         for k in np.asarray(which).tolist():
             f = self.frames[k]
             pose = poses[k].copy()
+            travel = 0.0
             if self.previous[k] is not None:
                 d = relative_pose(self.previous[k], pose)
                 f.z.append(d)
                 f.info.append(self._edge_information(k, d))
+                travel = f.travel[-1] + math.hypot(d[0], d[1])
             f.time.append(time)
+            f.travel.append(travel)
             f.poses.append(pose.copy())
             f.taken_at.append(pose.copy())
             f.ranges.append(np.array(scans[k], dtype=np.float32))
@@ -170,7 +182,7 @@ class LoopCloser:
         c = self.config
         f = self.frames[k]
         i = len(f.poses) - 1
-        old = [j for j in range(i) if f.time[j] <= time - c.min_age]
+        old = [j for j in range(i) if f.time[j] <= time - c.min_age and f.travel[j] <= f.travel[i] - c.min_travel]
         if not old:
             return False
         here = f.poses[i]
@@ -178,9 +190,14 @@ class LoopCloser:
         dist = np.hypot(*(xy - here[:2]).T)
         near = np.flatnonzero(dist <= c.radius)
         if not len(near):
+            self.outcomes["none near"] += 1
             return False
         self.last_try[k] = time
-        chosen = [old[j] for j in near[np.argsort(dist[near], kind="stable")[:c.submap_keyframes]]]
+        # the nearest keyframe anchors the loop; the submap spreads over all the near ones in time
+        # (the nearest alone saw the same few surfaces from one spot)
+        nearest = old[int(near[np.argmin(dist[near])])]
+        spread = near[np.unique(np.linspace(0, len(near) - 1, min(len(near), c.submap_keyframes)).round().astype(int))]
+        chosen = [nearest] + [old[j] for j in spread.tolist() if old[j] != nearest]
         origin = here[:2] - c.submap_half
         self.sub_fine[:] = 0.0
         self.sub_coarse[:] = 0.0
@@ -196,21 +213,43 @@ class LoopCloser:
         nx, ny = surface_normals(px, py, joined)
         px, py, nx, ny = px[inner], py[inner], nx[inner], ny[inner]
         if len(px) < c.min_points:
+            self.outcomes["few points"] += 1
             return False
         start = np.array([c.submap_half, c.submap_half, here[2]])
-        guess = best_offset(self.sub_coarse, self.res_c, px, py, start, c.search_xy, c.search_xy_step,
-                            c.search_heading, c.search_heading_step)
-        trial = guess.copy()
-        if not match_scan(self.sub_coarse, self.res_c, self.sub_fine, self.res_f, px, py, nx, ny, trial,
+        # from the estimate first; a searched start only where it fits clearly better (a similar
+        # structure nearby otherwise wins the coarse search and gives a wrong loop)
+        best, best_score = None, -1.0
+        searched = best_offset(self.sub_coarse, self.res_c, px, py, start, c.search_xy, c.search_xy_step,
+                               c.search_heading, c.search_heading_step)
+        for trial, margin in ((start.copy(), 0.0), (searched, c.search_margin)):
+            if match_scan(self.sub_coarse, self.res_c, self.sub_fine, self.res_f, px, py, nx, ny, trial,
                           1e-6, m.iterations, c.min_points, c.min_information):
+                score = field_score(self.sub_fine, self.res_f, px, py, trial) / len(px)
+                if score > best_score + margin:
+                    best, best_score = trial, score
+        if best is None:
+            self.outcomes["no match"] += 1
             return False
+        trial, score = best, best_score
         info = surface_information(self.sub_fine, self.res_f, px, py, nx, ny, trial)
-        lam = np.linalg.eigvalsh(info)
-        score = field_score(self.sub_fine, self.res_f, px, py, trial) / len(px)
-        if lam[0] < c.min_information or score < c.min_score:
+        lam, vec = np.linalg.eigh(info)
+        keep = lam >= c.min_information
+        if keep.sum() < c.min_directions or score < c.min_score:
+            self.outcomes["weak" if keep.sum() < c.min_directions else "poor fit"] += 1
             return False
+        # the edge constrains only the directions the submap's surfaces pin (a lone wall: its
+        # distance and the heading, not along it); the others are left to the chain
+        basis = vec[:, keep]
+        info = basis @ np.diag(lam[keep]) @ basis.T
         matched = np.array([trial[0] + origin[0], trial[1] + origin[1], wrap(trial[2])])
+        delta = matched - here
+        delta[2] = wrap(delta[2])
+        delta = basis @ (basis.T @ delta)
+        matched = here + delta
         anchor = chosen[0]
+        if self._implausible(k, anchor, delta, info * (c.loop_weight / (m.point_sigma * m.point_sigma))):
+            self.outcomes["implausible"] += 1
+            return False
         z = relative_pose(f.poses[anchor], matched)
         # the information in the anchor's frame (surface_information's is the world's)
         ca, sa = math.cos(f.poses[anchor][2]), math.sin(f.poses[anchor][2])
@@ -218,12 +257,34 @@ class LoopCloser:
         omega = rot.T @ info @ rot * (c.loop_weight / (m.point_sigma * m.point_sigma))
         f.loops.append((anchor, i, z, omega))
         self.loop_edges[k] += 1
-        moved = relative_pose(here, matched)
-        if math.hypot(moved[0], moved[1]) + abs(moved[2]) * (c.min_correction / math.radians(0.3)) < c.min_correction:
+        if math.hypot(delta[0], delta[1]) + abs(delta[2]) * (c.min_correction / math.radians(0.3)) < c.min_correction:
+            self.outcomes["small"] += 1
             return False
         self._optimize(k)
         self.closures[k] += 1
+        self.outcomes["closed"] += 1
         return True
+
+    def _implausible(self, k: int, anchor: int, delta: np.ndarray, info: np.ndarray) -> bool:
+        """Whether a loop correction ``delta`` (world frame, along the directions ``info``
+        constrains) lies beyond ``gate`` (χ²) of what the chain since the anchor can have drifted:
+        the consecutive edges' variances summed, a heading's spreading sideways by the distance
+        driven since (a wrong loop match, a surface taken for another, turned 4° away)."""
+        f = self.frames[k]
+        here = f.poses[-1]
+        cov = np.zeros((3, 3))
+        for j in range(anchor, len(f.poses) - 1):
+            var = 1.0 / np.diag(f.info[j])  # edge j -> j + 1
+            lever = float(np.hypot(*(here[:2] - f.poses[j + 1][:2]))) ** 2
+            cov[0, 0] += var[0] + var[2] * lever
+            cov[1, 1] += var[1] + var[2] * lever
+            cov[2, 2] += var[2]
+        lam, vec = np.linalg.eigh(info)
+        keep = lam > 1e-9
+        basis = vec[:, keep]
+        zb = basis.T @ delta
+        s = basis.T @ cov @ basis + np.diag(1.0 / lam[keep])
+        return float(zb @ np.linalg.solve(s, zb)) > self.config.gate
 
     def _optimize(self, k: int) -> None:
         f = self.frames[k]
