@@ -99,9 +99,9 @@ class TurtleBotCore(BatchedExplorationEnv):
                 self.localizer.add_scans(which, self.scans)
             if self.loop_closer is not None:
                 for k in self.loop_closer.add_keyframes(which, self.scans, self.sim.time):
-                    self._rebuild_map(k)
+                    self.rebuild_map(k)
 
-    def _rebuild_map(self, k: int) -> None:
+    def rebuild_map(self, k: int) -> None:
         """After a loop closure moved robot k's keyframes: its occupancy map re-integrated from
         them, and the cells its RL maps already know rewritten from it (the detections were
         drawn from the map before; coverage is unchanged, only values move)."""
