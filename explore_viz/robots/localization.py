@@ -5,7 +5,8 @@ Off by default; a world file turns it on with ``"realism": {"localization": "sca
 drifts with the wheels and is pulled back by the laser). Each robot's estimate moves with its
 measured odometry increments (:class:`explore_viz.robots.odometry.Odometry`) every tick; at every
 scan taken after it moved, the scan is registered against the robot's own map and the estimate
-replaced by the registered pose. No loop closure (slam_toolbox without it).
+replaced by the registered pose. No loop closure (slam_toolbox without it) unless
+``ScanMatchConfig.loop_closure`` (:mod:`explore_viz.robots.loop_closure`).
 
 The map a scan is matched against is a likelihood field built from the robot's own integrated
 scans (the same scans, at the same estimated poses, as its occupancy grid): the value of a cell

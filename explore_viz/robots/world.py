@@ -14,7 +14,8 @@ World JSON (``static/worlds/*.json``)::
 odometry (:mod:`explore_viz.robots.odometry`); ``laser_dropout`` is the share of beams that return
 nothing; ``localization`` ``"scan_matching"`` makes each robot go by its odometry corrected by
 matching every scan against its own map (:mod:`explore_viz.robots.localization`): the estimate
-drives the mapper, the controller and the RL cell.
+drives the mapper, the controller and the RL cell; ``loop_closure`` ``true`` (with
+``localization``) adds a pose graph over each robot's scans (:mod:`explore_viz.robots.loop_closure`).
 
 ``x, y`` is a box's centre, ``w`` its extent along its own x axis, ``h`` along its y axis,
 ``yaw`` its rotation in radians, counter-clockwise (REP-103). Setup positions are ``[x, y]``
