@@ -25,7 +25,7 @@ import numpy as np
 
 from explore_viz.robots.likelihood_field import field_score, splat_scan, surface_information
 from explore_viz.robots.localization import Localizer, match_scan
-from explore_viz.robots.pose_graph import compose, optimize, relative_pose, wrap
+from explore_viz.robots.pose_graph import optimize, relative_pose, wrap
 from explore_viz.robots.scan_surface import scan_surface, surface_normals
 
 
@@ -312,4 +312,4 @@ class LoopCloser:
             matcher.add_hits(k, p[0] + cs * px - sn * py, p[1] + sn * px + cs * py, joined)
 
 
-__all__ = ["Keyframes", "LoopCloser", "LoopClosureConfig", "best_offset", "compose"]
+__all__ = ["Keyframes", "LoopCloser", "LoopClosureConfig", "best_offset"]
