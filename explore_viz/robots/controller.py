@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -26,8 +27,8 @@ class ControllerConfig:
             raise ValueError("controller parameters must all be positive")
 
 
-def wrap_angle(a: float) -> float:
-    """Normalize to ``[-pi, pi)``."""
+def wrap_angle(a: Any) -> Any:
+    """Normalize to ``[-pi, pi)`` (a float or an array of them)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 

@@ -23,9 +23,10 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from explore_viz.robots.controller import wrap_angle as wrap
 from explore_viz.robots.likelihood_field import field_score, splat_scan, surface_information
 from explore_viz.robots.localization import Localizer, match_scan
-from explore_viz.robots.pose_graph import optimize, relative_pose, wrap
+from explore_viz.robots.pose_graph import optimize, relative_pose
 from explore_viz.robots.scan_surface import scan_surface, surface_normals
 
 

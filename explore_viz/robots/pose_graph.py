@@ -17,9 +17,7 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse.linalg import spsolve
 
-
-def wrap(a: np.ndarray | float) -> np.ndarray | float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
+from explore_viz.robots.controller import wrap_angle as wrap
 
 
 def relative_pose(a: np.ndarray, b: np.ndarray) -> np.ndarray:
