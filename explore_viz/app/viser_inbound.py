@@ -75,7 +75,6 @@ def _fits(value: Any, annotation: Any) -> bool:
     return True
 
 
-@functools.lru_cache(maxsize=None)
 @functools.lru_cache(maxsize=None)  # per message type, not per frame: get_type_hints is slow
 def _fields(message_type: type) -> tuple[dict[str, Any], frozenset[str]]:
     """(field name -> annotation, the fields a message must carry) of a viser message type."""
