@@ -423,6 +423,20 @@ def test_every_happo_hyper_parameter_is_a_train_flag_with_its_default() -> None:
     assert happo_config_of(again) == cfg and again.case == 2
 
 
+def test_minutes_count_every_start_of_the_run(tmp_path) -> None:
+    # --minutes is the run's budget, its starts together: a resume whose --minutes the time before
+    # already spent stops at once (before, each start had its own budget and it ran on).
+    assert run_train(_small_args(tmp_path / "run", 4)) == 0  # 2 updates
+    wall_before = read_checkpoint_state(tmp_path / "run" / "checkpoint")["wall_s"]
+    assert wall_before > 0
+    resumed = _small_args(tmp_path / "run", 8, resume=True)
+    resumed.minutes = wall_before / 60 / 2
+    assert run_train(resumed) == 0
+    assert read_checkpoint_state(tmp_path / "run" / "checkpoint")["update_idx"] == 2
+    meta = json.loads((tmp_path / "run" / "policy.json").read_text())["training"]
+    assert meta["updates"] == 2 and f"--minutes {resumed.minutes}" in meta["command"]
+
+
 def test_shipped_commands_still_parse_to_themselves() -> None:
     import shlex
 

@@ -174,7 +174,9 @@ def _run_train(args: TrainArgs, on_update: Callable[[dict[str, Any], Path | None
             if stop["requested"]:
                 reason = "interrupted"
                 break
-            if args.minutes is not None and (time.perf_counter() - t_start) > 60 * args.minutes:
+            # the run's budget, every start together: a resumed run's recorded command (its --minutes)
+            # is then the one uninterrupted run that gives these weights, as for --episodes
+            if args.minutes is not None and wall_before + time.perf_counter() - t_start > 60 * args.minutes:
                 reason = "minutes"
                 break
             warm = trainer.update_idx < args.critic_warmup

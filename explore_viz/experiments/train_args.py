@@ -47,7 +47,8 @@ class TrainRunArgs:
     episodes: int = 10_000
     """Budget in episodes of --max-steps steps (the paper: 10000)."""
     minutes: Annotated[float | None, tyro.conf.arg(metavar="M", help_behavior_hint="(default: no limit)")] = None
-    """Wall-clock budget of the HAPPO phase: stops (and saves) when spent."""
+    """Wall-clock budget of the HAPPO phase, all starts of the run together (--resume counts the
+    time before): stops (and saves) when spent."""
     seed: int = 0
     """Seed of the training arenas, the networks and the sampling."""
     resume: bool = False
