@@ -37,7 +37,7 @@ import numpy as np
 from explore_viz.robots.likelihood_field import field_score, sample_field, splat_scan, surface_information
 from explore_viz.robots.pose_errors import PoseErrors
 from explore_viz.robots.prediction_gate import PredictionGate
-from explore_viz.robots.scan_surface import scan_surface, surface_normals
+from explore_viz.robots.scan_surface import scan_surface, surface_normals, to_world
 
 __all__ = ["Localizer", "PoseErrors", "ScanMatchConfig", "ScanMatcher", "match_scan", "scan_surface",
            "splat_scan", "surface_information", "surface_normals", "constrained_directions"]
@@ -310,11 +310,16 @@ class Localizer:
             self.matcher.predict(*increments)
             self.moved |= increments[2]
 
+    def surface_at(self, ranges: np.ndarray, pose: np.ndarray, others: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:func:`scan_surface` of a scan taken at ``pose`` with the other robots at ``others``
+        (``float[N-1, 2]``, contiguous), with this localizer's laser and filter settings."""
+        return scan_surface(ranges, self.angles, self.mount_x, self.range_min, pose, others,
+                            self.other_robot, self.max_gap, self.trim)
+
     def _surface(self, k: int, ranges: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         poses = self.matcher.poses
-        others = poses[self.others_of[k], :2]  # (fancy indexing copies: contiguous)
-        return scan_surface(ranges, self.angles, self.mount_x, self.range_min, poses[k], others,
-                            self.other_robot, self.max_gap, self.trim)
+        return self.surface_at(ranges, poses[k], poses[self.others_of[k], :2])  # (fancy indexing copies)
 
     def correct(self, scans: np.ndarray) -> None:
         """Register the scans of the robots that moved since their last registration."""
@@ -333,7 +338,5 @@ class Localizer:
         """Add robots ``which``'s scans to their fields, from their (corrected) estimates."""
         poses = self.matcher.poses
         for k in np.asarray(which).tolist():
-            p = poses[k]
             px, py, joined, _ = self._surface(k, scans[k])
-            c, s = math.cos(p[2]), math.sin(p[2])
-            self.matcher.add_hits(k, p[0] + c * px - s * py, p[1] + s * px + c * py, joined)
+            self.matcher.add_hits(k, *to_world(px, py, poses[k]), joined)

@@ -27,7 +27,7 @@ from explore_viz.robots.controller import wrap_angle as wrap
 from explore_viz.robots.likelihood_field import field_score, splat_scan, surface_information
 from explore_viz.robots.localization import Localizer, match_scan
 from explore_viz.robots.pose_graph import optimize, relative_pose
-from explore_viz.robots.scan_surface import scan_surface, surface_normals
+from explore_viz.robots.scan_surface import surface_normals, to_world
 
 
 @dataclass(frozen=True)
@@ -174,10 +174,9 @@ class LoopCloser:
         return closed
 
     def _surface(self, k: int, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        f, loc = self.frames[k], self.localizer
+        f = self.frames[k]
         others = np.delete(f.everyone[i], k, axis=0)[:, :2].copy()
-        return scan_surface(f.ranges[i], loc.angles, loc.mount_x,
-                            loc.range_min, f.taken_at[i], others, loc.other_robot, loc.max_gap, loc.trim)
+        return self.localizer.surface_at(f.ranges[i], f.taken_at[i], others)
 
     def _close(self, k: int, time: float) -> bool:
         c = self.config
@@ -205,9 +204,8 @@ class LoopCloser:
         m = self.localizer.matcher.config
         for j in chosen:
             px, py, joined, _ = self._surface(k, j)
-            p = f.poses[j]
-            cs, sn = math.cos(p[2]), math.sin(p[2])
-            xs, ys = p[0] + cs * px - sn * py - origin[0], p[1] + sn * px + cs * py - origin[1]
+            xs, ys = to_world(px, py, f.poses[j])
+            xs, ys = xs - origin[0], ys - origin[1]
             splat_scan(self.sub_fine, self.res_f, m.fine_sigma, xs, ys, joined)
             splat_scan(self.sub_coarse, self.res_c, m.coarse_sigma, xs, ys, joined)
         px, py, joined, inner = self._surface(k, i)
@@ -309,8 +307,7 @@ class LoopCloser:
         f = self.frames[k]
         for i, p in enumerate(f.poses):
             px, py, joined, _ = self._surface(k, i)
-            cs, sn = math.cos(p[2]), math.sin(p[2])
-            matcher.add_hits(k, p[0] + cs * px - sn * py, p[1] + sn * px + cs * py, joined)
+            matcher.add_hits(k, *to_world(px, py, p), joined)
 
 
 __all__ = ["Keyframes", "LoopCloser", "LoopClosureConfig", "best_offset"]

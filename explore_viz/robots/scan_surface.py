@@ -82,3 +82,9 @@ def surface_normals(px: np.ndarray, py: np.ndarray, joined: np.ndarray) -> tuple
         else:
             nx[i], ny[i] = -ty / t, tx / t
     return nx, ny
+
+
+def to_world(px: np.ndarray, py: np.ndarray, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A scan's points (robot frame) in the world frame, seen from ``pose`` (x, y, θ)."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    return pose[0] + c * px - s * py, pose[1] + s * px + c * py
